@@ -1,0 +1,14 @@
+//! `skyrelay plan`.
+
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Arguments of this subcommand (not built yet).
+    #[arg(trailing_var_arg = true)]
+    rest: Vec<String>,
+}
+
+pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("`skyrelay plan` is not built yet")
+}

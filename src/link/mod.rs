@@ -1,0 +1,1 @@
+//! FSO and RF link-rate models (paper Section II).

@@ -1,0 +1,1 @@
+//! guided (to be built).

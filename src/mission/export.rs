@@ -1,0 +1,1 @@
+//! Dry-run exports: plan.json, .waypoints, .plan, CSVs, GeoJSON, SVG.

@@ -1,0 +1,8 @@
+//! From plan to flyable mission: geodesy, time-stamped MAVLink waypoints, setpoint streams,
+//! and the dry-run exports. Knows the Plan, not the paper's physics, and no sockets.
+
+pub mod export;
+pub mod geo;
+pub mod setpoints;
+pub mod waypoints;
+pub mod wpl;

@@ -1,0 +1,1 @@
+//! SET_POSITION_TARGET_LOCAL_NED streams sampled exactly from a plan.

@@ -1,0 +1,1 @@
+//! Time-stamped MISSION_ITEM_INT lists for ArduPilot Copter and PX4.

@@ -1,0 +1,1 @@
+//! QGC WPL 110 files <-> MISSION_ITEM_INT lists.
