@@ -1,1 +1,253 @@
-//! guided (to be built).
+//! Commands and setpoints: arming, mode changes (ArduPilot Copter custom modes, PX4 main/sub
+//! modes), takeoff, message rates, and SET_POSITION_TARGET_LOCAL_NED setpoints.
+//! Knows nothing of the paper.
+
+use super::telemetry::Heartbeat;
+use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, PositionTargetTypemask,
+    COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+
+/// Which firmware family's mode numbers to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Firmware {
+    ArduCopter,
+    Px4,
+}
+
+impl Firmware {
+    /// From a HEARTBEAT's autopilot field (None for autopilots we do not fly).
+    pub fn from_autopilot(a: MavAutopilot) -> Option<Firmware> {
+        match a {
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Firmware::ArduCopter),
+            MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Firmware::Px4),
+            _ => None,
+        }
+    }
+}
+
+/// The flight modes the daemon commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightMode {
+    /// ArduPilot AUTO (3) / PX4 AUTO.MISSION (4/4).
+    Mission,
+    /// ArduPilot GUIDED (4) / PX4 OFFBOARD (6).
+    Guided,
+    /// ArduPilot BRAKE (17) / PX4 AUTO.LOITER (4/3).
+    Brake,
+    /// ArduPilot LOITER (5) / PX4 AUTO.LOITER (4/3).
+    Loiter,
+}
+
+pub const ARDUCOPTER_AUTO: u32 = 3;
+pub const ARDUCOPTER_GUIDED: u32 = 4;
+pub const ARDUCOPTER_LOITER: u32 = 5;
+pub const ARDUCOPTER_BRAKE: u32 = 17;
+pub const PX4_MAIN_AUTO: u32 = 4;
+pub const PX4_MAIN_OFFBOARD: u32 = 6;
+pub const PX4_SUB_AUTO_LOITER: u32 = 3;
+pub const PX4_SUB_AUTO_MISSION: u32 = 4;
+
+/// HEARTBEAT.custom_mode for a mode: ArduPilot's mode number, or PX4's packed
+/// `(main << 16) | (sub << 24)`.
+pub fn custom_mode(fw: Firmware, mode: FlightMode) -> u32 {
+    match (fw, mode) {
+        (Firmware::ArduCopter, FlightMode::Mission) => ARDUCOPTER_AUTO,
+        (Firmware::ArduCopter, FlightMode::Guided) => ARDUCOPTER_GUIDED,
+        (Firmware::ArduCopter, FlightMode::Brake) => ARDUCOPTER_BRAKE,
+        (Firmware::ArduCopter, FlightMode::Loiter) => ARDUCOPTER_LOITER,
+        (Firmware::Px4, FlightMode::Mission) => {
+            (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_MISSION << 24)
+        }
+        (Firmware::Px4, FlightMode::Guided) => PX4_MAIN_OFFBOARD << 16,
+        (Firmware::Px4, FlightMode::Brake | FlightMode::Loiter) => {
+            (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LOITER << 24)
+        }
+    }
+}
+
+/// Does this HEARTBEAT show the vehicle in `mode`?
+pub fn in_mode(fw: Firmware, hb: &Heartbeat, mode: FlightMode) -> bool {
+    if !hb.custom_mode_enabled {
+        return false;
+    }
+    match fw {
+        Firmware::ArduCopter => hb.custom_mode == custom_mode(fw, mode),
+        // PX4: compare main and sub (OFFBOARD has no sub mode; ignore the low 16 bits).
+        Firmware::Px4 => {
+            let want = custom_mode(fw, mode);
+            let main = |m: u32| (m >> 16) & 0xff;
+            let sub = |m: u32| (m >> 24) & 0xff;
+            main(hb.custom_mode) == main(want)
+                && (main(want) == PX4_MAIN_OFFBOARD || sub(hb.custom_mode) == sub(want))
+        }
+    }
+}
+
+/// A COMMAND_LONG to the target.
+pub fn command_long(
+    target: (u8, u8),
+    command: MavCmd,
+    params: [f32; 7],
+    confirmation: u8,
+) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        command,
+        target_system: target.0,
+        target_component: target.1,
+        confirmation,
+    })
+}
+
+/// MAV_CMD_COMPONENT_ARM_DISARM parameters (p1 = 1 arm / 0 disarm; never forced).
+pub fn arm_params(arm: bool) -> (MavCmd, [f32; 7]) {
+    (
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// MAV_CMD_DO_SET_MODE parameters: p1 = CUSTOM_MODE_ENABLED, p2 = ArduPilot mode or PX4 main
+/// mode, p3 = PX4 sub mode.
+pub fn set_mode_params(fw: Firmware, mode: FlightMode) -> (MavCmd, [f32; 7]) {
+    let base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
+    let cm = custom_mode(fw, mode);
+    let (p2, p3) = match fw {
+        Firmware::ArduCopter => (cm as f32, 0.0),
+        Firmware::Px4 => (((cm >> 16) & 0xff) as f32, ((cm >> 24) & 0xff) as f32),
+    };
+    (
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [base, p2, p3, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// MAV_CMD_NAV_TAKEOFF to `alt_rel_m` above home (p7); position and yaw unchanged (NaN).
+pub fn takeoff_params(alt_rel_m: f32) -> (MavCmd, [f32; 7]) {
+    (
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt_rel_m],
+    )
+}
+
+/// MAV_CMD_SET_MESSAGE_INTERVAL: message `id` at `hz` (interval in µs).
+pub fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
+    let us = if hz > 0.0 { 1e6 / hz } else { -1.0 };
+    (
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// Position + velocity + acceleration feed-forward, yaw and yaw rate ignored (3072).
+pub const TYPE_MASK_PVA: u16 = 3072;
+
+/// One SET_POSITION_TARGET_LOCAL_NED setpoint in MAV_FRAME_LOCAL_NED (relative to the EKF
+/// origin): position, velocity and acceleration feed-forward (type_mask 3072).
+pub fn setpoint(
+    target: (u8, u8),
+    time_boot_ms: u32,
+    pos_ned: [f64; 3],
+    vel_ned: [f64; 3],
+    acc_ned: [f64; 3],
+) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms,
+        x: pos_ned[0] as f32,
+        y: pos_ned[1] as f32,
+        z: pos_ned[2] as f32,
+        vx: vel_ned[0] as f32,
+        vy: vel_ned[1] as f32,
+        vz: vel_ned[2] as f32,
+        afx: acc_ned[0] as f32,
+        afy: acc_ned[1] as f32,
+        afz: acc_ned[2] as f32,
+        yaw: 0.0,
+        yaw_rate: 0.0,
+        type_mask: PositionTargetTypemask::from_bits_truncate(TYPE_MASK_PVA),
+        target_system: target.0,
+        target_component: target.1,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::MavType;
+
+    fn hb(custom: u32) -> Heartbeat {
+        Heartbeat {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            armed: true,
+            custom_mode_enabled: true,
+            custom_mode: custom,
+        }
+    }
+
+    #[test]
+    fn ardupilot_and_px4_mode_numbers() {
+        let (c, p) = set_mode_params(Firmware::ArduCopter, FlightMode::Guided);
+        assert_eq!(c, MavCmd::MAV_CMD_DO_SET_MODE);
+        assert_eq!(&p[..3], &[1.0, 4.0, 0.0]);
+        let (_, p) = set_mode_params(Firmware::ArduCopter, FlightMode::Mission);
+        assert_eq!(p[1], 3.0);
+        let (_, p) = set_mode_params(Firmware::Px4, FlightMode::Mission);
+        assert_eq!(&p[..3], &[1.0, 4.0, 4.0]);
+        let (_, p) = set_mode_params(Firmware::Px4, FlightMode::Guided);
+        assert_eq!(&p[..3], &[1.0, 6.0, 0.0]);
+    }
+
+    #[test]
+    fn heartbeat_mode_decoding() {
+        let ap = |m| Heartbeat {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            ..hb(m)
+        };
+        assert!(in_mode(Firmware::ArduCopter, &ap(4), FlightMode::Guided));
+        assert!(!in_mode(Firmware::ArduCopter, &ap(3), FlightMode::Guided));
+        // PX4 AUTO.MISSION = main 4, sub 4.
+        assert!(in_mode(
+            Firmware::Px4,
+            &hb((4 << 16) | (4 << 24)),
+            FlightMode::Mission
+        ));
+        assert!(!in_mode(
+            Firmware::Px4,
+            &hb((4 << 16) | (3 << 24)),
+            FlightMode::Mission
+        ));
+        assert!(in_mode(Firmware::Px4, &hb(6 << 16), FlightMode::Guided));
+        let mut h = hb(6 << 16);
+        h.custom_mode_enabled = false;
+        assert!(!in_mode(Firmware::Px4, &h, FlightMode::Guided));
+    }
+
+    #[test]
+    fn setpoint_uses_pva_mask_and_local_ned() {
+        match setpoint(
+            (1, 1),
+            5,
+            [1.0, 2.0, -100.0],
+            [3.0, 4.0, 0.0],
+            [0.5, 0.0, 0.0],
+        ) {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
+                assert_eq!(s.type_mask.bits(), 3072);
+                assert_eq!(s.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+                assert_eq!((s.x, s.y, s.z, s.vx, s.afx), (1.0, 2.0, -100.0, 3.0, 0.5));
+            }
+            _ => unreachable!(),
+        }
+        let (_, p) = message_interval_params(33, 10.0);
+        assert_eq!(&p[..2], &[33.0, 100_000.0]);
+    }
+}

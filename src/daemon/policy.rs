@@ -1,0 +1,361 @@
+//! When to re-plan: drift held above `drift_m` for `drift_hold_s` (re-armed only once the error
+//! falls below `hysteresis · drift_m`), a visibility change beyond `visibility_rel` (relative) or
+//! an SNR change beyond `snr_db` against the values the flying plan was made for, never two
+//! re-plans closer than `min_interval_s`, and failed attempts retried with bounded backoff.
+//!
+//! Pure: time is plan time in seconds, passed in. The daemon feeds it and asks [`Policy::poll`].
+
+use crate::config::Replan;
+use serde::Serialize;
+
+/// Why a re-plan was started (several can hold at once).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Reasons {
+    pub drift: bool,
+    pub visibility: bool,
+    pub snr: bool,
+    /// Heartbeat came back after a hold: the plan must restart from where the vehicle is.
+    pub resume: bool,
+}
+
+impl Reasons {
+    pub fn any(&self) -> bool {
+        self.drift || self.visibility || self.snr || self.resume
+    }
+}
+
+impl std::fmt::Display for Reasons {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut parts = vec![];
+        if self.drift {
+            parts.push("drift");
+        }
+        if self.visibility {
+            parts.push("visibility");
+        }
+        if self.snr {
+            parts.push("snr");
+        }
+        if self.resume {
+            parts.push("resume");
+        }
+        if parts.is_empty() {
+            parts.push("none");
+        }
+        f.write_str(&parts.join("+"))
+    }
+}
+
+/// Bounded exponential backoff for failed re-plans and uploads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Backoff {
+    pub base_s: f64,
+    pub max_s: f64,
+    /// Consecutive failures after which the trigger is dropped (it fires again only when its
+    /// condition is met anew).
+    pub max_attempts: u32,
+    failures: u32,
+    not_before: f64,
+}
+
+impl Backoff {
+    pub fn new(base_s: f64, max_s: f64, max_attempts: u32) -> Self {
+        Backoff {
+            base_s,
+            max_s,
+            max_attempts,
+            failures: 0,
+            not_before: f64::NEG_INFINITY,
+        }
+    }
+    /// Records a failure at `t`; returns the delay before the next attempt, or `None` when the
+    /// attempt budget is spent (the counter then restarts).
+    pub fn fail(&mut self, t: f64) -> Option<f64> {
+        self.failures += 1;
+        if self.failures >= self.max_attempts {
+            self.failures = 0;
+            self.not_before = t + self.max_s;
+            return None;
+        }
+        let d = (self.base_s * 2f64.powi(self.failures as i32 - 1)).min(self.max_s);
+        self.not_before = t + d;
+        Some(d)
+    }
+    pub fn succeed(&mut self) {
+        self.failures = 0;
+        self.not_before = f64::NEG_INFINITY;
+    }
+    pub fn ready(&self, t: f64) -> bool {
+        t >= self.not_before
+    }
+    pub fn failures(&self) -> u32 {
+        self.failures
+    }
+}
+
+/// The re-plan trigger state machine.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    cfg: Replan,
+    /// Drift trigger armed (error has been below hysteresis·drift_m since the last drift re-plan).
+    drift_armed: bool,
+    /// Since when the error has been above drift_m continuously.
+    above_since: Option<f64>,
+    last_replan: Option<f64>,
+    /// Values the flying plan was made for.
+    basis_vis_km: f64,
+    basis_snr_db: f64,
+    /// Latest measured values.
+    vis_km: f64,
+    snr_db: f64,
+    resume: bool,
+    pub backoff: Backoff,
+}
+
+impl Policy {
+    pub fn new(cfg: Replan, vis_km: f64, snr_db: f64) -> Self {
+        Policy {
+            cfg,
+            drift_armed: true,
+            above_since: None,
+            last_replan: None,
+            basis_vis_km: vis_km,
+            basis_snr_db: snr_db,
+            vis_km,
+            snr_db,
+            resume: false,
+            backoff: Backoff::new(1.0, 16.0, 6),
+        }
+    }
+
+    /// Feeds one tracking-error sample at plan time `t`.
+    pub fn on_tracking_error(&mut self, t: f64, err_m: f64) {
+        if !err_m.is_finite() {
+            return;
+        }
+        if err_m > self.cfg.drift_m {
+            self.above_since.get_or_insert(t);
+        } else {
+            self.above_since = None;
+        }
+        if err_m < self.cfg.hysteresis * self.cfg.drift_m {
+            self.drift_armed = true;
+        }
+    }
+
+    pub fn on_visibility(&mut self, vis_km: f64) {
+        self.vis_km = vis_km;
+    }
+    pub fn on_snr(&mut self, snr_db: f64) {
+        self.snr_db = snr_db;
+    }
+    /// Asks for a re-plan from the measured state (after a heartbeat-loss hold).
+    pub fn request_resume(&mut self) {
+        self.resume = true;
+    }
+
+    /// The latest measured visibility and SNR (what a re-plan should use).
+    pub fn latest(&self) -> (f64, f64) {
+        (self.vis_km, self.snr_db)
+    }
+
+    /// Which conditions hold at `t`, ignoring the interval and backoff gates.
+    pub fn conditions(&self, t: f64) -> Reasons {
+        let drift = self.drift_armed
+            && self
+                .above_since
+                .is_some_and(|t0| t - t0 >= self.cfg.drift_hold_s);
+        let visibility =
+            (self.vis_km - self.basis_vis_km).abs() > self.cfg.visibility_rel * self.basis_vis_km;
+        let snr = (self.snr_db - self.basis_snr_db).abs() > self.cfg.snr_db;
+        Reasons {
+            drift,
+            visibility,
+            snr,
+            resume: self.resume,
+        }
+    }
+
+    /// A re-plan to start now, if any condition holds and the gates are open.
+    pub fn poll(&mut self, t: f64) -> Option<Reasons> {
+        let r = self.conditions(t);
+        if !r.any() || !self.backoff.ready(t) {
+            return None;
+        }
+        // A resume re-plan is not a choice: it bypasses the minimum interval.
+        if !r.resume
+            && self
+                .last_replan
+                .is_some_and(|t0| t - t0 < self.cfg.min_interval_s)
+        {
+            return None;
+        }
+        Some(r)
+    }
+
+    /// The re-plan started at `t` for `reasons` succeeded with these link parameters.
+    pub fn replanned(&mut self, t: f64, reasons: Reasons, vis_km: f64, snr_db: f64) {
+        self.last_replan = Some(t);
+        self.basis_vis_km = vis_km;
+        self.basis_snr_db = snr_db;
+        if reasons.drift {
+            self.drift_armed = false;
+        }
+        self.above_since = None;
+        self.resume = false;
+        self.backoff.succeed();
+    }
+
+    /// The re-plan started at `t` failed (solve or upload). Returns the retry delay, or `None`
+    /// when the budget is spent and the trigger is dropped until its condition arises anew.
+    pub fn failed(&mut self, t: f64, reasons: Reasons) -> Option<f64> {
+        let d = self.backoff.fail(t);
+        if d.is_none() {
+            // Drop the trigger: drift must be held again, estimates must move again.
+            if reasons.drift {
+                self.above_since = None;
+            }
+            if reasons.visibility {
+                self.basis_vis_km = self.vis_km;
+            }
+            if reasons.snr {
+                self.basis_snr_db = self.snr_db;
+            }
+        }
+        d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> Replan {
+        Replan {
+            drift_m: 25.0,
+            drift_hold_s: 3.0,
+            hysteresis: 0.6,
+            min_interval_s: 5.0,
+            visibility_rel: 0.2,
+            snr_db: 1.0,
+        }
+    }
+
+    #[test]
+    fn drift_must_be_held() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        let mut t = 0.0;
+        // Above for 2.9 s, then a dip: no trigger.
+        while t < 2.9 {
+            p.on_tracking_error(t, 30.0);
+            assert!(p.poll(t).is_none(), "t={t}");
+            t += 0.1;
+        }
+        p.on_tracking_error(t, 20.0);
+        assert!(p.poll(t).is_none());
+        let t0 = t + 0.1;
+        let mut fired = None;
+        let mut t = t0;
+        while t < t0 + 5.0 {
+            p.on_tracking_error(t, 30.0);
+            if let Some(r) = p.poll(t) {
+                fired = Some((t, r));
+                break;
+            }
+            t += 0.1;
+        }
+        let (tf, r) = fired.expect("drift held 3 s must fire");
+        assert!(r.drift && !r.visibility);
+        assert!((tf - t0 - 3.0).abs() < 0.11, "{tf} {t0}");
+    }
+
+    #[test]
+    fn drift_hysteresis_and_min_interval() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        for i in 0..40 {
+            p.on_tracking_error(i as f64 * 0.1, 30.0);
+        }
+        let r = p.poll(4.0).unwrap();
+        p.replanned(4.0, r, 0.8, 6.0);
+        // Still above drift_m but not re-armed (never fell below 15 m): no trigger, even later.
+        for i in 0..100 {
+            let t = 4.0 + i as f64 * 0.1;
+            p.on_tracking_error(t, 24.0 + (i % 3) as f64 * 2.0);
+            assert!(p.poll(t).is_none(), "t={t}");
+        }
+        // Falls below 15 m: re-armed; then above for 3 s -> fires.
+        p.on_tracking_error(14.0, 10.0);
+        for i in 0..31 {
+            p.on_tracking_error(14.1 + i as f64 * 0.1, 40.0);
+        }
+        assert!(p.poll(17.2).unwrap().drift);
+    }
+
+    #[test]
+    fn min_interval_delays_but_keeps_an_estimate_trigger() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        p.on_visibility(0.2);
+        let r = p.poll(1.0).unwrap();
+        assert!(r.visibility && !r.snr && !r.drift);
+        p.replanned(1.0, r, 0.2, 6.0);
+        p.on_snr(4.0);
+        assert!(p.poll(3.0).is_none(), "inside min_interval");
+        assert!(p.poll(6.1).unwrap().snr);
+        // A change that comes back within the threshold before the gate opens is forgotten.
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        p.replanned(0.0, Reasons::default(), 0.8, 6.0);
+        p.on_visibility(0.5);
+        assert!(p.poll(2.0).is_none());
+        p.on_visibility(0.75);
+        assert!(p.poll(6.0).is_none());
+    }
+
+    #[test]
+    fn thresholds_are_relative_for_visibility_and_absolute_for_snr() {
+        let mut p = Policy::new(cfg(), 1.0, 6.0);
+        p.on_visibility(1.19);
+        p.on_snr(6.9);
+        assert!(p.poll(0.0).is_none());
+        p.on_visibility(0.79);
+        assert!(p.poll(0.0).unwrap().visibility);
+        p.on_visibility(1.0);
+        p.on_snr(4.9);
+        assert!(p.poll(0.0).unwrap().snr);
+    }
+
+    #[test]
+    fn backoff_is_bounded_and_drops_the_trigger() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        p.on_visibility(0.2);
+        let mut t = 0.0;
+        let mut delays = vec![];
+        loop {
+            let r = p.poll(t).expect("trigger pending");
+            match p.failed(t, r) {
+                Some(d) => {
+                    delays.push(d);
+                    assert!(p.poll(t + d * 0.5).is_none());
+                    t += d;
+                }
+                None => break,
+            }
+            assert!(delays.len() < 10, "unbounded");
+        }
+        assert_eq!(delays, vec![1.0, 2.0, 4.0, 8.0, 16.0]);
+        // Dropped: the basis moved to the measured value.
+        assert!(p.poll(t + 100.0).is_none());
+        p.on_visibility(0.8);
+        assert!(p.poll(t + 100.0).unwrap().visibility);
+    }
+
+    #[test]
+    fn resume_bypasses_interval() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        p.replanned(0.0, Reasons::default(), 0.8, 6.0);
+        p.request_resume();
+        let r = p.poll(0.5).unwrap();
+        assert!(r.resume);
+        p.replanned(0.5, r, 0.8, 6.0);
+        assert!(p.poll(0.6).is_none());
+    }
+}

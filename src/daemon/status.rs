@@ -1,0 +1,162 @@
+//! What the user sees: one JSON status line per second (`--status-json`) and the final summary.
+
+use super::estimates::Estimate;
+use serde::Serialize;
+
+/// The daemon's flight state, as logged and reported.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlightState {
+    Connecting,
+    Preparing,
+    /// Waiting for the pilot (no `--arm`) or the takeoff to finish.
+    WaitingForStart,
+    Flying,
+    /// Zero-velocity hold after a lost heartbeat.
+    Holding,
+    Finished,
+    Stopped,
+}
+
+/// The last estimate received and how old it is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LastEstimate {
+    pub name: &'static str,
+    pub value: f64,
+    pub age_s: f64,
+}
+
+impl LastEstimate {
+    pub fn new(e: &Estimate, age_s: f64) -> Self {
+        LastEstimate {
+            name: e.kind.wire_name(),
+            value: e.value,
+            age_s,
+        }
+    }
+}
+
+/// One `--status-json` line.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Status {
+    /// Mission time, seconds (None before the plan's clock starts).
+    pub plan_time_s: Option<f64>,
+    pub state: FlightState,
+    pub tracking_error_m: Option<f64>,
+    /// Mission item the vehicle reports as current (mission mode).
+    pub current_item: Option<u16>,
+    pub replans: u32,
+    pub plan_generation: u32,
+    pub last_estimate: Option<LastEstimate>,
+    pub heartbeat_age_s: Option<f64>,
+}
+
+/// Accumulates tracking-error statistics over a flight.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ErrorStats {
+    pub samples: u64,
+    pub max_m: f64,
+    sum_m: f64,
+}
+
+impl ErrorStats {
+    pub fn add(&mut self, e: f64) {
+        if e.is_finite() {
+            self.samples += 1;
+            self.sum_m += e;
+            self.max_m = self.max_m.max(e);
+        }
+    }
+    pub fn mean_m(&self) -> f64 {
+        if self.samples == 0 {
+            0.0
+        } else {
+            self.sum_m / self.samples as f64
+        }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The plan's horizon ended.
+    HorizonEnd,
+    /// SIGINT/SIGTERM.
+    Signal,
+    /// The vehicle's heartbeat never came back before the horizon ended.
+    HeartbeatLost,
+}
+
+/// One re-plan, as recorded in the summary.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplanRecord {
+    pub at_s: f64,
+    pub reason: String,
+    pub solve_ms: f64,
+    /// Trigger to new mission acknowledged (mission mode) or stream switched (guided), ms.
+    pub latency_ms: f64,
+    pub avg_throughput_bps: f64,
+    pub items_uploaded: usize,
+    /// Mean ground distance from S of the remaining plan before / after, metres.
+    pub mean_distance_before_m: f64,
+    pub mean_distance_after_m: f64,
+}
+
+/// The final summary (printed as JSON on stdout at exit).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub outcome: Outcome,
+    pub mode: &'static str,
+    pub flown_s: f64,
+    pub replans: Vec<ReplanRecord>,
+    pub replan_failures: u32,
+    pub upload_failures: u32,
+    pub tracking_error_mean_m: f64,
+    pub tracking_error_max_m: f64,
+    pub heartbeat_losses: u32,
+    /// Average throughput of the plan flying at the end (its own horizon), bit/s.
+    pub final_plan_avg_throughput_bps: f64,
+    pub estimates_received: u32,
+    pub estimates_rejected: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn error_stats_ignore_non_finite() {
+        let mut s = ErrorStats::default();
+        for e in [1.0, 3.0, f64::NAN, f64::INFINITY] {
+            s.add(e);
+        }
+        assert_eq!(s.samples, 2);
+        assert_eq!(s.max_m, 3.0);
+        assert_eq!(s.mean_m(), 2.0);
+    }
+
+    #[test]
+    fn status_line_is_one_json_object() {
+        let st = Status {
+            plan_time_s: Some(1.5),
+            state: FlightState::Flying,
+            tracking_error_m: Some(2.0),
+            current_item: Some(4),
+            replans: 1,
+            plan_generation: 1,
+            last_estimate: Some(LastEstimate {
+                name: "FSO_VIS",
+                value: 0.2,
+                age_s: 0.5,
+            }),
+            heartbeat_age_s: Some(0.2),
+        };
+        let line = serde_json::to_string(&st).unwrap();
+        assert!(!line.contains('\n'));
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(v["state"], "flying");
+        assert_eq!(v["last_estimate"]["name"], "FSO_VIS");
+        assert_eq!(v["current_item"], 4);
+    }
+}
