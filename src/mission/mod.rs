@@ -4,5 +4,6 @@
 pub mod export;
 pub mod geo;
 pub mod setpoints;
+pub mod synthetic;
 pub mod waypoints;
 pub mod wpl;

@@ -1,1 +1,762 @@
 //! Time-stamped MISSION_ITEM_INT lists for ArduPilot Copter and PX4.
+//!
+//! A mission item carries no time stamp, so the plan's timing is carried by legs flown at
+//! commanded ground speeds: before each NAV_WAYPOINT a DO_CHANGE_SPEED sets
+//! speed = leg length / leg duration (never above V_max), and where the plan hovers the
+//! waypoint's hold time (param1) holds it. The leg model is: the vehicle departs waypoint k at
+//! `arrival_s + hold_s`, flies straight at the leg's commanded speed and arrives at waypoint
+//! k+1 exactly at its `arrival_s` (the autopilot's own acceleration limits and turn behaviour
+//! come on top and are the daemon's tracking problem).
+//!
+//! Leg boundaries come from a time-aware simplification of the plan: the greedy extends each
+//! leg as far as every check sample — every slot, plus three sub-slot samples between slots —
+//! stays within `tolerance_m` of where the leg model puts the vehicle at that sample's time
+//! (synchronised distance, as in TD-TR trajectory compression). Every slot is thus within the
+//! tolerance at its own time, and so is the path between slots.
+//!
+//! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), [NAV_TAKEOFF], start waypoint at
+//! the plan's position at `start_s`, then per leg DO_CHANGE_SPEED + NAV_WAYPOINT.
+//! PX4: the same without the home item. NAV items use [`WAYPOINT_FRAME`], DO items
+//! MAV_FRAME_MISSION.
+
+use crate::config::{Autopilot, Geodetic, Mission};
+use crate::mission::geo::{deg_to_e7, LocalFrame};
+use crate::trajectory::Plan;
+use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_INT_DATA};
+
+/// The frame of NAV items: altitude relative to home. `MAV_FRAME_GLOBAL_RELATIVE_ALT` (3) is
+/// what MISSION_ITEM_INT, QGC's .plan and WPL files use today; its `_INT` twin (6) is
+/// deprecated as a synonym and accepted by both autopilots.
+pub const WAYPOINT_FRAME: MavFrame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+
+/// Sub-slot check samples per slot (besides the slot itself).
+const SUBSAMPLES: usize = 3;
+
+/// Why a plan could not be turned into a mission.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WaypointError {
+    #[error("the plan has no slots")]
+    EmptyPlan,
+    #[error("start time {start_s} s is outside the plan [{first_s}, {end_s}) s")]
+    StartOutsidePlan {
+        start_s: f64,
+        first_s: f64,
+        end_s: f64,
+    },
+    #[error("slot {slot}: {field} is not finite")]
+    NonFinite { slot: usize, field: &'static str },
+    #[error(
+        "mission.tolerance_m = {tolerance_m} m cannot be met: even a one-slot leg leaves the \
+         plan {deviation_m:.3} m away at t = {t_s:.2} s (slot {slot}); allow at least \
+         {deviation_m:.3} m"
+    )]
+    Tolerance {
+        slot: usize,
+        t_s: f64,
+        deviation_m: f64,
+        tolerance_m: f64,
+    },
+    #[error(
+        "slot {slot}: the leg ending there needs {speed_mps:.3} m/s, above V_max = {v_max_mps} m/s"
+    )]
+    Speed {
+        slot: usize,
+        speed_mps: f64,
+        v_max_mps: f64,
+    },
+    #[error("the mission needs {count} items: a MAVLink mission holds at most 65535")]
+    TooManyItems { count: usize },
+}
+
+/// How to build a mission from a plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionOptions {
+    /// Mission dialect: the config's `mission.autopilot`, or what the vehicle's HEARTBEAT says.
+    pub autopilot: Autopilot,
+    /// Start with NAV_TAKEOFF (first missions); re-plans in the air pass `false`.
+    pub takeoff: bool,
+    /// `mission.tolerance_m`.
+    pub tolerance_m: f64,
+    /// Home, as the autopilot knows it: relative altitudes are relative to it. Default S.
+    pub home: Geodetic,
+    /// Plan time the mission starts from (re-plans: the current plan time).
+    pub start_s: f64,
+}
+
+impl MissionOptions {
+    /// The mission file's settings, home at S, starting at the plan's first slot.
+    pub fn from_mission(m: &Mission, plan: &Plan) -> Self {
+        MissionOptions {
+            autopilot: m.mission.autopilot,
+            takeoff: m.mission.takeoff,
+            tolerance_m: m.mission.tolerance_m,
+            home: m.site.source,
+            start_s: plan.slots.first().map_or(0.0, |s| s.t_s),
+        }
+    }
+}
+
+/// One NAV_WAYPOINT of a mission with its planned timing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Waypoint {
+    /// Item seq of the NAV_WAYPOINT.
+    pub seq: u16,
+    /// Item seq of the DO_CHANGE_SPEED that starts the leg to this waypoint (None for the
+    /// start waypoint).
+    pub speed_seq: Option<u16>,
+    /// Planned arrival time (plan time), seconds.
+    pub arrival_s: f64,
+    /// Hold at the waypoint (param1), seconds.
+    pub hold_s: f64,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Altitude relative to home, metres.
+    pub rel_alt_m: f64,
+    /// Local frame position, metres.
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Commanded ground speed of the leg ending here, m/s (0 for the start waypoint).
+    pub speed_mps: f64,
+    /// The plan slot this waypoint sits on (None for a start between slots).
+    pub slot: Option<usize>,
+}
+
+impl Waypoint {
+    /// When the vehicle leaves this waypoint.
+    pub fn departure_s(&self) -> f64 {
+        self.arrival_s + self.hold_s
+    }
+}
+
+/// A flyable mission: the items to upload and the waypoints with their timing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MissionPlan {
+    pub autopilot: Autopilot,
+    pub home: Geodetic,
+    pub start_s: f64,
+    pub tolerance_m: f64,
+    /// The upload list, seq = index.
+    pub items: Vec<MISSION_ITEM_INT_DATA>,
+    pub waypoints: Vec<Waypoint>,
+    /// Largest distance between plan and leg model over the check samples, metres.
+    pub worst_deviation_m: f64,
+    /// Plan time of that largest distance, seconds.
+    pub worst_deviation_t_s: f64,
+}
+
+impl MissionPlan {
+    /// The item seq the vehicle should fly next at plan time `t_s` (for
+    /// MAV_CMD_DO_SET_MISSION_CURRENT): during a leg, the DO_CHANGE_SPEED that starts it (so
+    /// the leg's speed is set, then the autopilot continues to its waypoint); during a hold,
+    /// the waypoint held (its hold restarts); before the start, the start waypoint; after the
+    /// end, the last waypoint.
+    pub fn next_seq(&self, t_s: f64) -> u16 {
+        for w in &self.waypoints {
+            if t_s < w.arrival_s {
+                return w.speed_seq.unwrap_or(w.seq);
+            }
+            if t_s < w.departure_s() {
+                return w.seq;
+            }
+        }
+        self.waypoints.last().map_or(0, |w| w.seq)
+    }
+
+    /// Where the leg model puts the vehicle at plan time `t_s` (local x, y).
+    pub fn legs_position(&self, t_s: f64) -> [f64; 2] {
+        fly_legs(&self.waypoints, t_s)
+    }
+
+    /// Largest commanded leg speed, m/s.
+    pub fn max_speed_mps(&self) -> f64 {
+        self.waypoints
+            .iter()
+            .map(|w| w.speed_mps)
+            .fold(0.0, f64::max)
+    }
+
+    /// Mean commanded speed over the moving legs, m/s (QGC's hoverSpeed).
+    pub fn mean_speed_mps(&self) -> f64 {
+        let v: Vec<f64> = self
+            .waypoints
+            .iter()
+            .map(|w| w.speed_mps)
+            .filter(|&s| s > 0.0)
+            .collect();
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    }
+}
+
+/// The leg model: position at plan time `t_s` of a vehicle that holds at each waypoint for its
+/// hold time and flies each leg straight at constant speed, arriving on time. Before the first
+/// arrival it is at the first waypoint, after the last at the last one.
+pub fn fly_legs(waypoints: &[Waypoint], t_s: f64) -> [f64; 2] {
+    let Some(first) = waypoints.first() else {
+        return [0.0, 0.0];
+    };
+    if t_s <= first.arrival_s {
+        return [first.x_m, first.y_m];
+    }
+    for w in waypoints.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if t_s <= a.departure_s() {
+            return [a.x_m, a.y_m];
+        }
+        if t_s <= b.arrival_s {
+            let span = b.arrival_s - a.departure_s();
+            let f = if span > 0.0 {
+                (t_s - a.departure_s()) / span
+            } else {
+                1.0
+            };
+            return [a.x_m + f * (b.x_m - a.x_m), a.y_m + f * (b.y_m - a.y_m)];
+        }
+    }
+    let last = waypoints.last().unwrap_or(first);
+    [last.x_m, last.y_m]
+}
+
+/// A check sample: plan time, planned position, and the slot it is (or follows).
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    t: f64,
+    p: [f64; 2],
+    slot: usize,
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// Largest deviation of samples `range` from the leg (t0, w) → (t1, e); returns (dev, index).
+fn leg_deviation(
+    samples: &[Sample],
+    range: std::ops::RangeInclusive<usize>,
+    t0: f64,
+    w: [f64; 2],
+    t1: f64,
+    e: [f64; 2],
+) -> (f64, usize) {
+    let span = t1 - t0;
+    let mut worst = (0.0, *range.start());
+    for i in range {
+        let s = &samples[i];
+        let f = if span > 0.0 {
+            ((s.t - t0) / span).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let m = [w[0] + f * (e[0] - w[0]), w[1] + f * (e[1] - w[1])];
+        let d = dist(s.p, m);
+        if d > worst.0 {
+            worst = (d, i);
+        }
+    }
+    worst
+}
+
+/// A leg of the simplified path, before it becomes items.
+#[derive(Debug, Clone, Copy)]
+struct RawWaypoint {
+    arrival: f64,
+    hold: f64,
+    p: [f64; 2],
+    speed: f64,
+    slot: Option<usize>,
+}
+
+/// Builds the mission for `plan` from `opts.start_s` to the plan's end.
+pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, WaypointError> {
+    let m = &plan.parameters;
+    let frame = LocalFrame::from_mission(m);
+    let raw = simplify(plan, opts)?;
+    let samples = check_samples(plan, opts.start_s)?;
+
+    let rel_alt = (m.site.source.alt_m + m.site.altitude_m - opts.home.alt_m) as f32;
+    let mut items = Vec::new();
+    let push = |items: &mut Vec<MISSION_ITEM_INT_DATA>, it: MISSION_ITEM_INT_DATA| {
+        let seq = items.len() as u16;
+        items.push(MISSION_ITEM_INT_DATA { seq, ..it });
+        seq
+    };
+    let base = MISSION_ITEM_INT_DATA {
+        param1: 0.0,
+        param2: 0.0,
+        param3: 0.0,
+        param4: 0.0,
+        x: 0,
+        y: 0,
+        z: 0.0,
+        seq: 0,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        target_system: 0,
+        target_component: 0,
+        frame: WAYPOINT_FRAME,
+        current: 0,
+        autocontinue: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    };
+    let (home_x, home_y) = (deg_to_e7(opts.home.lat_deg), deg_to_e7(opts.home.lon_deg));
+    if opts.autopilot == Autopilot::Ardupilot {
+        push(
+            &mut items,
+            MISSION_ITEM_INT_DATA {
+                frame: MavFrame::MAV_FRAME_GLOBAL,
+                x: home_x,
+                y: home_y,
+                z: opts.home.alt_m as f32,
+                ..base
+            },
+        );
+    }
+    if opts.takeoff {
+        push(
+            &mut items,
+            MISSION_ITEM_INT_DATA {
+                command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+                param4: f32::NAN,
+                x: home_x,
+                y: home_y,
+                z: rel_alt,
+                ..base
+            },
+        );
+    }
+    let mut waypoints = Vec::with_capacity(raw.len());
+    for (k, r) in raw.iter().enumerate() {
+        let speed_seq = if k == 0 {
+            None
+        } else {
+            Some(push(
+                &mut items,
+                MISSION_ITEM_INT_DATA {
+                    command: MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                    frame: MavFrame::MAV_FRAME_MISSION,
+                    param1: 1.0, // ground speed
+                    param2: r.speed as f32,
+                    param3: -1.0, // throttle unchanged
+                    param4: 0.0,  // absolute speed
+                    ..base
+                },
+            ))
+        };
+        let g = frame.plan_to_geodetic(r.p[0], r.p[1]);
+        let (x, y) = (deg_to_e7(g.lat_deg), deg_to_e7(g.lon_deg));
+        let seq = push(
+            &mut items,
+            MISSION_ITEM_INT_DATA {
+                param1: r.hold as f32,
+                param4: f32::NAN, // yaw: keep the autopilot's heading mode
+                x,
+                y,
+                z: rel_alt,
+                ..base
+            },
+        );
+        waypoints.push(Waypoint {
+            seq,
+            speed_seq,
+            arrival_s: r.arrival,
+            hold_s: r.hold,
+            lat_deg: x as f64 * 1e-7,
+            lon_deg: y as f64 * 1e-7,
+            rel_alt_m: rel_alt as f64,
+            x_m: r.p[0],
+            y_m: r.p[1],
+            speed_mps: r.speed,
+            slot: r.slot,
+        });
+    }
+    if items.len() > u16::MAX as usize {
+        return Err(WaypointError::TooManyItems { count: items.len() });
+    }
+    if let Some(first) = items.first_mut() {
+        first.current = 1;
+    }
+    // Independent check of the result: fly the legs and compare at every sample.
+    let mut worst = (0.0, opts.start_s);
+    for s in &samples {
+        let d = dist(s.p, fly_legs(&waypoints, s.t));
+        if d > worst.0 {
+            worst = (d, s.t);
+        }
+    }
+    Ok(MissionPlan {
+        autopilot: opts.autopilot,
+        home: opts.home,
+        start_s: opts.start_s,
+        tolerance_m: opts.tolerance_m,
+        items,
+        waypoints,
+        worst_deviation_m: worst.0,
+        worst_deviation_t_s: worst.1,
+    })
+}
+
+/// Slot samples from `start_s` on (the first at `start_s` itself), with SUBSAMPLES sub-slot
+/// samples between consecutive ones. Returns the samples; key points are every
+/// (SUBSAMPLES+1)-th.
+fn check_samples(plan: &Plan, start_s: f64) -> Result<Vec<Sample>, WaypointError> {
+    let first = plan.slots.first().ok_or(WaypointError::EmptyPlan)?;
+    let end = plan.end_time_s();
+    for s in &plan.slots {
+        for (v, name) in [
+            (s.t_s, "t_s"),
+            (s.x_m, "x_m"),
+            (s.y_m, "y_m"),
+            (s.vx_mps, "vx_mps"),
+            (s.vy_mps, "vy_mps"),
+            (s.ax_mps2, "ax_mps2"),
+            (s.ay_mps2, "ay_mps2"),
+        ] {
+            if !v.is_finite() {
+                return Err(WaypointError::NonFinite {
+                    slot: s.n,
+                    field: name,
+                });
+            }
+        }
+    }
+    if !(start_s >= first.t_s && (start_s < end || plan.slots.len() == 1)) {
+        return Err(WaypointError::StartOutsidePlan {
+            start_s,
+            first_s: first.t_s,
+            end_s: end,
+        });
+    }
+    // Key times: start_s, then every slot strictly after it.
+    let mut keys: Vec<(f64, usize)> = Vec::new();
+    let start_slot = plan
+        .slots
+        .iter()
+        .rev()
+        .find(|s| s.t_s <= start_s + 1e-9)
+        .map_or(first.n, |s| s.n);
+    keys.push((start_s, start_slot));
+    for s in &plan.slots {
+        if s.t_s > start_s + 1e-9 {
+            keys.push((s.t_s, s.n));
+        }
+    }
+    let mut out = Vec::with_capacity(keys.len() * (SUBSAMPLES + 1));
+    for (i, &(t, slot)) in keys.iter().enumerate() {
+        out.push(Sample {
+            t,
+            p: plan.sample(t).pos,
+            slot,
+        });
+        if let Some(&(t1, _)) = keys.get(i + 1) {
+            for j in 1..=SUBSAMPLES {
+                let ts = t + (t1 - t) * j as f64 / (SUBSAMPLES + 1) as f64;
+                out.push(Sample {
+                    t: ts,
+                    p: plan.sample(ts).pos,
+                    slot,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The greedy time-aware simplification (see the module doc).
+fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, WaypointError> {
+    let samples = check_samples(plan, opts.start_s)?;
+    let tol = opts.tolerance_m;
+    let vmax = plan.parameters.vehicle.v_max_mps;
+    // Moves shorter than this are flown as a hold at the current waypoint.
+    let hold_eps = (0.5 * tol).min(0.5);
+    let step = SUBSAMPLES + 1;
+    let n_keys = (samples.len() - 1) / step + 1;
+    let key = |k: usize| &samples[k * step];
+
+    let k0 = key(0);
+    let mut out = vec![RawWaypoint {
+        arrival: k0.t,
+        hold: 0.0,
+        p: k0.p,
+        speed: 0.0,
+        slot: (plan.slots.iter().any(|s| (s.t_s - k0.t).abs() < 1e-9)).then_some(k0.slot),
+    }];
+    let mut cur = 0usize; // key index the vehicle departs from
+    while cur + 1 < n_keys {
+        let w = out.last().map(|r| r.p).unwrap_or(k0.p);
+        let td = key(cur).t;
+        // Where the plan hovers (every sample within hold_eps of the waypoint), hold.
+        let mut hold_end = cur;
+        while hold_end + 1 < n_keys
+            && samples[hold_end * step + 1..=(hold_end + 1) * step]
+                .iter()
+                .all(|s| dist(s.p, w) < hold_eps)
+        {
+            hold_end += 1;
+        }
+        if hold_end > cur {
+            if let Some(last) = out.last_mut() {
+                last.hold += key(hold_end).t - td;
+            }
+            cur = hold_end;
+            continue;
+        }
+        // Try to end the leg at key j; returns (feasible, is_hold, end, speed, worst).
+        let eval = |j: usize, allow_hold: bool| {
+            let kj = key(j);
+            let hold = allow_hold && dist(kj.p, w) < hold_eps;
+            let e = if hold { w } else { kj.p };
+            let (dev, at) = leg_deviation(&samples, cur * step + 1..=j * step, td, w, kj.t, e);
+            let speed = if hold { 0.0 } else { dist(e, w) / (kj.t - td) };
+            (dev <= tol, hold, e, speed, dev, at)
+        };
+        let mut best = None;
+        for j in cur + 1..n_keys {
+            let mut r = eval(j, true);
+            if !r.0 && r.1 {
+                r = eval(j, false);
+            }
+            let speed_ok = r.3 <= vmax * (1.0 + 1e-9);
+            if r.0 && speed_ok {
+                best = Some((j, r));
+            } else {
+                if j == cur + 1 {
+                    let kj = key(j);
+                    if !speed_ok {
+                        return Err(WaypointError::Speed {
+                            slot: kj.slot,
+                            speed_mps: r.3,
+                            v_max_mps: vmax,
+                        });
+                    }
+                    let s = &samples[r.5];
+                    return Err(WaypointError::Tolerance {
+                        slot: s.slot,
+                        t_s: s.t,
+                        deviation_m: r.4,
+                        tolerance_m: tol,
+                    });
+                }
+                break;
+            }
+        }
+        let Some((j, (_, hold, e, speed, _, _))) = best else {
+            break;
+        };
+        let kj = key(j);
+        if hold {
+            if let Some(last) = out.last_mut() {
+                last.hold += kj.t - td;
+            }
+        } else {
+            out.push(RawWaypoint {
+                arrival: kj.t,
+                hold: 0.0,
+                p: e,
+                speed,
+                slot: Some(kj.slot),
+            });
+        }
+        cur = j;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
+
+    fn mission(extra: &str) -> Mission {
+        Mission::from_toml_str(&format!(
+            r#"
+name = "t"
+[site]
+source = {{ lat_deg = 45.695, lon_deg = -118.841, alt_m = 450.0 }}
+destination = {{ distance_m = 2000.0, bearing_deg = 90.0 }}
+[planner]
+scheme = "static"
+{extra}
+"#
+        ))
+        .unwrap()
+    }
+
+    /// Hover, accelerate to 30 m/s along x, cruise, brake, hover; then a circular arc.
+    fn curvy_plan(m: &Mission) -> Plan {
+        let mut acc = transfer_accelerations(1500.0, 30.0, 5.0, 1.0, 80, 5);
+        // A turn: at ~0 speed we are hovering; kick sideways and orbit with |a| = v²/r.
+        let v = 20.0_f64;
+        let r = 200.0_f64;
+        let w = v / r;
+        // Ramp to v along +y in 4 slots, then centripetal acceleration.
+        for _ in 0..4 {
+            acc.push([0.0, 5.0]);
+        }
+        for k in 0..40 {
+            let th = w * k as f64;
+            // Velocity direction rotates from +y toward -x; acceleration points inward.
+            acc.push([-(v * w) * th.cos(), -(v * w) * th.sin()]);
+        }
+        plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
+    }
+
+    #[test]
+    fn every_sample_within_tolerance_and_timing_kept() {
+        let m = mission("");
+        let plan = curvy_plan(&m);
+        let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+        assert!(
+            mp.worst_deviation_m <= m.mission.tolerance_m,
+            "{}",
+            mp.worst_deviation_m
+        );
+        // Much fewer waypoints than slots, but more than two (there is a turn).
+        assert!(
+            mp.waypoints.len() > 3 && mp.waypoints.len() < plan.slots.len() / 3,
+            "{}",
+            mp.waypoints.len()
+        );
+        for s in &plan.slots {
+            let d = dist([s.x_m, s.y_m], mp.legs_position(s.t_s));
+            assert!(d <= m.mission.tolerance_m + 1e-9, "slot {}: {d}", s.n);
+        }
+        // Arrival times are slot times, increasing; every waypoint on its slot's position.
+        for w in mp.waypoints.windows(2) {
+            assert!(w[1].arrival_s > w[0].departure_s() - 1e-9);
+        }
+        for w in &mp.waypoints[1..] {
+            let s = &plan.slots[w.slot.unwrap()];
+            assert_eq!(w.arrival_s, s.t_s);
+            assert!(dist([w.x_m, w.y_m], [s.x_m, s.y_m]) < 1e-9);
+            assert!(w.speed_mps <= m.vehicle.v_max_mps);
+        }
+        // The hover at the start is a hold on the start waypoint.
+        assert!(mp.waypoints[0].hold_s >= 4.0, "{:?}", mp.waypoints[0]);
+    }
+
+    #[test]
+    fn tighter_tolerance_gives_more_waypoints_and_stays_within() {
+        let plan = curvy_plan(&mission(""));
+        let mut counts = vec![];
+        for tol in [20.0, 5.0, 1.0] {
+            let m = mission(&format!("[mission]\ntolerance_m = {tol}"));
+            let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+            assert!(
+                mp.worst_deviation_m <= tol,
+                "tol {tol}: {}",
+                mp.worst_deviation_m
+            );
+            counts.push(mp.waypoints.len());
+        }
+        assert!(counts[0] < counts[1] && counts[1] < counts[2], "{counts:?}");
+    }
+
+    #[test]
+    fn impossible_tolerance_names_slot_and_deviation() {
+        let m = mission("[mission]\ntolerance_m = 0.01");
+        let plan = curvy_plan(&m);
+        let e = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap_err();
+        match &e {
+            WaypointError::Tolerance {
+                slot, deviation_m, ..
+            } => {
+                assert!(*deviation_m > 0.01);
+                // The first slots hover: the failure is where the plan first accelerates.
+                assert!(*slot >= 5, "{e}");
+            }
+            other => panic!("{other}"),
+        }
+        assert!(e.to_string().contains("slot"), "{e}");
+    }
+
+    #[test]
+    fn item_layout_ardupilot_and_px4() {
+        let m = mission("");
+        let plan = curvy_plan(&m);
+        let mut opts = MissionOptions::from_mission(&m, &plan);
+        let ap = build_mission(&plan, &opts).unwrap();
+        assert_eq!(ap.items[0].frame, MavFrame::MAV_FRAME_GLOBAL);
+        assert_eq!(ap.items[0].current, 1);
+        assert_eq!(ap.items[1].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+        assert_eq!(ap.items[1].z, 100.0);
+        assert_eq!(ap.items[2].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
+        assert_eq!(ap.items[3].command, MavCmd::MAV_CMD_DO_CHANGE_SPEED);
+        assert_eq!(ap.items[3].frame, MavFrame::MAV_FRAME_MISSION);
+        assert_eq!(ap.items.len(), 3 + 2 * (ap.waypoints.len() - 1));
+        for (i, it) in ap.items.iter().enumerate() {
+            assert_eq!(it.seq as usize, i);
+        }
+        for w in &ap.waypoints {
+            let it = &ap.items[w.seq as usize];
+            assert_eq!(it.command, MavCmd::MAV_CMD_NAV_WAYPOINT);
+            assert_eq!(it.frame, WAYPOINT_FRAME);
+            assert_eq!(it.param1, w.hold_s as f32);
+            if let Some(s) = w.speed_seq {
+                assert_eq!(ap.items[s as usize].param2, w.speed_mps as f32);
+                assert_eq!(s + 1, w.seq);
+            }
+        }
+        opts.autopilot = Autopilot::Px4;
+        opts.takeoff = false;
+        let px = build_mission(&plan, &opts).unwrap();
+        assert_eq!(px.items[0].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
+        assert_eq!(px.items[0].frame, WAYPOINT_FRAME);
+        assert_eq!(px.items.len(), ap.items.len() - 2);
+    }
+
+    #[test]
+    fn relative_altitude_follows_home() {
+        let m = mission("");
+        let plan = curvy_plan(&m);
+        let mut opts = MissionOptions::from_mission(&m, &plan);
+        opts.home.alt_m += 12.0; // home 12 m above S: fly 12 m less above home
+        let mp = build_mission(&plan, &opts).unwrap();
+        assert!(mp
+            .waypoints
+            .iter()
+            .all(|w| (w.rel_alt_m - 88.0).abs() < 1e-6));
+    }
+
+    #[test]
+    fn start_mid_plan_and_next_seq() {
+        let m = mission("");
+        let plan = curvy_plan(&m);
+        let full = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+        // next_seq: during the start hover, the start waypoint; mid-leg, the leg's speed item.
+        assert_eq!(full.next_seq(1.0), full.waypoints[0].seq);
+        let w2 = full.waypoints[2];
+        let t = 0.5 * (full.waypoints[1].departure_s() + w2.arrival_s);
+        assert_eq!(full.next_seq(t), w2.speed_seq.unwrap());
+        assert_eq!(full.next_seq(1e9), full.waypoints.last().unwrap().seq);
+
+        let mut opts = MissionOptions::from_mission(&m, &plan);
+        opts.start_s = 37.25;
+        opts.takeoff = false;
+        let re = build_mission(&plan, &opts).unwrap();
+        let w0 = re.waypoints[0];
+        assert_eq!(w0.arrival_s, 37.25);
+        let k = plan.sample(37.25);
+        assert!(dist([w0.x_m, w0.y_m], k.pos) < 1e-9);
+        assert!(re.worst_deviation_m <= m.mission.tolerance_m);
+        assert!(re.waypoints.iter().all(|w| w.arrival_s >= 37.25));
+
+        opts.start_s = 1e4;
+        assert!(matches!(
+            build_mission(&plan, &opts),
+            Err(WaypointError::StartOutsidePlan { .. })
+        ));
+    }
+
+    #[test]
+    fn static_hover_is_one_waypoint_with_the_whole_hold() {
+        let m = mission("");
+        let plan =
+            plan_from_accelerations(&m, 0.0, [700.0, 0.0], [0.0, 0.0], &vec![[0.0, 0.0]; 200]);
+        let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+        assert_eq!(mp.waypoints.len(), 1);
+        assert_eq!(mp.waypoints[0].hold_s, 200.0);
+        assert_eq!(mp.worst_deviation_m, 0.0);
+    }
+}
