@@ -1,23 +1,556 @@
-//! Helpers shared by the export tests: the Python test peer and synthetic plans.
+//! Test harness shared by skyrelay's integration tests: starts the Python test peers
+//! (`sitl/mock_autopilot.py`, `sitl/mavsdk_vehicle.py`) on free loopback ports and runs the
+//! skyrelay binary with a bound on its run time; also one-shot Python helpers
+//! (`run_python`, `mavwp_load`) for the export tests.
+//!
+//! Use from a test crate with `mod common;`. Every peer is bounded by its own `--duration`
+//! and killed (and reaped) when its handle is dropped, so a failing test leaves no process.
+//!
+//! Python comes from env `SKYRELAY_PYTHON`, else `sitl/.venv/bin/python` under the crate
+//! (created by `bash scripts/test.sh`).
 #![allow(dead_code)]
 
-use std::path::PathBuf;
-use std::process::Command;
+use std::io::{BufRead, BufReader, Read};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::thread;
+use std::time::{Duration, Instant};
 
-/// The Python interpreter of the test venv: env SKYRELAY_PYTHON, else sitl/.venv/bin/python.
-/// Panics with a clear message when neither exists (run `bash scripts/test.sh` once).
+/// How long a peer may take to print READY (Python start-up on a loaded 2-core box).
+pub const READY_TIMEOUT: Duration = Duration::from_secs(30);
+/// Default `--duration` given to a peer when the test does not pass one.
+pub const DEFAULT_PEER_DURATION_S: u32 = 180;
+
+/// Root of the crate (where `sitl/` lives).
+pub fn manifest_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The Python interpreter that has pymavlink and mavsdk installed.
 pub fn python() -> PathBuf {
     if let Some(p) = std::env::var_os("SKYRELAY_PYTHON") {
-        return PathBuf::from(p);
+        if !p.is_empty() {
+            return PathBuf::from(p);
+        }
     }
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("sitl/.venv/bin/python");
+    let p = manifest_dir().join("sitl/.venv/bin/python");
     assert!(
         p.exists(),
-        "no Python test peer: set SKYRELAY_PYTHON or run `bash scripts/test.sh` to create {}",
+        "no Python for the test peers: set SKYRELAY_PYTHON or run `bash scripts/test.sh` \
+         (it creates {}).",
         p.display()
     );
     p
 }
+
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+pub fn free_udp_port() -> u16 {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port on 127.0.0.1");
+    s.local_addr().expect("local addr").port()
+}
+
+/// A running Python peer: kills and reaps the process on drop.
+struct Peer {
+    child: Option<Child>,
+    stderr_path: PathBuf,
+    name: &'static str,
+}
+
+impl Peer {
+    /// Spawn `python script args...`, wait for the READY line on stdout.
+    fn spawn(
+        name: &'static str,
+        script: &str,
+        args: &[String],
+        dir: &Path,
+    ) -> Result<Peer, String> {
+        let stderr_path = dir.join(format!("{name}.stderr"));
+        let stderr = std::fs::File::create(&stderr_path).map_err(|e| e.to_string())?;
+        let mut child = Command::new(python())
+            .arg(manifest_dir().join("sitl").join(script))
+            .args(args)
+            .env("MAVLINK20", "1")
+            .env("PYTHONUNBUFFERED", "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(stderr))
+            .spawn()
+            .map_err(|e| format!("cannot start {} {script}: {e}", python().display()))?;
+        let stdout = child.stdout.take().expect("piped stdout");
+        let (tx, rx) = mpsc::channel();
+        thread::spawn(move || {
+            let mut r = BufReader::new(stdout);
+            let mut line = String::new();
+            loop {
+                line.clear();
+                match r.read_line(&mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {
+                        if line.trim() == "READY" {
+                            let _ = tx.send(());
+                        }
+                    }
+                }
+            }
+        });
+        let mut peer = Peer {
+            child: Some(child),
+            stderr_path,
+            name,
+        };
+        let deadline = Instant::now() + READY_TIMEOUT;
+        loop {
+            match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(()) => return Ok(peer),
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {}
+            }
+            if let Some(status) = peer.try_wait() {
+                return Err(format!(
+                    "{name} exited ({status}) before READY; stderr:\n{}",
+                    peer.stderr()
+                ));
+            }
+            if Instant::now() > deadline {
+                return Err(format!(
+                    "{name} printed no READY within {READY_TIMEOUT:?}; stderr:\n{}",
+                    peer.stderr()
+                ));
+            }
+        }
+    }
+
+    fn try_wait(&mut self) -> Option<ExitStatus> {
+        self.child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten())
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn has_flag(args: &[&str], flag: &str) -> bool {
+    args.iter()
+        .any(|a| *a == flag || a.starts_with(&format!("{flag}=")))
+}
+
+/// Start a peer on a fresh port, retrying a few times if the port was taken meanwhile.
+fn start_with_port<F>(
+    name: &'static str,
+    script: &str,
+    make_args: F,
+) -> (Peer, u16, tempfile::TempDir)
+where
+    F: Fn(u16, &Path) -> Vec<String>,
+{
+    let mut last = String::new();
+    for _ in 0..3 {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let port = free_udp_port();
+        let args = make_args(port, dir.path());
+        match Peer::spawn(name, script, &args, dir.path()) {
+            Ok(p) => return (p, port, dir),
+            Err(e) => last = e,
+        }
+    }
+    panic!("could not start {name}: {last}");
+}
+
+/// `sitl/mock_autopilot.py` on a free loopback port.
+pub struct Mock {
+    peer: Peer,
+    port: u16,
+    listening: bool,
+    log: PathBuf,
+    dir: tempfile::TempDir,
+}
+
+impl Mock {
+    /// Start the mock listening (`udpin`) on a free port of 127.0.0.1. `args` are passed on
+    /// (e.g. `&["--personality", "px4", "--drop", "0.1"]`); the harness adds `--connect`,
+    /// `--log` and `--duration` unless they are given. Waits for READY; panics with the mock's
+    /// stderr if it does not start.
+    pub fn start(args: &[&str]) -> Mock {
+        Self::start_inner(args, true)
+    }
+
+    /// Start the mock in `udpout` mode: it sends to a free port on 127.0.0.1, where skyrelay
+    /// listens (`mock.url()` is then `udpin:127.0.0.1:PORT`).
+    pub fn start_udpout(args: &[&str]) -> Mock {
+        Self::start_inner(args, false)
+    }
+
+    fn start_inner(args: &[&str], listening: bool) -> Mock {
+        let user: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        let own_connect = has_flag(args, "--connect");
+        let own_log = has_flag(args, "--log");
+        let own_duration = has_flag(args, "--duration");
+        let (peer, port, dir) =
+            start_with_port("mock_autopilot", "mock_autopilot.py", |port, dir| {
+                let mut a = user.clone();
+                if !own_connect {
+                    let mode = if listening { "udpin" } else { "udpout" };
+                    a.push("--connect".into());
+                    a.push(format!("{mode}:127.0.0.1:{port}"));
+                }
+                if !own_log {
+                    a.push("--log".into());
+                    a.push(dir.join("mock.jsonl").display().to_string());
+                }
+                if !own_duration {
+                    a.push("--duration".into());
+                    a.push(DEFAULT_PEER_DURATION_S.to_string());
+                }
+                a
+            });
+        let log = match args.iter().position(|a| *a == "--log") {
+            Some(i) if i + 1 < args.len() => PathBuf::from(args[i + 1]),
+            _ => dir.path().join("mock.jsonl"),
+        };
+        Mock {
+            peer,
+            port,
+            listening,
+            log,
+            dir,
+        }
+    }
+
+    /// The connection string for skyrelay: `udpout:127.0.0.1:PORT` when the mock listens,
+    /// `udpin:127.0.0.1:PORT` when the mock was started with [`Mock::start_udpout`].
+    pub fn url(&self) -> String {
+        if self.listening {
+            format!("udpout:127.0.0.1:{}", self.port)
+        } else {
+            format!("udpin:127.0.0.1:{}", self.port)
+        }
+    }
+
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    /// The mock's JSON-lines log of received messages.
+    pub fn log_path(&self) -> &Path {
+        &self.log
+    }
+
+    /// A scratch directory that lives as long as the mock (for key files, waypoint files...).
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Every message the mock has received so far, one JSON object each:
+    /// `t` (unix seconds), `src_system`, `src_component`, `type` (message name) and the
+    /// message's fields (its own `type` field is renamed `mavtype`). A partly written last
+    /// line is skipped.
+    pub fn log_messages(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        text.lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
+    }
+
+    /// The logged messages of one type, e.g. `"SET_POSITION_TARGET_LOCAL_NED"`.
+    pub fn messages_of_type(&self, ty: &str) -> Vec<serde_json::Value> {
+        self.log_messages()
+            .into_iter()
+            .filter(|m| m["type"] == ty)
+            .collect()
+    }
+
+    /// The mock's stderr so far (diagnostics, exit statistics).
+    pub fn stderr(&self) -> String {
+        self.peer.stderr()
+    }
+
+    /// `Some(status)` once the mock has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.peer.try_wait()
+    }
+
+    /// Kill the mock now (it is also killed on drop).
+    pub fn stop(&mut self) {
+        self.peer.stop();
+    }
+}
+
+/// `sitl/mavsdk_vehicle.py`: the real MAVSDK `MissionRawServer` acting as a vehicle.
+pub struct MavsdkVehicle {
+    peer: Peer,
+    port: u16,
+    out: PathBuf,
+    dir: tempfile::TempDir,
+}
+
+impl MavsdkVehicle {
+    /// Start the vehicle listening on a free port of 127.0.0.1 (system 1, component 1 unless
+    /// `--sysid` / `--compid` are in `args`). Waits for READY.
+    pub fn start(args: &[&str]) -> MavsdkVehicle {
+        let user: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        let own_duration = has_flag(args, "--duration");
+        let (peer, port, dir) =
+            start_with_port("mavsdk_vehicle", "mavsdk_vehicle.py", |port, dir| {
+                let mut a = user.clone();
+                a.push("--port".into());
+                a.push(port.to_string());
+                a.push("--out".into());
+                a.push(dir.join("missions.json").display().to_string());
+                if !own_duration {
+                    a.push("--duration".into());
+                    a.push(DEFAULT_PEER_DURATION_S.to_string());
+                }
+                a
+            });
+        let out = dir.path().join("missions.json");
+        MavsdkVehicle {
+            peer,
+            port,
+            out,
+            dir,
+        }
+    }
+
+    /// skyrelay's connection string for this vehicle: `udpout:127.0.0.1:PORT`.
+    pub fn url(&self) -> String {
+        format!("udpout:127.0.0.1:{}", self.port)
+    }
+
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Every mission the vehicle has received so far, oldest first. Each is
+    /// `{"t": unix_s, "result": "SUCCESS"|..., "items": [{seq, frame, command, current,
+    /// autocontinue, param1..param4, x, y, z, mission_type}, ...]}`.
+    pub fn missions(&self) -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(&self.out).unwrap_or_default();
+        match serde_json::from_str::<serde_json::Value>(&text) {
+            Ok(serde_json::Value::Array(v)) => v,
+            _ => Vec::new(),
+        }
+    }
+
+    /// Wait up to `timeout` for at least `n` received missions.
+    pub fn wait_missions(&self, n: usize, timeout: Duration) -> Vec<serde_json::Value> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let m = self.missions();
+            if m.len() >= n || Instant::now() > deadline {
+                return m;
+            }
+            thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn stderr(&self) -> String {
+        self.peer.stderr()
+    }
+
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.peer.try_wait()
+    }
+
+    pub fn stop(&mut self) {
+        self.peer.stop();
+    }
+}
+
+/// What a bounded run of the skyrelay binary produced.
+#[derive(Debug)]
+pub struct RunOutput {
+    /// `None` when it was killed at the timeout.
+    pub code: Option<i32>,
+    pub timed_out: bool,
+    pub stdout: String,
+    pub stderr: String,
+    pub elapsed: Duration,
+}
+
+impl RunOutput {
+    pub fn success(&self) -> bool {
+        self.code == Some(0)
+    }
+}
+
+/// Run the skyrelay binary with `args`; killed after `timeout`.
+pub fn run_skyrelay(args: &[&str], timeout: Duration) -> RunOutput {
+    run_skyrelay_env(args, &[], timeout)
+}
+
+/// Like [`run_skyrelay`] with extra environment variables.
+pub fn run_skyrelay_env(args: &[&str], env: &[(&str, &str)], timeout: Duration) -> RunOutput {
+    let start = Instant::now();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_skyrelay"));
+    cmd.args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().expect("start the skyrelay binary");
+    let out = drain(child.stdout.take());
+    let err = drain(child.stderr.take());
+    let mut timed_out = false;
+    let status = loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            break Some(s);
+        }
+        if start.elapsed() > timeout {
+            timed_out = true;
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        thread::sleep(Duration::from_millis(20));
+    };
+    RunOutput {
+        code: status.and_then(|s| s.code()),
+        timed_out,
+        stdout: out.join().unwrap_or_default(),
+        stderr: err.join().unwrap_or_default(),
+        elapsed: start.elapsed(),
+    }
+}
+
+/// A running skyrelay process (e.g. the daemon) that the test stops itself; killed on drop.
+pub struct Skyrelay {
+    child: Option<Child>,
+    out: Option<thread::JoinHandle<String>>,
+    err: Option<thread::JoinHandle<String>>,
+}
+
+impl Skyrelay {
+    pub fn spawn(args: &[&str]) -> Skyrelay {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the skyrelay binary");
+        let out = Some(drain(child.stdout.take()));
+        let err = Some(drain(child.stderr.take()));
+        Skyrelay {
+            child: Some(child),
+            out,
+            err,
+        }
+    }
+
+    /// The OS process id (to send SIGINT/SIGTERM with `kill`).
+    pub fn id(&self) -> u32 {
+        self.child.as_ref().map(|c| c.id()).unwrap_or(0)
+    }
+
+    /// Send a signal by number (2 = SIGINT, 15 = SIGTERM) with the `kill` utility.
+    pub fn signal(&self, sig: i32) {
+        let _ = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.id().to_string())
+            .status();
+    }
+
+    /// Wait up to `timeout` for the process to exit by itself (killed after that).
+    pub fn wait(mut self, timeout: Duration) -> RunOutput {
+        let start = Instant::now();
+        let mut child = self.child.take().expect("child");
+        let mut timed_out = false;
+        let status = loop {
+            if let Ok(Some(s)) = child.try_wait() {
+                break Some(s);
+            }
+            if start.elapsed() > timeout {
+                timed_out = true;
+                let _ = child.kill();
+                let _ = child.wait();
+                break None;
+            }
+            thread::sleep(Duration::from_millis(20));
+        };
+        RunOutput {
+            code: status.and_then(|s| s.code()),
+            timed_out,
+            stdout: self
+                .out
+                .take()
+                .map(|h| h.join().unwrap_or_default())
+                .unwrap_or_default(),
+            stderr: self
+                .err
+                .take()
+                .map(|h| h.join().unwrap_or_default())
+                .unwrap_or_default(),
+            elapsed: start.elapsed(),
+        }
+    }
+}
+
+impl Drop for Skyrelay {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn drain<R: Read + Send + 'static>(r: Option<R>) -> thread::JoinHandle<String> {
+    thread::spawn(move || {
+        let mut s = String::new();
+        if let Some(mut r) = r {
+            let mut buf = Vec::new();
+            let _ = r.read_to_end(&mut buf);
+            s = String::from_utf8_lossy(&buf).into_owned();
+        }
+        s
+    })
+}
+
+/// Poll `f` every 50 ms until it returns `Some`, or `None` after `timeout`.
+pub fn wait_until<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Write a 32-byte MAVLink signing key (raw bytes) to `dir/name` and return its path.
+pub fn write_signing_key(dir: &Path, name: &str, key: &[u8; 32]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, key).expect("write key file");
+    p
+}
+
+// ---- Python one-shot helpers (used by the export tests) ----
 
 /// Runs a Python snippet with `args`, returns its stdout; panics with stderr on failure.
 pub fn run_python(code: &str, args: &[&str]) -> String {
