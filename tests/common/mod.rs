@@ -603,3 +603,52 @@ print(json.dumps(out))
     let text = run_python(CODE, &[path.to_str().expect("utf-8 path")]);
     serde_json::from_str(&text).expect("pymavlink output is JSON")
 }
+
+/// Validates a JSON file against a JSON schema with Python's `jsonschema`; returns the error
+/// message, or None when valid.
+pub fn jsonschema_errors(doc: &std::path::Path, schema: &std::path::Path) -> Option<String> {
+    const CODE: &str = r#"
+import json, sys, jsonschema
+doc = json.load(open(sys.argv[1]))
+schema = json.load(open(sys.argv[2]))
+cls = jsonschema.validators.validator_for(schema)
+cls.check_schema(schema)
+errs = sorted(cls(schema).iter_errors(doc), key=lambda e: list(e.path))
+print("\n".join("%s: %s" % (list(e.path), e.message) for e in errs))
+"#;
+    let out = run_python(CODE, &[doc.to_str().unwrap(), schema.to_str().unwrap()]);
+    let out = out.trim();
+    (!out.is_empty()).then(|| out.to_string())
+}
+
+/// A mission at the default site (Pendleton, bearing east) with `extra` TOML appended.
+pub fn mission(extra: &str) -> skyrelay::config::Mission {
+    skyrelay::config::Mission::from_toml_str(&format!(
+        r#"
+name = "synthetic"
+[site]
+source = {{ lat_deg = 45.695, lon_deg = -118.841, alt_m = 450.0 }}
+destination = {{ distance_m = 2000.0, bearing_deg = 90.0 }}
+[planner]
+scheme = "static"
+{extra}
+"#
+    ))
+    .unwrap()
+}
+
+/// A plan flown like the paper's: hover at S, accelerate toward D at A_max to V_max, brake,
+/// hover, with a sideways excursion and a turn; integrated from accelerations.
+pub fn synthetic_plan(m: &skyrelay::config::Mission) -> skyrelay::trajectory::Plan {
+    use skyrelay::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
+    let a = m.vehicle.a_max_mps2;
+    let v = m.vehicle.v_max_mps;
+    let mut acc = transfer_accelerations(1800.0, v, a, m.horizon.slot_s, 90, 8);
+    // Sideways out and back (rest to rest) with a circular-ish wiggle.
+    for k in 0..40 {
+        let th = k as f64 / 40.0 * std::f64::consts::TAU;
+        acc.push([0.6 * a * th.sin(), 0.8 * a * th.cos()]);
+    }
+    acc.resize(200, [0.0, 0.0]);
+    plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
+}

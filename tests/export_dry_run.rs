@@ -1,0 +1,185 @@
+//! The dry-run exports: every file written, loadable by third-party parsers (pymavlink for the
+//! .waypoints, a JSON schema for QGC's .plan), nothing written in part on error.
+
+mod common;
+
+use num_traits::ToPrimitive;
+use skyrelay::config::Autopilot;
+use skyrelay::mission::export::{self, ExportError, FILES};
+use skyrelay::trajectory::Plan;
+use std::path::Path;
+
+fn schema() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/qgc-plan.schema.json")
+}
+
+fn check_all_files(plan: &Plan, out: &Path, autopilot: Autopilot) {
+    for f in FILES {
+        let p = out.join(f);
+        assert!(
+            p.is_file() && std::fs::metadata(&p).unwrap().len() > 0,
+            "{f} missing or empty"
+        );
+    }
+    let ex = export::prepare(plan, Some(autopilot)).unwrap();
+
+    // plan.json: the plan unchanged.
+    let back: Plan =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    assert_eq!(&back, plan);
+
+    // mission.waypoints through pymavlink.
+    let py = common::mavwp_load(&out.join("mission.waypoints"));
+    assert_eq!(py.len(), ex.mission.items.len());
+    for (a, b) in ex.mission.items.iter().zip(&py) {
+        assert_eq!(b.command, a.command.to_u32().unwrap(), "seq {}", a.seq);
+        assert_eq!(b.frame, a.frame.to_u32().unwrap(), "seq {}", a.seq);
+        assert!((b.x - a.x as f64 * 1e-7).abs() < 1e-7, "seq {}", a.seq);
+        assert!((b.y - a.y as f64 * 1e-7).abs() < 1e-7, "seq {}", a.seq);
+        assert!((b.z - a.z as f64).abs() < 1e-4, "seq {}", a.seq);
+    }
+    // Waypoint coordinates in the file are the plan's positions to 1e-7°.
+    let frame = skyrelay::mission::geo::LocalFrame::from_mission(&plan.parameters);
+    for w in &ex.mission.waypoints {
+        let g = frame.plan_to_geodetic(w.x_m, w.y_m);
+        let b = &py[w.seq as usize];
+        assert!((b.x - g.lat_deg).abs() <= 0.51e-7 && (b.y - g.lon_deg).abs() <= 0.51e-7);
+    }
+
+    // mission.plan against the schema; the schema itself rejects a broken file.
+    let plan_path = out.join("mission.plan");
+    assert_eq!(common::jsonschema_errors(&plan_path, &schema()), None);
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan_path).unwrap()).unwrap();
+    let fw = match autopilot {
+        Autopilot::Ardupilot => 3,
+        Autopilot::Px4 => 12,
+    };
+    assert_eq!(doc["mission"]["firmwareType"], fw);
+    let n_items = doc["mission"]["items"].as_array().unwrap().len();
+    let home = usize::from(autopilot == Autopilot::Ardupilot);
+    assert_eq!(n_items + home, ex.mission.items.len());
+    assert!(
+        doc["mission"]["items"][0]["params"][3].is_null(),
+        "NaN yaw as null"
+    );
+    let mut broken = doc.clone();
+    broken["mission"]["items"][1]["params"] = serde_json::json!([1, 2]);
+    broken.as_object_mut().unwrap().remove("fileType");
+    let bp = out.parent().unwrap().join("broken.plan");
+    std::fs::write(&bp, broken.to_string()).unwrap();
+    let errs = common::jsonschema_errors(&bp, &schema()).expect("broken plan must fail the schema");
+    assert!(
+        errs.contains("fileType") && errs.contains("params"),
+        "{errs}"
+    );
+
+    // CSVs: header + one row per waypoint / setpoint.
+    let wcsv = std::fs::read_to_string(out.join("waypoints.csv")).unwrap();
+    assert_eq!(wcsv.lines().count(), 1 + ex.mission.waypoints.len());
+    assert!(wcsv.starts_with("seq,arrival_s,lat_deg,lon_deg,rel_alt_m,x_m,y_m,speed_mps,hold_s\n"));
+    let scsv = std::fs::read_to_string(out.join("setpoints.csv")).unwrap();
+    assert_eq!(scsv.lines().count(), 1 + ex.setpoints.len());
+    assert_eq!(ex.setpoints.len(), 200 * 10 + 1);
+
+    // GeoJSON: the path has one vertex per slot and one time per vertex.
+    let gj: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("trajectory.geojson")).unwrap())
+            .unwrap();
+    let path = &gj["features"][0];
+    assert_eq!(path["geometry"]["type"], "LineString");
+    assert_eq!(
+        path["geometry"]["coordinates"].as_array().unwrap().len(),
+        plan.slots.len()
+    );
+    assert_eq!(
+        path["properties"]["times_s"].as_array().unwrap().len(),
+        plan.slots.len()
+    );
+
+    let svg = std::fs::read_to_string(out.join("plan.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("queue Q (Mbit)") && svg.contains("R_FSO"));
+}
+
+#[test]
+fn dry_run_writes_every_file_loadable_by_third_parties() {
+    let m = common::mission("");
+    let plan = common::synthetic_plan(&m);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let report = export::dry_run(&plan, &out, None).unwrap();
+    check_all_files(&plan, &out, Autopilot::Ardupilot);
+    let text = report.to_string();
+    for s in [
+        "scheme",
+        "static",
+        "waypoints",
+        "setpoints",
+        "max speed",
+        "plan.svg",
+    ] {
+        assert!(text.contains(s), "summary lacks {s:?}:\n{text}");
+    }
+    assert!(report.limits.max_speed_mps <= m.vehicle.v_max_mps * (1.0 + 1e-6));
+    assert!(report.worst_deviation_m <= m.mission.tolerance_m);
+
+    // A second run replaces the folder of the first (and leaves no temporary folder behind).
+    let out_px4 = dir.path().join("out");
+    export::dry_run(&plan, &out_px4, Some(Autopilot::Px4)).unwrap();
+    check_all_files(&plan, &out_px4, Autopilot::Px4);
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn nothing_written_in_part_on_error() {
+    let m = common::mission("");
+    let good = common::synthetic_plan(&m);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+
+    // A plan 1 % over A_max at slot 30: an error naming slot and value, no folder.
+    let mut bad = good.clone();
+    bad.slots[30].ax_mps2 = 5.05;
+    let e = export::dry_run(&bad, &out, None).unwrap_err();
+    assert!(matches!(e, ExportError::Limits(_)), "{e}");
+    assert!(
+        e.to_string().contains("slot 30") && e.to_string().contains("5.05"),
+        "{e}"
+    );
+    assert!(!out.exists());
+
+    // A previous export stays whole when the next one fails (impossible tolerance).
+    export::dry_run(&good, &out, None).unwrap();
+    let before = std::fs::read_to_string(out.join("mission.waypoints")).unwrap();
+    let mut tight = good.clone();
+    tight.parameters.mission.tolerance_m = 0.01;
+    let e = export::dry_run(&tight, &out, None).unwrap_err();
+    assert!(matches!(e, ExportError::Waypoints(_)), "{e}");
+    assert!(e.to_string().contains("slot"), "{e}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("mission.waypoints")).unwrap(),
+        before
+    );
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+
+    // A folder holding someone else's file is not replaced.
+    let other = dir.path().join("notes");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("flight-notes.txt"), "keep me").unwrap();
+    let e = export::dry_run(&good, &other, None).unwrap_err();
+    assert!(e.to_string().contains("flight-notes.txt"), "{e}");
+    assert_eq!(
+        std::fs::read_to_string(other.join("flight-notes.txt")).unwrap(),
+        "keep me"
+    );
+    assert!(!other.join("plan.json").exists());
+}
