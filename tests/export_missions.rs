@@ -1,0 +1,229 @@
+//! Every bundled mission: it loads, and its plan becomes a mission whose legs stay within
+//! `mission.tolerance_m` of the plan at every slot (checked by flying the legs), and a setpoint
+//! stream within V_max/A_max at every sample; pymavlink loads its .waypoints. Prints the
+//! figures per mission (run with --nocapture to see them).
+
+mod common;
+
+use skyrelay::config::Mission;
+use skyrelay::mission::export;
+use skyrelay::mission::waypoints::fly_legs;
+use skyrelay::trajectory::Plan;
+use std::path::{Path, PathBuf};
+
+fn missions() -> Vec<(PathBuf, Mission)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions");
+    let mut v: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    v.sort();
+    v.into_iter()
+        .map(|p| {
+            let m = Mission::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            (p, m)
+        })
+        .collect()
+}
+
+/// The planner's plan; while the planner is still a stub (it says "not built"), a synthetic
+/// plan at the mission's limits (accelerating at A_max to V_max, braking, a sideways loop).
+fn plan_for(m: &Mission) -> Plan {
+    match skyrelay::plan::make_plan(m) {
+        Ok(p) => p,
+        Err(e) if e.to_string().contains("not built") => {
+            use skyrelay::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
+            let n = m.slots();
+            let (v, a, dt) = (m.vehicle.v_max_mps, m.vehicle.a_max_mps2, m.horizon.slot_s);
+            let l = m.destination_distance_m();
+            let mut acc = transfer_accelerations(0.9 * l, v, a, dt, n, 3);
+            // Drop the trailing hover: the loop starts from rest.
+            while acc.last() == Some(&[0.0, 0.0]) {
+                acc.pop();
+            }
+            for k in 0..(n / 5) {
+                let th = k as f64 / (n / 5) as f64 * std::f64::consts::TAU;
+                acc.push([0.6 * a * th.sin(), 0.8 * a * th.cos()]);
+            }
+            acc.resize(n + 1, [0.0, 0.0]);
+            plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
+        }
+        Err(e) => panic!("{}: planner failed: {e}", m.name),
+    }
+}
+
+#[test]
+fn bundled_missions_load_and_are_named_after_their_files() {
+    let ms = missions();
+    let names: Vec<_> = ms.iter().map(|(_, m)| m.name.clone()).collect();
+    for want in [
+        "paper-default",
+        "heavy-fog",
+        "moderate-fog",
+        "light-fog",
+        "thin-fog",
+        "delay-limited",
+        "delay-tolerant",
+        "short-flight",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "missing mission {want}: {names:?}"
+        );
+    }
+    for (p, m) in &ms {
+        assert_eq!(p.file_stem().unwrap().to_string_lossy(), m.name);
+        let text = std::fs::read_to_string(p).unwrap();
+        assert!(
+            text.contains("# Site:") && text.contains("# Shows:"),
+            "{}: say where and what",
+            p.display()
+        );
+    }
+    let short = &ms.iter().find(|(_, m)| m.name == "short-flight").unwrap().1;
+    assert!((40.0..=60.0).contains(&short.horizon.duration_s));
+}
+
+#[test]
+fn every_bundled_mission_within_tolerance_and_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    println!(
+        "{:<16} {:>6} {:>6} {:>10} {:>9} {:>9} {:>9}",
+        "mission", "slots", "wps", "worst dev", "tol", "v max", "a max"
+    );
+    for (_, m) in missions() {
+        let plan = plan_for(&m);
+        let ex = export::prepare(&plan, None).unwrap_or_else(|e| panic!("{}: {e}", m.name));
+        let tol = m.mission.tolerance_m;
+
+        // Tolerance: fly the legs and compare at every slot from the mission's start.
+        let mut worst: f64 = 0.0;
+        for s in plan.slots.iter().filter(|s| s.t_s >= ex.mission.start_s) {
+            let p = fly_legs(&ex.mission.waypoints, s.t_s);
+            let d = (p[0] - s.x_m).hypot(p[1] - s.y_m);
+            assert!(
+                d <= tol,
+                "{}: slot {} is {d} m from the legs (tolerance {tol} m)",
+                m.name,
+                s.n
+            );
+            worst = worst.max(d);
+        }
+        // Commanded leg speeds within V_max.
+        for w in &ex.mission.waypoints {
+            assert!(
+                w.speed_mps <= m.vehicle.v_max_mps,
+                "{}: seq {} at {} m/s",
+                m.name,
+                w.seq,
+                w.speed_mps
+            );
+        }
+
+        // V/A on every setpoint, recomputed here; and the stream is the plan (positions move
+        // by the sampled velocities: trapezoid rule exact for piecewise-linear velocity up to
+        // the slot-boundary kinks).
+        let (vmax, amax) = (m.vehicle.v_max_mps, m.vehicle.a_max_mps2);
+        let hz = m.mission.setpoint_hz;
+        assert_eq!(
+            ex.setpoints.len(),
+            (m.horizon.duration_s * hz).round() as usize
+                + 1
+                + (m.horizon.slot_s * hz).round() as usize
+        );
+        let (mut vm, mut am): (f64, f64) = (0.0, 0.0);
+        for (k, s) in ex.setpoints.iter().enumerate() {
+            let v = s.vel_ned.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let a = s.acc_ned.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!(
+                v <= vmax * (1.0 + 1e-6),
+                "{}: setpoint {k} speed {v}",
+                m.name
+            );
+            assert!(
+                a <= amax * (1.0 + 1e-6),
+                "{}: setpoint {k} accel {a}",
+                m.name
+            );
+            vm = vm.max(v);
+            am = am.max(a);
+            if let Some(n) = ex.setpoints.get(k + 1) {
+                let dt = n.t_s - s.t_s;
+                for i in 0..3 {
+                    let pred = s.pos_ned[i] + 0.5 * (s.vel_ned[i] + n.vel_ned[i]) * dt;
+                    assert!(
+                        (pred - n.pos_ned[i]).abs() < amax * dt * dt,
+                        "{}: setpoint {k} jumps",
+                        m.name
+                    );
+                }
+            }
+        }
+        println!(
+            "{:<16} {:>6} {:>6} {:>8.3} m {:>7.1} m {:>5.2} m/s {:>5.2} m/s²",
+            m.name,
+            plan.slots.len(),
+            ex.mission.waypoints.len(),
+            worst,
+            tol,
+            vm,
+            am
+        );
+
+        // pymavlink loads the exported .waypoints with the same items.
+        let out = dir.path().join(&m.name);
+        export::write_dir(&plan, &ex, &out).unwrap();
+        let py = common::mavwp_load(&out.join("mission.waypoints"));
+        assert_eq!(py.len(), ex.mission.items.len(), "{}", m.name);
+        for (a, b) in ex.mission.items.iter().zip(&py) {
+            assert_eq!(
+                b.command,
+                num_traits::ToPrimitive::to_u32(&a.command).unwrap()
+            );
+            assert!(
+                (b.x - a.x as f64 * 1e-7).abs() < 1e-7 && (b.y - a.y as f64 * 1e-7).abs() < 1e-7
+            );
+        }
+    }
+}
+
+#[test]
+fn cli_dry_run_on_the_default_mission() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/paper-default.toml");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+        .args([
+            "run",
+            mission.to_str().unwrap(),
+            "--dry-run",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    if stderr.contains("not built") {
+        // The planner is still a stub: the dry run must fail cleanly and write nothing.
+        assert!(!o.status.success());
+        assert!(!out.exists(), "nothing may be written on error");
+        return;
+    }
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    for f in export::FILES {
+        assert!(out.join(f).is_file(), "{f} missing");
+        assert!(stdout.contains(f), "summary does not list {f}:\n{stdout}");
+    }
+    for s in [
+        "delay-limited",
+        "bit/s",
+        "waypoints",
+        "setpoints",
+        "max speed",
+        "max acceleration",
+    ] {
+        assert!(stdout.contains(s), "summary lacks {s:?}:\n{stdout}");
+    }
+}
