@@ -73,20 +73,23 @@ impl Setpoint {
     }
 }
 
-/// The plan's exact state at `t_s` as a setpoint; `offset_ned` is S's position in the
-/// vehicle's LOCAL_NED frame.
+/// The plan's exact state at `t_s` (clamped to the plan's span) as a setpoint; `offset_ned`
+/// is S's position in the vehicle's LOCAL_NED frame. The plan must have slots (planner
+/// output always does; [`setpoints`] returns an empty stream for an empty plan).
 pub fn setpoint_at(plan: &Plan, frame: &LocalFrame, t_s: f64, offset_ned: [f64; 3]) -> Setpoint {
     let k = plan.sample(t_s);
     let p = frame.local_to_ned([k.pos[0], k.pos[1], frame.altitude_m]);
+    // `+ 0.0` turns the -0.0 of a negated zero into 0.0 (clean CSVs).
+    let clean = |v: [f64; 3]| v.map(|x| x + 0.0);
     Setpoint {
         t_s: k.t_s,
-        pos_ned: [
+        pos_ned: clean([
             p[0] + offset_ned[0],
             p[1] + offset_ned[1],
             p[2] + offset_ned[2],
-        ],
-        vel_ned: frame.vec_to_ned([k.vel[0], k.vel[1], 0.0]),
-        acc_ned: frame.vec_to_ned([k.acc[0], k.acc[1], 0.0]),
+        ]),
+        vel_ned: clean(frame.vec_to_ned([k.vel[0], k.vel[1], 0.0])),
+        acc_ned: clean(frame.vec_to_ned([k.acc[0], k.acc[1], 0.0])),
     }
 }
 
@@ -104,6 +107,9 @@ pub fn setpoint_times(plan: &Plan, from_s: f64, hz: f64) -> impl Iterator<Item =
 
 /// The whole stream from `from_s` to the plan's end at `hz`.
 pub fn setpoints(plan: &Plan, from_s: f64, hz: f64, offset_ned: [f64; 3]) -> Vec<Setpoint> {
+    if plan.slots.is_empty() {
+        return Vec::new();
+    }
     let frame = LocalFrame::from_mission(&plan.parameters);
     setpoint_times(plan, from_s, hz)
         .map(|t| setpoint_at(plan, &frame, t, offset_ned))
