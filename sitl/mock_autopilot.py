@@ -161,6 +161,17 @@ def parse_args(argv):
                    help='NAMED_VALUE_FLOAT schedule "T:NAME=VALUE,...", T seconds after start; '
                         "the latest value of each name is repeated at 1 Hz")
     p.add_argument("--sim-hz", type=float, default=20.0, help="physics rate (default 20 Hz)")
+    p.add_argument("--blackout", default="",
+                   help='link outages "T0:T1,..." in seconds after start: every datagram in '
+                        "both directions is dropped during [T0, T1)")
+    p.add_argument("--nack-uploads-after", type=int, default=None,
+                   help="after N accepted uploads, answer every further MISSION_COUNT with "
+                        "MISSION_ACK(--nack-result); the stored mission stays")
+    p.add_argument("--nack-result", type=int, default=MAV_MISSION_DENIED,
+                   help="MAV_MISSION_RESULT for --nack-uploads-after (default 14, DENIED)")
+    p.add_argument("--state", default=None,
+                   help="JSON file rewritten (atomically) at 5 Hz with the vehicle's true state: "
+                        "armed, mode, position/velocity NED, current item, stored mission")
     a = p.parse_args(argv)
 
     def prob(name, v):
@@ -201,6 +212,20 @@ def parse_args(argv):
         a.wind_ne = (wn, we)
     except ValueError:
         p.error(f"--wind must be N,E in m/s, got {a.wind!r}")
+    a.blackouts = []
+    if a.blackout.strip():
+        for part in a.blackout.split(","):
+            try:
+                t0, t1 = (float(x) for x in part.split(":"))
+                if not (0 <= t0 < t1):
+                    raise ValueError
+                a.blackouts.append((t0, t1))
+            except ValueError:
+                p.error(f"--blackout entries must be T0:T1 with 0 <= T0 < T1, got {part!r}")
+    if a.nack_uploads_after is not None and a.nack_uploads_after < 0:
+        p.error("--nack-uploads-after must be >= 0")
+    if not (0 <= a.nack_result <= 15):
+        p.error("--nack-result must be a MAV_MISSION_RESULT, 0..15")
     a.schedule = []
     if a.estimates.strip():
         for part in a.estimates.split(","):
@@ -307,6 +332,8 @@ class Mock:
         self.rebooting_until = 0.0
         self.reboot_done = False
         self.items_stored_total = 0
+        self.uploads_accepted = 0
+        self.state_due = 0.0
         self.open_socket()
         self.reset_state(first=True)
 
@@ -409,7 +436,16 @@ class Mock:
             else:
                 self.schedule(now() + d, self._sendto, data, dest)
 
+    def in_blackout(self):
+        if not self.a.blackouts:
+            return False
+        el = now() - self.t0
+        return any(t0 <= el < t1 for t0, t1 in self.a.blackouts)
+
     def _sendto(self, data, dest):
+        if self.in_blackout():
+            self.stats["tx_dropped"] += 1
+            return
         try:
             self.sock.sendto(data, dest)
             self.stats["tx"] += 1
@@ -424,6 +460,9 @@ class Mock:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable on udpout
+            if self.in_blackout():
+                self.stats["rx_dropped"] += 1
+                continue
             copies = 2 if (self.a.dup > 0 and self.rng.random() < self.a.dup) else 1
             for _ in range(copies):
                 if self.a.drop_in > 0 and self.rng.random() < self.a.drop_in:
@@ -553,6 +592,10 @@ class Mock:
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
         count = m.count
+        n_after = self.a.nack_uploads_after
+        if n_after is not None and self.uploads_accepted >= n_after and self.up is None:
+            self.mission_ack(src[0], src[1], self.a.nack_result, addr)
+            return
         if self.ap:
             if self.up is not None:
                 if src != self.up["src"]:
@@ -755,7 +798,7 @@ class Mock:
             if t - up["t_recv"] > 8.0:
                 self.up = None
                 self.mission_ack(s, c, MAV_MISSION_OPERATION_CANCELLED, up["addr"])
-                self.mission_changed()  # the items stored so far stay (non-atomic)
+                self.mission_changed(accepted=False)  # the items stored so far stay (non-atomic)
                 return
             if t - up["t_req"] > 1.0:
                 self.send_request()
@@ -782,7 +825,9 @@ class Mock:
         heapq.heapify(self.events)
         return True
 
-    def mission_changed(self):
+    def mission_changed(self, accepted=True):
+        if accepted:
+            self.uploads_accepted += 1
         n = len(self.mission)
         if self.ap:
             if self.current >= n:
@@ -1463,6 +1508,25 @@ class Mock:
                 self.send(self.tx.named_value_float_encode(self.boot_ms(), name.encode(), val))
             self.est_due = t + 1.0
 
+    def write_state(self):
+        t = now()
+        if not self.a.state or t < self.state_due:
+            return
+        self.state_due = t + 0.2
+        st = {"t": t, "armed": self.armed, "custom_mode": self.mode,
+              "behaviour": {STABILIZE: "STABILIZE", AUTO: "AUTO", GUIDED: "GUIDED",
+                            LOITER: "LOITER", RTL: "RTL", LAND: "LAND",
+                            BRAKE: "BRAKE"}.get(self.behaviour, str(self.behaviour)),
+              "landed": self.landed, "pos_ned": self.pos, "vel_ned": self.vel,
+              "current": self.current, "mission_state": self.mission_state,
+              "uploading": self.up is not None, "uploads_accepted": self.uploads_accepted,
+              "opaque_id": self.opaque_id(), "wp_speed": self.wp_speed,
+              "mission": [dict(it, seq=i) for i, it in enumerate(self.mission)]}
+        tmp = self.a.state + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(st, f)
+        os.replace(tmp, self.a.state)
+
     # ------------------------------------------------ main loop
     def run(self):
         sys.stdout.write("READY\n")
@@ -1490,6 +1554,7 @@ class Mock:
                 self.sim_step()
                 next_sim = max(next_sim + sim_dt, t)
             self.streams()
+            self.write_state()
         sys.stderr.write("mock: exit " + json.dumps(self.stats) + "\n")
 
 

@@ -179,6 +179,7 @@ pub struct Mock {
     port: u16,
     listening: bool,
     log: PathBuf,
+    state: PathBuf,
     dir: tempfile::TempDir,
 }
 
@@ -202,6 +203,7 @@ impl Mock {
         let own_connect = has_flag(args, "--connect");
         let own_log = has_flag(args, "--log");
         let own_duration = has_flag(args, "--duration");
+        let own_state = has_flag(args, "--state");
         let (peer, port, dir) =
             start_with_port("mock_autopilot", "mock_autopilot.py", |port, dir| {
                 let mut a = user.clone();
@@ -218,8 +220,16 @@ impl Mock {
                     a.push("--duration".into());
                     a.push(DEFAULT_PEER_DURATION_S.to_string());
                 }
+                if !own_state {
+                    a.push("--state".into());
+                    a.push(dir.join("state.json").display().to_string());
+                }
                 a
             });
+        let state = match args.iter().position(|a| *a == "--state") {
+            Some(i) if i + 1 < args.len() => PathBuf::from(args[i + 1]),
+            _ => dir.path().join("state.json"),
+        };
         let log = match args.iter().position(|a| *a == "--log") {
             Some(i) if i + 1 < args.len() => PathBuf::from(args[i + 1]),
             _ => dir.path().join("mock.jsonl"),
@@ -229,6 +239,7 @@ impl Mock {
             port,
             listening,
             log,
+            state,
             dir,
         }
     }
@@ -274,6 +285,17 @@ impl Mock {
             .into_iter()
             .filter(|m| m["type"] == ty)
             .collect()
+    }
+
+    /// The vehicle's true state as the mock last wrote it (5 Hz, and only while running):
+    /// `t`, `armed`, `custom_mode`, `behaviour` ("AUTO", "GUIDED", "LOITER", ...), `landed`,
+    /// `pos_ned` / `vel_ned` (m, m/s, NED from home), `current` (mission item), `mission_state`
+    /// ("not_started", "started", "complete"), `uploading`, `uploads_accepted`, `opaque_id`,
+    /// `wp_speed`, and `mission` (the stored items, as they would read back). `None` before
+    /// the first write.
+    pub fn state(&self) -> Option<serde_json::Value> {
+        let text = std::fs::read_to_string(&self.state).ok()?;
+        serde_json::from_str(&text).ok()
     }
 
     /// The mock's stderr so far (diagnostics, exit statistics).
