@@ -1,14 +1,285 @@
-//! `skyrelay upload`.
+//! `skyrelay upload`: plan (or read `--waypoints`), upload to the vehicle, verify, summarise.
+//!
+//! Exit codes: 0 success; 1 bad input (arguments, mission file, waypoint file, planning);
+//! 2 no link or no vehicle (connection, HEARTBEAT); 3 the upload or its verification failed
+//! (the message names the step and says what the vehicle now holds).
 
+use anyhow::Context;
+use skyrelay::config::{Autopilot, Mission};
+use skyrelay::mavlink::mission_upload::{self, Flavor, UploadConfig, UploadReport};
+use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
-#[derive(clap::Args)]
-pub struct Args {
-    /// Arguments of this subcommand (not built yet).
-    #[arg(trailing_var_arg = true)]
-    rest: Vec<String>,
+/// Exit code: no link or no vehicle.
+pub const EXIT_LINK: u8 = 2;
+/// Exit code: the mission operation failed.
+pub const EXIT_MISSION: u8 = 3;
+
+/// Connection options shared by `upload` and `download`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct LinkArgs {
+    /// MAVLink connection: udpin:HOST:PORT (listen), udpout:HOST:PORT (send to) or
+    /// tcpout:HOST:PORT.
+    #[arg(long, value_name = "URL")]
+    pub connect: String,
+    /// The autopilot as SYS:COMP (default: the first autopilot HEARTBEAT heard).
+    #[arg(long, value_name = "SYS:COMP")]
+    pub target: Option<String>,
+    /// MAVLink 2 signing key file (32 raw bytes or 64 hex digits): sign everything sent, drop
+    /// unsigned or badly signed messages.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
+    /// Our MAVLink system id (component is 191, onboard computer).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
+    pub own_system: u8,
+    /// Seconds to wait for the vehicle's HEARTBEAT.
+    #[arg(long, default_value_t = 10.0)]
+    pub heartbeat_timeout_s: f64,
+    /// Wait for MISSION_COUNT's first request / MISSION_COUNT of a download, ms (resent at this period).
+    #[arg(long, default_value_t = 1500)]
+    pub count_timeout_ms: u64,
+    /// Wait for the final MISSION_ACK, ms; also the unit of the silence budget.
+    #[arg(long, default_value_t = 1500)]
+    pub ack_timeout_ms: u64,
+    /// Resend period of the pending item / outstanding download requests, ms.
+    #[arg(long, default_value_t = 250)]
+    pub item_timeout_ms: u64,
+    /// A step fails after (retries + 1) passive timeouts without any answer.
+    #[arg(long, default_value_t = 5)]
+    pub retries: u32,
+    /// Overall bound in seconds (default 30 s + 0.5 s per item).
+    #[arg(long)]
+    pub deadline_s: Option<f64>,
+    /// Print the result as one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`skyrelay upload` is not built yet")
+fn secs(field: &str, s: f64) -> anyhow::Result<Duration> {
+    if !(s.is_finite() && s > 0.0 && s <= 86_400.0) {
+        anyhow::bail!("--{field} = {s} is out of range (allowed: 0 < s <= 86400)");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+impl LinkArgs {
+    pub fn link_config(&self) -> anyhow::Result<LinkConfig> {
+        let mut c = LinkConfig::new(self.connect.clone());
+        if let Some(t) = &self.target {
+            c.target = Some(transport::parse_target(t)?);
+        }
+        if let Some(p) = &self.signing_key {
+            c.signing_key = Some(transport::read_signing_key(p)?);
+        }
+        c.own_system = self.own_system;
+        Ok(c)
+    }
+
+    pub fn upload_config(&self) -> anyhow::Result<UploadConfig> {
+        let c = UploadConfig {
+            count_timeout: Duration::from_millis(self.count_timeout_ms),
+            ack_timeout: Duration::from_millis(self.ack_timeout_ms),
+            item_timeout: Duration::from_millis(self.item_timeout_ms),
+            retries: self.retries,
+            deadline: self.deadline_s.map(|s| secs("deadline-s", s)).transpose()?,
+            target_timeout: secs("heartbeat-timeout-s", self.heartbeat_timeout_s)?,
+            ..UploadConfig::default()
+        };
+        c.validate()
+            .map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace('_', "-")))?;
+        Ok(c)
+    }
+
+    /// Opens the link and waits for the vehicle.
+    pub async fn open(&self) -> Result<(Link, Target), (u8, anyhow::Error)> {
+        let cfg = self.link_config().map_err(|e| (1, e))?;
+        let timeout = secs("heartbeat-timeout-s", self.heartbeat_timeout_s).map_err(|e| (1, e))?;
+        let link = Link::connect(cfg)
+            .await
+            .map_err(|e| (EXIT_LINK, anyhow::Error::new(e)))?;
+        let target = link.wait_for_target(timeout).await.map_err(|e| {
+            (
+                EXIT_LINK,
+                anyhow::Error::new(e).context(format!("connecting to {}", self.connect)),
+            )
+        })?;
+        Ok((link, target))
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The mission file to plan (not needed with --waypoints).
+    #[arg(value_name = "MISSION.toml", required_unless_present = "waypoints")]
+    pub mission: Option<PathBuf>,
+    /// Upload this QGC WPL 110 file instead of planning.
+    #[arg(long, value_name = "FILE")]
+    pub waypoints: Option<PathBuf>,
+    /// Upload without downloading it back to compare (not recommended).
+    #[arg(long)]
+    pub no_verify: bool,
+    #[command(flatten)]
+    pub link: LinkArgs,
+}
+
+/// Everything `--json` prints.
+#[derive(serde::Serialize)]
+struct JsonReport<'a> {
+    ok: bool,
+    #[serde(flatten)]
+    report: Option<&'a UploadReport>,
+    error: Option<String>,
+    step: Option<String>,
+    previous_mission: Option<String>,
+    target: Option<String>,
+    link: LinkStats,
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Where the items come from, resolved before any network traffic.
+enum Source {
+    File(Vec<::mavlink::dialects::common::MISSION_ITEM_INT_DATA>),
+    Plan(Box<Mission>, Box<skyrelay::trajectory::Plan>),
+}
+
+fn source(args: &Args) -> anyhow::Result<Source> {
+    if let Some(w) = &args.waypoints {
+        let items = skyrelay::mission::wpl::read_file(w)?;
+        return Ok(Source::File(items));
+    }
+    let path = args
+        .mission
+        .as_ref()
+        .context("a MISSION.toml or --waypoints FILE is needed")?;
+    let m = Mission::load(path)?;
+    let plan = skyrelay::plan::make_plan(&m).with_context(|| {
+        format!(
+            "planning {} failed (use --waypoints FILE to upload a prepared QGC WPL 110 file)",
+            path.display()
+        )
+    })?;
+    Ok(Source::Plan(Box::new(m), Box::new(plan)))
+}
+
+fn items_for(
+    src: Source,
+    target: &Target,
+) -> anyhow::Result<Vec<::mavlink::dialects::common::MISSION_ITEM_INT_DATA>> {
+    match src {
+        Source::File(items) => Ok(items),
+        Source::Plan(m, plan) => {
+            let mut opts = skyrelay::mission::waypoints::MissionOptions::from_mission(&m, &plan);
+            let vehicle = match Flavor::of(target.autopilot) {
+                Flavor::ArduPilot => Some(Autopilot::Ardupilot),
+                Flavor::Px4 => Some(Autopilot::Px4),
+                Flavor::Generic => None,
+            };
+            if let Some(v) = vehicle {
+                if v != opts.autopilot {
+                    tracing::warn!(
+                        "mission.autopilot is {:?} but the vehicle says {:?}: building for the vehicle",
+                        opts.autopilot,
+                        v
+                    );
+                    opts.autopilot = v;
+                }
+            }
+            let mp = skyrelay::mission::waypoints::build_mission(&plan, &opts)?;
+            Ok(mp.items)
+        }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let src = source(&args)?;
+    let mut cfg = args.link.upload_config()?;
+    cfg.verify = !args.no_verify;
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let (link, target) = match args.link.open().await {
+            Ok(x) => x,
+            Err((code, e)) => {
+                eprintln!("skyrelay: error: {e:#}");
+                return Ok(ExitCode::from(code));
+            }
+        };
+        let items = items_for(src, &target)?;
+        let r = mission_upload::upload(&link, &items, &cfg).await;
+        let tgt = format!(
+            "{}:{} ({:?})",
+            target.system, target.component, target.autopilot
+        );
+        match r {
+            Ok(report) => {
+                if args.link.json {
+                    let j = JsonReport {
+                        ok: true,
+                        report: Some(&report),
+                        error: None,
+                        step: None,
+                        previous_mission: None,
+                        target: Some(tgt),
+                        link: link.stats(),
+                    };
+                    println!("{}", serde_json::to_string(&j)?);
+                } else {
+                    println!("{}", summary(&report, &tgt));
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                if args.link.json {
+                    let j = JsonReport {
+                        ok: false,
+                        report: None,
+                        error: Some(e.to_string()),
+                        step: e.step().map(|s| s.to_string()),
+                        previous_mission: e.previous().map(|p| p.to_string()),
+                        target: Some(tgt),
+                        link: link.stats(),
+                    };
+                    println!("{}", serde_json::to_string(&j)?);
+                }
+                eprintln!("skyrelay: upload failed: {e}");
+                Ok(ExitCode::from(EXIT_MISSION))
+            }
+        }
+    })
+}
+
+/// The one-line summary.
+pub fn summary(r: &UploadReport, target: &str) -> String {
+    let verified = if r.verified {
+        "verified"
+    } else {
+        "NOT verified"
+    };
+    let ack = match r.ack {
+        mission_upload::AckState::Accepted => "ACK accepted".to_string(),
+        mission_upload::AckState::Missing => "final ACK lost, settled by read-back".to_string(),
+    };
+    let mut s = format!(
+        "uploaded {} items to {target} in {:.2} s, {} retries, {verified} ({ack}",
+        r.items, r.seconds, r.retries
+    );
+    if r.opaque_id != 0 {
+        s.push_str(&format!(", opaque_id 0x{:08x}", r.opaque_id));
+    }
+    if r.restarts > 0 {
+        s.push_str(&format!(
+            ", restarted {} time(s) after a vehicle reboot",
+            r.restarts
+        ));
+    }
+    s.push(')');
+    s
 }

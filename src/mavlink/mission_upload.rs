@@ -5,14 +5,15 @@
 //! functions [`upload`], [`download`], [`clear`] and [`set_current`] drive them over a [`Link`].
 //!
 //! Upload, beyond the MAVLink spec's client (and MAVSDK's, QGC's, MAVProxy's):
-//! - MISSION_COUNT is resent on its timeout until the first request arrives.
+//! - MISSION_COUNT is resent on the short timer until the first request arrives.
 //! - Retransmission runs on our own short timer: every `item_timeout` without a new request the
-//!   pending item (the one the vehicle asked for last) is resent, and the next one too
-//!   (`speculative_next`): ArduPilot stores the item whose seq it waits for whenever it comes and
+//!   pending item (the one the vehicle asked for last) is resent, followed in order by the ones
+//!   after it up to one past the highest sent (`speculative_next`, a window growing by one per
+//!   silent timeout, at most 32): ArduPilot stores the item whose seq it waits for whenever it comes and
 //!   NACKs any other with a harmless INVALID_SEQUENCE, PX4 ignores out-of-sequence items, so when
 //!   the vehicle's request was the datagram lost, the upload moves on without waiting for the
-//!   vehicle's own 1 s re-request. The last item is never sent unrequested, so ACCEPTED still
-//!   proves that every item was requested.
+//!   vehicle's own 1 s re-request. Success is ACCEPTED after every item was requested; if the
+//!   last item went out in a burst before its request, ACCEPTED counts only after a read-back.
 //! - MISSION_REQUEST and MISSION_REQUEST_INT are both answered with MISSION_ITEM_INT; a duplicate
 //!   request for the pending item is answered again, older (stale) requests and requests beyond
 //!   anything sent + 1 are ignored, as are messages of another mission_type.
@@ -43,11 +44,15 @@ use std::time::Duration;
 use thiserror::Error;
 use tokio::sync::broadcast;
 
+/// Most items sent in one resend burst (see [`UploadConfig::speculative_next`]).
+pub const SPECULATION_WINDOW: u16 = 32;
+
 /// Timeouts, retry budget and options of the mission protocol.
 #[derive(Debug, Clone)]
 pub struct UploadConfig {
     /// Passive wait for the first request after MISSION_COUNT (and for MISSION_COUNT after
-    /// MISSION_REQUEST_LIST); COUNT is resent at this period. Spec default 1500 ms.
+    /// MISSION_REQUEST_LIST), the unit of that step's silence budget. Spec default 1500 ms.
+    /// COUNT itself is resent every `item_timeout` meanwhile.
     pub count_timeout: Duration,
     /// Passive wait for the final MISSION_ACK, and the unit of the silence budget while items
     /// flow. Spec default 1500 ms.
@@ -63,7 +68,8 @@ pub struct UploadConfig {
     pub deadline: Option<Duration>,
     /// Download the mission after the upload and compare it item by item.
     pub verify: bool,
-    /// On a resend, also send the item after the pending one (see the module notes).
+    /// On a resend, also send the items after the pending one, up to one past the highest sent
+    /// and at most [`SPECULATION_WINDOW`] in all (see the module notes).
     pub speculative_next: bool,
     /// Outstanding MISSION_REQUEST_INTs during a download.
     pub download_window: u16,
@@ -147,6 +153,13 @@ impl UploadConfig {
     pub fn deadline_for(&self, items: usize) -> Duration {
         self.deadline
             .unwrap_or(Duration::from_secs(30) + Duration::from_millis(500) * items as u32)
+    }
+
+    /// How often COUNT / REQUEST_LIST are resent while waiting for the first answer: the short
+    /// timer (a duplicate COUNT before any item restarts the transfer at seq 0 on ArduPilot and
+    /// PX4, so it is harmless), never slower than the passive timeout.
+    fn resend_period(&self) -> Duration {
+        self.item_timeout.min(self.count_timeout)
     }
 
     fn silence_budget(&self, passive: Duration) -> Duration {
@@ -516,6 +529,9 @@ pub struct UploadOutcome {
     pub resends: u32,
     pub nacks_tolerated: u32,
     pub restarts: u32,
+    /// ACCEPTED came before the last item was requested (it went out in a resend burst): the
+    /// upload counts only after a read-back matches.
+    pub verify_required: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -689,6 +705,7 @@ impl UploadMachine {
             resends: self.resends,
             nacks_tolerated: self.nacks_tolerated,
             restarts: self.restarts,
+            verify_required: false,
         }
     }
 
@@ -700,7 +717,7 @@ impl UploadMachine {
         self.in_final = Duration::ZERO;
         self.final_resent = false;
         out.push(Action::Send(self.count_msg()));
-        let t = self.cfg.count_timeout;
+        let t = self.cfg.resend_period();
         self.arm(out, t);
     }
 
@@ -755,11 +772,20 @@ impl UploadMachine {
                 }
                 self.resends += 1;
                 out.push(Action::Send(self.count_msg()));
-                let t = self.cfg.count_timeout;
+                let t = self.cfg.resend_period();
                 self.arm(out, t);
             }
             UpState::Items => {
-                if self.silent >= self.cfg.silence_budget(self.cfg.ack_timeout) {
+                let budget = self.cfg.silence_budget(self.cfg.ack_timeout);
+                if self.sent_max == Some(self.count() - 1) && self.silent >= budget {
+                    // The last item went out in a burst and the vehicle fell silent for the
+                    // whole budget (a vehicle still receiving would have re-requested): it may
+                    // have completed with its ACK lost. Settle by reading back.
+                    let mut o = self.outcome(AckState::Missing, 0);
+                    o.verify_required = true;
+                    return self.finish(out, Ok(o));
+                }
+                if self.silent >= budget {
                     let e = MissionError::Timeout {
                         step: Step::Items,
                         seq: self.requested_max,
@@ -769,13 +795,25 @@ impl UploadMachine {
                     };
                     return self.finish(out, Err(e));
                 }
+                // The vehicle waits for some seq in pending ..= sent_max + 1 (it can't have
+                // stored what we never sent). Send that range in order, capped: whichever item
+                // it waits for arrives first, and the ones after it are then in order too. The
+                // range grows by one per silent timeout, so two lost requests in a row cost two
+                // short timeouts, not the vehicle's own re-request. The last item goes out
+                // unrequested only once everything before it was sent; an ACCEPTED after that
+                // is then only believed after reading the mission back.
                 let pending = self.requested_max.unwrap_or(0);
-                self.resends += 1;
-                let m = self.item_msg(pending);
-                out.push(Action::Send(m));
-                let next = pending + 1;
-                if self.cfg.speculative_next && next + 1 < self.count() {
-                    let m = self.item_msg(next);
+                let mut hi = pending;
+                if self.cfg.speculative_next && self.count() >= 2 {
+                    let top = self.sent_max.map_or(pending, |m| m.saturating_add(1));
+                    hi = top
+                        .min(self.count() - 1)
+                        .min(pending.saturating_add(SPECULATION_WINDOW - 1))
+                        .max(pending);
+                }
+                for seq in pending..=hi {
+                    self.resends += 1;
+                    let m = self.item_msg(seq);
                     out.push(Action::Send(m));
                 }
                 let t = self.cfg.item_timeout;
@@ -863,6 +901,13 @@ impl UploadMachine {
                     self.finish(out, Ok(o));
                 }
                 // count > 0: a stale ACK of an earlier transfer; nothing was requested yet.
+            }
+            (UpState::Items, MAV_MISSION_ACCEPTED) if self.sent_max == Some(self.count() - 1) => {
+                // Our resend burst carried the last item before its request arrived: every
+                // item went out in order, but the vehicle's word alone is not enough.
+                let mut o = self.outcome(AckState::Accepted, a.opaque_id);
+                o.verify_required = true;
+                self.finish(out, Ok(o));
             }
             (UpState::Items, MAV_MISSION_ACCEPTED) => {
                 let e = MissionError::Protocol {
@@ -1047,7 +1092,7 @@ impl DownloadMachine {
             (DownState::Idle, Event::Start) => {
                 self.state = DownState::List;
                 out.push(Action::Send(self.list_msg()));
-                let t = self.cfg.count_timeout;
+                let t = self.cfg.resend_period();
                 self.arm(&mut out, t);
             }
             (DownState::Idle, _) => {}
@@ -1083,7 +1128,7 @@ impl DownloadMachine {
                 self.resends += 1;
                 if state == DownState::List {
                     out.push(Action::Send(self.list_msg()));
-                    let t = self.cfg.count_timeout;
+                    let t = self.cfg.resend_period();
                     self.arm(&mut out, t);
                 } else {
                     // Re-request the missing ones among those already asked for.
@@ -1328,6 +1373,11 @@ fn relevant(link: &Link, target: (u8, u8), r: &Received) -> bool {
     }
 }
 
+fn trace_send(m: MavMessage) -> MavMessage {
+    tracing::trace!("mission send {m:?}");
+    m
+}
+
 /// Runs a machine over the link until it finishes or `deadline` passes.
 async fn drive<M: Machine>(
     link: &Link,
@@ -1344,10 +1394,14 @@ async fn drive<M: Machine>(
     loop {
         for a in actions.drain(..) {
             match a {
-                Action::Send(m) => link.send(&m).await.map_err(|source| MissionError::Link {
-                    step: machine.step_name_for_link(),
-                    source,
-                })?,
+                Action::Send(m) => {
+                    link.send(&trace_send(m))
+                        .await
+                        .map_err(|source| MissionError::Link {
+                            step: machine.step_name_for_link(),
+                            source,
+                        })?
+                }
                 Action::Arm(d) => timer = Some(tokio::time::Instant::now() + d),
                 Action::Finish(r) => return r,
             }
@@ -1359,6 +1413,7 @@ async fn drive<M: Machine>(
                     return Err(machine.deadline_error(deadline));
                 }
                 timer = None;
+                tracing::trace!("mission timeout");
                 actions = machine.step(Event::Timeout);
             }
             r = rx.recv() => match r {
@@ -1367,6 +1422,7 @@ async fn drive<M: Machine>(
                         tracing::warn!("vehicle reboot detected (time_boot_ms went backwards)");
                         actions = machine.step(Event::Rebooted);
                     } else if relevant(link, target, &msg) {
+                        tracing::trace!("mission recv {:?}", msg.1);
                         actions = machine.step(Event::Message(&msg.1));
                     }
                 }
@@ -1438,7 +1494,7 @@ pub async fn upload(
     let upload_seconds = t0.elapsed().as_secs_f64();
     let mut retries = outcome.resends;
     let mut verified = false;
-    if cfg.verify || outcome.ack == AckState::Missing {
+    if cfg.verify || outcome.ack == AckState::Missing || outcome.verify_required {
         let mut dm = DownloadMachine::new(tgt, cfg)?;
         // After an ACCEPTED the vehicle holds the new mission; after a lost ACK, who knows.
         let after = if outcome.ack == AckState::Accepted {

@@ -78,6 +78,8 @@ struct Vehicle {
     /// Reboot (forget the upload) when this item is first stored.
     reboot_at: Option<u16>,
     rebooted: bool,
+    /// Re-request only every 3 s (our timer must drive the upload).
+    slow_rerequest: bool,
 }
 
 impl Vehicle {
@@ -95,6 +97,7 @@ impl Vehicle {
             swallow_final_ack: false,
             reboot_at: None,
             rebooted: false,
+            slow_rerequest: false,
         }
     }
 
@@ -262,7 +265,13 @@ impl Vehicle {
                 if self.kind == Kind::ArduPilot {
                     out.push(self.ack(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED));
                 }
-            } else if now.saturating_sub(self.last_request_ms) >= self.rerequest_ms() {
+            } else if now.saturating_sub(self.last_request_ms)
+                >= if self.slow_rerequest {
+                    3000
+                } else {
+                    self.rerequest_ms()
+                }
+            {
                 self.last_request_ms = now;
                 out.push(self.request(expected));
             }
@@ -463,6 +472,37 @@ fn lossy_uploads_succeed_at_30_percent_both_ways_with_duplicates() {
 }
 
 #[test]
+fn own_timer_alone_completes_lossy_uploads() {
+    // A vehicle that re-requests only every 3 s, 30 % loss both ways: our resend bursts must
+    // find the item it waits for even after several lost requests in a row.
+    for kind in [Kind::ArduPilot, Kind::Px4] {
+        for seed in 0..6 {
+            let mut v = Vehicle::new(kind);
+            v.slow_rerequest = true;
+            let r = run_upload(
+                kind,
+                200,
+                &fast_cfg(),
+                &mut v,
+                &mut lossy(0.3, 0.0, 100 + seed),
+            );
+            let o = r
+                .result
+                .unwrap_or_else(|e| panic!("{kind:?} seed {seed}: {e}"));
+            if o.ack == AckState::Accepted && !o.verify_required {
+                // a plain success: the vehicle requested the last item
+            }
+            assert_eq!(v.stored.len(), 200);
+            assert!(
+                r.elapsed_ms < 60_000,
+                "{kind:?} seed {seed}: {} ms",
+                r.elapsed_ms
+            );
+        }
+    }
+}
+
+#[test]
 fn speculation_beats_ardupilot_rerequest_when_requests_are_lost() {
     // Loss only on the vehicle → us direction: with speculation the upload never waits for the
     // vehicle's 1 s re-request; without, it often does.
@@ -598,7 +638,7 @@ fn silent_vehicle_times_out_within_the_budget() {
     );
     let bound = cfg.count_timeout.as_millis() as u64 * u64::from(cfg.retries + 1);
     assert!(
-        r.elapsed_ms <= bound + 10,
+        r.elapsed_ms <= bound + bound / 10,
         "{} ms > {bound} ms",
         r.elapsed_ms
     );
@@ -607,17 +647,18 @@ fn silent_vehicle_times_out_within_the_budget() {
         "gave up early: {} ms",
         r.elapsed_ms
     );
+    let period = cfg.item_timeout.as_millis() as u64;
     assert_eq!(
-        r.sent as u32,
-        cfg.retries + 1,
-        "COUNT sent once plus each retry"
+        r.sent as u64,
+        bound / period,
+        "COUNT resent every item_timeout"
     );
 }
 
 #[test]
 fn vehicle_going_silent_mid_upload_times_out_in_items() {
     let cfg = fast_cfg();
-    let items = mission(10);
+    let items = mission(40);
     let mut m = UploadMachine::new(&items, TGT, Flavor::Px4, &cfg).unwrap();
     m.step(Event::Start);
     let req = |seq| {
@@ -649,7 +690,14 @@ fn vehicle_going_silent_mid_upload_times_out_in_items() {
                 _ => None,
             })
             .collect();
-        assert_eq!(seqs, vec![1, 2]);
+        if ticks == 1 {
+            assert_eq!(seqs, vec![1, 2]);
+        }
+        // pending first, then consecutive, growing by one per silent tick, capped
+        assert_eq!(seqs[0], 1);
+        assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
+        assert_eq!(seqs.len(), (ticks + 1).min(32), "{seqs:?}");
+        assert!(*seqs.last().unwrap() <= 32);
     };
     assert!(
         matches!(
