@@ -39,7 +39,8 @@ pub struct Slot {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub scheme: Scheme,
-    /// Exact average throughput (1/N)·Σ C_RD[n] under the exact rates, bit/s.
+    /// Exact average throughput (1/(N−1))·Σ_{n=2..N} C_RD[n] under the exact rates, bit/s
+    /// (paper eq. (AverageThroughput)).
     pub avg_throughput_bps: f64,
     /// Average delay L' = Σ Q[n] / Σ C_SR[n], slots.
     pub avg_delay_slots: f64,

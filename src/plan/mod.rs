@@ -1,16 +1,321 @@
 //! The planner: SCA over Clarabel (paper Section III), baselines and exact scoring.
+//!
+//! [`make_plan`] is the entry point: it validates the mission, plans its scheme (P1 for
+//! `delay-limited`, P2 for `delay-tolerant`, or a baseline), scores the result with the exact
+//! LP ([`score`]) and returns a [`Plan`] whose every slot carries the exact link rates, the
+//! planned transmit rates and the queue.
 
-use crate::config::Mission;
-use crate::trajectory::Plan;
+pub mod baselines;
+pub mod problem;
+pub mod sca;
+pub mod score;
+
+use crate::config::{ConfigError, Mission, Scheme};
+use crate::trajectory::{Plan, Slot, Summary};
+use problem::{Problem, Trajectory};
+use sca::ScaRun;
+use score::{Masks, Score};
+use std::time::Instant;
 
 /// Why planning failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {
-    #[error("the planner is not built yet")]
-    NotBuilt,
+    /// The mission file failed validation.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A parameter is valid on its own but unusable for this plan.
+    #[error("{field} = {value} cannot be planned: allowed {allowed}")]
+    BadParameter {
+        field: String,
+        value: String,
+        allowed: String,
+    },
+    /// The problem has no feasible point.
+    #[error("infeasible ({status}): {what}")]
+    Infeasible { status: String, what: String },
+    /// The solver stopped without a usable solution.
+    #[error("numerical failure in the {context}: solver status {status}")]
+    Numerical { status: String, context: String },
+    /// The solver rejected its data or settings (a bug in assembly, reported, not panicked).
+    #[error("solver error: {0}")]
+    Solver(String),
+}
+
+/// One SCA start's outcome.
+#[derive(Debug, Clone)]
+pub struct StartReport {
+    pub name: &'static str,
+    /// SCA objective per iteration, bit/s.
+    pub convergence: Vec<f64>,
+    /// Clarabel IPM iterations per SCA iteration.
+    pub ipm_iterations: Vec<u32>,
+    /// Wall-clock per SCA iteration (update + solve), ms.
+    pub iteration_ms: Vec<f64>,
+    pub setup_ms: f64,
+    /// Exact score of the start's final trajectory, bit/s.
+    pub exact_bps: f64,
+}
+
+/// What [`make_plan_report`] measured besides the plan.
+#[derive(Debug, Clone, Default)]
+pub struct PlanReport {
+    pub starts: Vec<StartReport>,
+    /// Name of the start that was kept.
+    pub best: Option<&'static str>,
 }
 
 /// Plans the mission's scheme and returns the plan with its exact score.
-pub fn make_plan(_mission: &Mission) -> Result<Plan, PlanError> {
-    Err(PlanError::NotBuilt)
+pub fn make_plan(mission: &Mission) -> Result<Plan, PlanError> {
+    make_plan_report(mission).map(|(p, _)| p)
+}
+
+/// [`make_plan`] with the per-start SCA record (for benchmarks and diagnostics).
+pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanError> {
+    let t0 = Instant::now();
+    let scheme = mission.planner.scheme;
+    let p = Problem::new(mission, scheme)?;
+    let mut report = PlanReport::default();
+    let (traj, score, convergence, iterations) = match scheme {
+        Scheme::Static | Scheme::Ferry => {
+            no_fixed_states(mission, scheme)?;
+            if scheme == Scheme::Static {
+                let x = mission
+                    .planner
+                    .static_x_m
+                    .unwrap_or_else(|| p.links.balance_point_m());
+                let t = baselines::static_hover(&p, x);
+                let s = score::score(&p, &t, None)?;
+                (t, s, Vec::new(), 0)
+            } else {
+                let f =
+                    baselines::ferry(&p, mission.planner.ferry_d1_m, mission.planner.ferry_d2_m)?;
+                let s = score::score(
+                    &p,
+                    &f.trajectory,
+                    Some(Masks {
+                        sr: &f.sr,
+                        rd: &f.rd,
+                    }),
+                )?;
+                (f.trajectory, s, Vec::new(), 0)
+            }
+        }
+        Scheme::DelayLimited | Scheme::DelayTolerant => {
+            let (t, s, rep) = best_of_starts(&p, mission)?;
+            let conv = rep.convergence.clone();
+            let it = conv.len() as u32;
+            report.best = Some(rep.name);
+            report.starts = rep.all;
+            (t, s, conv, it)
+        }
+    };
+    let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+    // The effective parameters: the baselines plan with an unlimited buffer and no delay limit.
+    let mut effective = mission.clone();
+    if matches!(scheme, Scheme::Static | Scheme::Ferry) {
+        effective.buffer.size_bits = f64::INFINITY;
+        effective.buffer.delay_limit_slots = None;
+    }
+    Ok((
+        build_plan(
+            &effective,
+            &p,
+            &traj,
+            &score,
+            convergence,
+            iterations,
+            solve_ms,
+        ),
+        report,
+    ))
+}
+
+fn no_fixed_states(m: &Mission, scheme: Scheme) -> Result<(), PlanError> {
+    for (field, s) in [
+        ("vehicle.start", &m.vehicle.start),
+        ("vehicle.end", &m.vehicle.end),
+    ] {
+        if let Some(s) = s {
+            return Err(PlanError::BadParameter {
+                field: field.into(),
+                value: format!("{{ x_m = {}, y_m = {} }}", s.x_m, s.y_m),
+                allowed: format!(
+                    "absent for the {scheme} baseline (it starts at its own hover point); \
+                     use delay-limited or delay-tolerant to plan from a given state"
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+struct Best {
+    name: &'static str,
+    convergence: Vec<f64>,
+    all: Vec<StartReport>,
+}
+
+/// The SCA's initial trajectories (positions, metres): hover at the balance point, the
+/// ferry-like sweep, and oscillations of two amplitudes about the balance point.
+fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
+    let l = p.links.l_m;
+    let xb = p.links.balance_point_m();
+    let mut out = vec![("hover", vec![(xb, 0.0); p.n + 2])];
+    if let Ok(f) = baselines::ferry(p, m.planner.ferry_d1_m, m.planner.ferry_d2_m) {
+        let pos = f.trajectory.x.iter().map(|&x| (x, 0.0)).collect();
+        out.push(("ferry-sweep", pos));
+    }
+    let amp = xb.min(l - xb).max(0.25 * l);
+    out.push(("oscillation", baselines::oscillation(p, xb, amp)));
+    out
+}
+
+fn best_of_starts(p: &Problem, m: &Mission) -> Result<(Trajectory, Score, Best), PlanError> {
+    let max_it = m.planner.max_iterations;
+    let tol = m.planner.tolerance;
+    let starts = starts(p, m);
+    type StartResult = (&'static str, Result<(ScaRun, Score), PlanError>);
+    let results: Vec<StartResult> = std::thread::scope(|s| {
+        let handles: Vec<_> = starts
+            .iter()
+            .map(|(name, init)| {
+                (
+                    *name,
+                    s.spawn(move || {
+                        let run = sca::run(p, init, max_it, tol)?;
+                        let sc = score::score(p, &run.trajectory, None)?;
+                        Ok((run, sc))
+                    }),
+                )
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|(name, h)| {
+                (
+                    name,
+                    h.join().unwrap_or_else(|_| {
+                        Err(PlanError::Solver("an SCA worker thread panicked".into()))
+                    }),
+                )
+            })
+            .collect()
+    });
+    let mut all = Vec::new();
+    let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>)> = None;
+    let mut first_err: Option<PlanError> = None;
+    for (name, r) in results {
+        match r {
+            Ok((run, sc)) => {
+                let conv: Vec<f64> = run.iterations.iter().map(|i| i.objective_bps).collect();
+                all.push(StartReport {
+                    name,
+                    convergence: conv.clone(),
+                    ipm_iterations: run.iterations.iter().map(|i| i.ipm_iterations).collect(),
+                    iteration_ms: run.iterations.iter().map(|i| i.ms).collect(),
+                    setup_ms: run.setup_ms,
+                    exact_bps: sc.avg_throughput_bps,
+                });
+                if best
+                    .as_ref()
+                    .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
+                {
+                    best = Some((run.trajectory, sc, name, conv));
+                }
+            }
+            Err(e) => {
+                tracing::warn!("SCA start {name} failed: {e}");
+                if first_err.is_none() {
+                    first_err = Some(e);
+                }
+            }
+        }
+    }
+    match best {
+        Some((t, s, name, convergence)) => Ok((
+            t,
+            s,
+            Best {
+                name,
+                convergence,
+                all,
+            },
+        )),
+        None => Err(explain(p, first_err)),
+    }
+}
+
+/// Names what is infeasible when every start failed as infeasible: the kinematics (an end state
+/// out of reach) or the queue/delay constraints.
+fn explain(p: &Problem, err: Option<PlanError>) -> PlanError {
+    match err {
+        Some(PlanError::Infeasible { status, .. }) => {
+            let what = if p.end.is_some() && !kinematics_feasible(p) {
+                "vehicle.end is out of reach from the start within the horizon under \
+                 V_max/A_max"
+                    .to_string()
+            } else if p.q0 > 0.0 && p.lreq.is_some() {
+                "buffer.initial_bits cannot be drained within buffer.delay_limit_slots".to_string()
+            } else {
+                "the trajectory constraints".to_string()
+            };
+            PlanError::Infeasible { status, what }
+        }
+        Some(e) => e,
+        None => PlanError::Solver("no SCA start was run".into()),
+    }
+}
+
+/// Whether the kinematic constraints alone (dynamics, limits, start/end) admit a trajectory:
+/// one SCA subproblem with zero rates is that problem, so solve it with the queue unused.
+fn kinematics_feasible(p: &Problem) -> bool {
+    let mut q = p.clone();
+    q.lreq = None;
+    q.q0 = 0.0;
+    q.lq = None;
+    let pos = vec![(q.links.balance_point_m(), 0.0); q.n + 2];
+    match sca::Subproblem::new(&q, &pos) {
+        Ok(mut s) => !matches!(s.solve(), Err(PlanError::Infeasible { .. })),
+        Err(_) => true,
+    }
+}
+
+fn build_plan(
+    m: &Mission,
+    p: &Problem,
+    t: &Trajectory,
+    s: &Score,
+    convergence: Vec<f64>,
+    iterations: u32,
+    solve_ms: f64,
+) -> Plan {
+    let slots = (0..p.n + 2)
+        .map(|k| Slot {
+            n: k,
+            t_s: k as f64 * p.dt,
+            x_m: t.x[k],
+            y_m: t.y[k],
+            vx_mps: t.vx[k],
+            vy_mps: t.vy[k],
+            ax_mps2: t.ax[k],
+            ay_mps2: t.ay[k],
+            r_fso_bps: s.r_fso_bps[k],
+            r_rf_bps: s.r_rf_bps[k],
+            c_sr_bps: s.c_sr_bps[k],
+            c_rd_bps: s.c_rd_bps[k],
+            queue_bits: s.queue_bits[k],
+        })
+        .collect();
+    Plan {
+        parameters: m.clone(),
+        summary: Summary {
+            scheme: m.planner.scheme,
+            avg_throughput_bps: s.avg_throughput_bps,
+            avg_delay_slots: s.avg_delay_slots,
+            iterations,
+            solve_ms,
+        },
+        convergence,
+        slots,
+    }
 }

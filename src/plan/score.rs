@@ -1,0 +1,189 @@
+//! The exact score of a FIXED trajectory: the best average throughput its exact link rates can
+//! carry, with the relay's queue, buffer and delay constraints. A linear program over the
+//! transmit rates, solved with Clarabel. Every plan (SCA or baseline) is scored by it.
+//!
+//! max (1/(N−1)) Σ_{n=2..N} C_RD[n]   (paper eq. (AverageThroughput))
+//! s.t. 0 ≤ C_SR[n] ≤ R_FSO[n], n = 1..N;  0 ≤ C_RD[n] ≤ R_RF[n], n = 2..N;
+//!      Q[n] = Q[n−1] + (C_SR[n] − C_RD[n])·δt  (Q[0] given, C_RD[1] = 0)   (eq. (Q[n]))
+//!      0 ≤ Q[n] ≤ L_Q (no upper rows when L_Q = ∞);  Σ Q[n] ≤ L_req·δt·Σ C_SR[n] (P1 only).
+//! Q ≥ 0 is the causality constraint C_RD[n] ≤ Q[n−1]/δt + C_SR[n] of eq. (C_RD).
+//! A tiny cost ε·Σ C_SR picks, among the optimal solutions, the one that does not pull data
+//! it will never deliver (it cannot lower the throughput: each delivered bit needs one sent).
+
+use super::problem::{infeasible, settings, usable, Problem, Rows, Trajectory};
+use super::PlanError;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSolver, IPSolver};
+
+/// The result of scoring a trajectory, SI units; vectors have one entry per slot 0..N+1.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Score {
+    pub r_fso_bps: Vec<f64>,
+    pub r_rf_bps: Vec<f64>,
+    pub c_sr_bps: Vec<f64>,
+    pub c_rd_bps: Vec<f64>,
+    pub queue_bits: Vec<f64>,
+    pub avg_throughput_bps: f64,
+    pub avg_delay_slots: f64,
+    /// Interior-point iterations of the LP.
+    pub ipm_iterations: u32,
+}
+
+/// Which slots may carry traffic on each hop (the ferry baseline communicates only while
+/// hovering inside its zones); `None` means every slot.
+pub struct Masks<'a> {
+    pub sr: &'a [bool],
+    pub rd: &'a [bool],
+}
+
+const EPS_SR: f64 = 1e-6;
+
+/// Scores `traj` (slots 0..N+1) under the exact rates.
+pub fn score(p: &Problem, traj: &Trajectory, masks: Option<Masks>) -> Result<Score, PlanError> {
+    let n = p.n;
+    if traj.len() != n + 2 {
+        return Err(PlanError::Solver(format!(
+            "trajectory has {} slots, expected N+2 = {}",
+            traj.len(),
+            n + 2
+        )));
+    }
+    let r_fso: Vec<f64> = (0..n + 2)
+        .map(|k| p.links.r_fso(traj.x[k], traj.y[k]))
+        .collect();
+    let r_rf: Vec<f64> = (0..n + 2)
+        .map(|k| p.links.r_rf(traj.x[k], traj.y[k]))
+        .collect();
+    let allow_sr = |k: usize| masks.as_ref().is_none_or(|m| m.sr.get(k) == Some(&true));
+    let allow_rd = |k: usize| masks.as_ref().is_none_or(|m| m.rd.get(k) == Some(&true));
+
+    // Variables per slot k = 1..N: tS, Q, and tD for k >= 2.
+    let mut col = 0usize;
+    let mut ts = vec![usize::MAX; n + 1];
+    let mut td = vec![usize::MAX; n + 1];
+    let mut qv = vec![usize::MAX; n + 1];
+    for k in 1..=n {
+        ts[k] = col;
+        qv[k] = col + 1;
+        col += 2;
+        if k >= 2 {
+            td[k] = col;
+            col += 1;
+        }
+    }
+    let ncols = col;
+    let dt = p.dt;
+    let mut rows = Rows::default();
+    for k in 1..=n {
+        let mut e = vec![(qv[k], 1.0), (ts[k], -dt)];
+        if k >= 2 {
+            e.push((qv[k - 1], -1.0));
+            e.push((td[k], dt));
+        }
+        rows.zero(&e, if k == 1 { p.q0 } else { 0.0 });
+    }
+    for k in 1..=n {
+        let rs = if allow_sr(k) { r_fso[k] / 1e6 } else { 0.0 };
+        rows.nonneg(&[(ts[k], -1.0)], 0.0);
+        rows.nonneg(&[(ts[k], 1.0)], rs);
+        if k >= 2 {
+            let rd = if allow_rd(k) { r_rf[k] / 1e6 } else { 0.0 };
+            rows.nonneg(&[(td[k], -1.0)], 0.0);
+            rows.nonneg(&[(td[k], 1.0)], rd);
+        }
+        rows.nonneg(&[(qv[k], -1.0)], 0.0);
+        if let Some(lq) = p.lq {
+            rows.nonneg(&[(qv[k], 1.0)], lq);
+        }
+    }
+    if let Some(lreq) = p.lreq {
+        let mut e = Vec::with_capacity(2 * n);
+        for k in 1..=n {
+            e.push((qv[k], 1.0));
+            e.push((ts[k], -lreq * dt));
+        }
+        rows.nonneg(&e, 0.0);
+    }
+    let mut q = vec![0.0; ncols];
+    let w = 1.0 / (n as f64 - 1.0);
+    for k in 1..=n {
+        q[ts[k]] = EPS_SR * w;
+        if k >= 2 {
+            q[td[k]] = -w;
+        }
+    }
+    let a = rows.matrix(ncols);
+    let pmat = CscMatrix::<f64>::zeros((ncols, ncols));
+    let mut solver = DefaultSolver::new(
+        &pmat,
+        &q,
+        &a,
+        &rows.b,
+        &rows.cones,
+        settings(200, 1e-9, true)?,
+    )
+    .map_err(|e| PlanError::Solver(format!("scoring LP: {e}")))?;
+    solver.solve();
+    let sol = &solver.solution;
+    if !usable(sol.status) {
+        let status = format!("{:?}", sol.status);
+        return Err(if infeasible(sol.status) {
+            PlanError::Infeasible {
+                status,
+                what: "the queue constraints of the scoring LP (buffer.initial_bits with \
+                       buffer.size_bits / buffer.delay_limit_slots)"
+                    .into(),
+            }
+        } else {
+            PlanError::Numerical {
+                status,
+                context: "scoring LP".into(),
+            }
+        });
+    }
+    if std::env::var_os("SKYRELAY_DEBUG").is_some() {
+        eprintln!(
+            "LP status {:?} iters {} obj {:.7e}",
+            sol.status,
+            sol.iterations,
+            -sol.obj_val * 1e6
+        );
+    }
+    let x = &sol.x;
+    let mut c_sr = vec![0.0; n + 2];
+    let mut c_rd = vec![0.0; n + 2];
+    let mut queue = vec![0.0; n + 2];
+    queue[0] = p.q0 * 1e6;
+    let (mut sum_rd, mut sum_sr, mut sum_q) = (0.0, 0.0, 0.0);
+    for k in 1..=n {
+        // Clip the interior-point solution into its box (it is feasible to ~1e-8).
+        let sr_max = if allow_sr(k) { r_fso[k] / 1e6 } else { 0.0 };
+        let sr = x[ts[k]].clamp(0.0, sr_max);
+        c_sr[k] = sr * 1e6;
+        sum_sr += sr;
+        if k >= 2 {
+            let rd_max = if allow_rd(k) { r_rf[k] / 1e6 } else { 0.0 };
+            let rd = x[td[k]].clamp(0.0, rd_max);
+            c_rd[k] = rd * 1e6;
+            sum_rd += rd;
+        }
+        let qk = x[qv[k]].clamp(0.0, p.lq.unwrap_or(f64::MAX));
+        queue[k] = qk * 1e6;
+        sum_q += qk;
+    }
+    queue[n + 1] = queue[n];
+    Ok(Score {
+        r_fso_bps: r_fso,
+        r_rf_bps: r_rf,
+        c_sr_bps: c_sr,
+        c_rd_bps: c_rd,
+        queue_bits: queue,
+        avg_throughput_bps: sum_rd * 1e6 * w,
+        avg_delay_slots: if sum_sr > 0.0 {
+            sum_q / (sum_sr * dt)
+        } else {
+            0.0
+        },
+        ipm_iterations: sol.iterations,
+    })
+}

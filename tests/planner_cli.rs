@@ -1,0 +1,117 @@
+//! `skyrelay plan` end to end: the summary, `--json`, `--out plan.json`, `--scheme`.
+
+use std::process::Command;
+
+fn skyrelay() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+}
+
+fn mission_path() -> String {
+    format!("{}/missions/paper-default.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn plan_json_summary_and_plan_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("plan.json");
+    let o = skyrelay()
+        .args([
+            "plan",
+            &mission_path(),
+            "--scheme",
+            "static",
+            "--json",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let obj = s.as_object().unwrap();
+    let mut keys: Vec<&str> = obj.keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    assert_eq!(
+        keys,
+        [
+            "avg_delay_slots",
+            "avg_throughput_bps",
+            "iterations",
+            "scheme",
+            "solve_ms"
+        ]
+    );
+    assert_eq!(obj["scheme"], "static");
+    let thr = obj["avg_throughput_bps"].as_f64().unwrap();
+    assert!((thr / 2.0203e7 - 1.0).abs() < 5e-3, "{thr}");
+    assert_eq!(obj["iterations"], 0);
+
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let slots = plan["slots"].as_array().unwrap();
+    assert_eq!(slots.len(), 202);
+    let want = [
+        "n",
+        "t_s",
+        "x_m",
+        "y_m",
+        "vx_mps",
+        "vy_mps",
+        "ax_mps2",
+        "ay_mps2",
+        "r_fso_bps",
+        "r_rf_bps",
+        "c_sr_bps",
+        "c_rd_bps",
+        "queue_bits",
+    ];
+    for k in want {
+        assert!(slots[7].get(k).is_some(), "slot key {k}");
+    }
+    assert!(plan.get("parameters").is_some() && plan.get("convergence").is_some());
+    assert_eq!(plan["summary"]["scheme"], "static");
+}
+
+#[test]
+fn plan_text_summary_for_the_sca() {
+    let o = skyrelay()
+        .args(["plan", &mission_path(), "--scheme", "delay-tolerant"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    for k in [
+        "scheme",
+        "delay-tolerant",
+        "avg throughput",
+        "bit/s",
+        "avg delay",
+        "SCA iterations",
+        "solve time",
+    ] {
+        assert!(text.contains(k), "{k} missing in:\n{text}");
+    }
+}
+
+#[test]
+fn plan_reports_bad_scheme_and_bad_file() {
+    let o = skyrelay()
+        .args(["plan", &mission_path(), "--scheme", "hover"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("delay-limited | delay-tolerant"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(mission_path())
+        .unwrap()
+        .replace("v_max_mps = 50.0", "v_max_mps = -3.0");
+    std::fs::write(&bad, text).unwrap();
+    let o = skyrelay().arg("plan").arg(&bad).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("vehicle.v_max_mps") && err.contains("-3"),
+        "{err}"
+    );
+}
