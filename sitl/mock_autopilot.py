@@ -116,9 +116,10 @@ def parse_args(argv):
     p.add_argument("--home", default="-35.363262,149.165237,584.0",
                    help="home LAT,LON,ALT (deg, deg, m AMSL); local NED origin. "
                         "Default -35.363262,149.165237,584.0 (ArduPilot SITL)")
-    p.add_argument("--capacity", type=int, default=718,
+    p.add_argument("--capacity", type=int, default=2000,
                    help="max mission items (including ArduPilot's home item); larger counts get "
-                        "MAV_MISSION_NO_SPACE (default 718, ArduPilot's 16 kB storage)")
+                        "MAV_MISSION_NO_SPACE (default 2000, PX4's limit; ArduPilot's depends "
+                        "on the board's storage, ~700 on 32 kB FRAM)")
     p.add_argument("--drop", type=float, default=0.0,
                    help="datagram drop probability, both directions (default 0)")
     p.add_argument("--drop-in", type=float, default=None, help="drop probability, received only")
@@ -1103,8 +1104,9 @@ class Mock:
             if not self.armed:
                 return MAV_RESULT_TEMPORARILY_REJECTED
             self.mode = (main << 16) | (sub << 24)
-            self.enter_behaviour(GUIDED)
+            self.enter_behaviour(LOITER)  # AUTO_TAKEOFF climbs (MIS_TAKEOFF_ALT 2.5 m), then holds
             self.takeoff_target = [self.pos[0], self.pos[1], -2.5]
+            self.landed = False
             return MAV_RESULT_ACCEPTED
         elif main == PX4_MAIN_OFFBOARD:
             t = now()
@@ -1138,7 +1140,7 @@ class Mock:
         if not self.armed:
             return MAV_RESULT_DENIED
         self.mode = (PX4_MAIN_AUTO << 16) | (PX4_SUB_TAKEOFF << 24)
-        self.enter_behaviour(GUIDED)
+        self.enter_behaviour(LOITER)
         self.takeoff_target = [self.pos[0], self.pos[1], -alt]
         self.landed = False
         return MAV_RESULT_ACCEPTED
@@ -1232,6 +1234,8 @@ class Mock:
             if abs(self.pos[2] - tgt[2]) < 0.5:
                 self.hold = list(tgt)
                 self.takeoff_target = None
+                if not self.ap and self.mode == (PX4_MAIN_AUTO << 16) | (PX4_SUB_TAKEOFF << 24):
+                    self.mode = (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24)
             else:
                 return self.approach(tgt, SPEED_UP_MPS), zero
         if b == GUIDED:
@@ -1244,10 +1248,16 @@ class Mock:
                 if not sp.get("frozen"):
                     dt = timeout
                     if sp["pos"] is not None:
+                        # ArduPilot zeroes the velocity/acceleration targets and its shaper
+                        # brings the moving target to rest: hold at the target's stopping point
                         vel = sp["vel"] or zero
                         acc = sp["acc"] or zero
-                        self.hold = [sp["pos"][i] + vel[i] * dt + 0.5 * acc[i] * dt * dt
-                                     for i in range(3)]
+                        tgt = [sp["pos"][i] + vel[i] * dt + 0.5 * acc[i] * dt * dt
+                               for i in range(3)]
+                        vt = [vel[i] + acc[i] * dt for i in range(3)]
+                        sh = vnorm(vt[:2])
+                        stop = sh / (2 * self.a.a_max)
+                        self.hold = [tgt[0] + vt[0] * stop, tgt[1] + vt[1] * stop, tgt[2]]
                     else:
                         self.hold = self.stopping_point()
                     sp["frozen"] = True

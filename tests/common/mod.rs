@@ -151,6 +151,20 @@ fn has_flag(args: &[&str], flag: &str) -> bool {
         .any(|a| *a == flag || a.starts_with(&format!("{flag}=")))
 }
 
+/// The value given to `flag` in `args`, as `--flag VALUE` or `--flag=VALUE`.
+fn flag_value(args: &[&str], flag: &str) -> Option<String> {
+    let eq = format!("{flag}=");
+    for (i, a) in args.iter().enumerate() {
+        if *a == flag {
+            return args.get(i + 1).map(|v| v.to_string());
+        }
+        if let Some(v) = a.strip_prefix(&eq) {
+            return Some(v.to_string());
+        }
+    }
+    None
+}
+
 /// Start a peer on a fresh port, retrying a few times if the port was taken meanwhile.
 fn start_with_port<F>(
     name: &'static str,
@@ -226,14 +240,12 @@ impl Mock {
                 }
                 a
             });
-        let state = match args.iter().position(|a| *a == "--state") {
-            Some(i) if i + 1 < args.len() => PathBuf::from(args[i + 1]),
-            _ => dir.path().join("state.json"),
-        };
-        let log = match args.iter().position(|a| *a == "--log") {
-            Some(i) if i + 1 < args.len() => PathBuf::from(args[i + 1]),
-            _ => dir.path().join("mock.jsonl"),
-        };
+        let state = flag_value(args, "--state")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| dir.path().join("state.json"));
+        let log = flag_value(args, "--log")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| dir.path().join("mock.jsonl"));
         Mock {
             peer,
             port,
