@@ -985,11 +985,15 @@ class Mock:
                 self.statustext(3, f"Mission set current failed: {seq}", addr)
         elif cmd == CMD_MISSION_START:
             r = self.cmd_set_mode_internal_auto()
+        elif cmd == CMD_NAV_LAND:
+            r = self.set_mode_ap(LAND) if self.ap else self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LAND)
+        elif cmd == CMD_NAV_RTL:
+            r = self.set_mode_ap(RTL) if self.ap else self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_RTL)
         elif cmd == CMD_SET_MESSAGE_INTERVAL:
             r = self.cmd_interval(int(p[0]), p[1])
         elif cmd == CMD_REQUEST_MESSAGE:
             mid = int(p[0])
-            if mid in (0, 1, 32, 33, 42, 148, 242, 245):
+            if mid in (0, 1, 32, 33, 42, 49, 148, 242, 245):
                 r = MAV_RESULT_ACCEPTED
                 after = lambda: self.send_stream(mid, addr)  # noqa: E731
             else:
@@ -1492,6 +1496,9 @@ class Mock:
             self.send(self.tx.autopilot_version_encode(
                 caps, 0x04060000, 0, 0, 0, [0] * 8, [0] * 8,
                 [0] * 8, 0, 0, self.a.sysid), addr)
+        elif mid == 49:
+            self.send(self.tx.gps_global_origin_encode(geo.lat_e7, geo.lon_e7, int(geo.alt * 1000),
+                                                       int(now() * 1e6)), addr)
         elif mid == 242:
             self.send(self.tx.home_position_encode(geo.lat_e7, geo.lon_e7, int(geo.alt * 1000),
                                                    0, 0, 0, [1, 0, 0, 0], 0, 0, 0), addr)
