@@ -1,9 +1,15 @@
-//! `skyrelay run`: fly a mission, or with `--dry-run` plan it and export the mission files.
+//! `skyrelay run`: fly a mission (the daemon), or with `--dry-run` plan it and export the
+//! mission files.
 
 use anyhow::Context as _;
 use skyrelay::config::{Autopilot, Mission};
+use skyrelay::daemon::run::StatusLine;
+use skyrelay::daemon::status::Outcome;
+use skyrelay::daemon::{RunConfig, RunMode};
+use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -15,9 +21,35 @@ pub struct Args {
     /// Output folder of the dry run (replaced as a whole; created if missing).
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
-    /// Mission dialect: ardupilot | px4 (default: the mission file's mission.autopilot).
+    /// Mission dialect: ardupilot | px4 (default: the mission file's mission.autopilot; when
+    /// flying, the vehicle's HEARTBEAT decides).
     #[arg(long, value_parser = parse_autopilot)]
     pub autopilot: Option<Autopilot>,
+    /// Connection to the autopilot: udpin:HOST:PORT, udpout:HOST:PORT or tcpout:HOST:PORT.
+    #[arg(long, required_unless_present = "dry_run")]
+    pub connect: Option<String>,
+    /// How the vehicle follows the plan: an uploaded mission (AUTO / MISSION) or a setpoint
+    /// stream (GUIDED / OFFBOARD).
+    #[arg(long, value_enum, default_value = "mission")]
+    pub mode: RunMode,
+    /// Arm, take off and change modes ourselves (otherwise wait for the pilot to do it).
+    #[arg(long)]
+    pub arm: bool,
+    /// Also take link estimates as JSON lines on a local UDP port: udp:HOST:PORT.
+    #[arg(long)]
+    pub estimates: Option<String>,
+    /// Print one JSON status line per second on stdout.
+    #[arg(long)]
+    pub status_json: bool,
+    /// The autopilot's SYS:COMP (default: the first autopilot HEARTBEAT heard).
+    #[arg(long)]
+    pub target: Option<String>,
+    /// MAVLink 2 signing key file (32 bytes raw or 64 hex characters).
+    #[arg(long)]
+    pub signing_key: Option<PathBuf>,
+    /// Seconds to wait for the flight to start (pilot arming, takeoff, reaching the start).
+    #[arg(long, default_value_t = 300.0)]
+    pub start_timeout_s: f64,
 }
 
 fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
@@ -33,10 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.dry_run {
         return dry_run(&args, &mission);
     }
-    anyhow::bail!(
-        "flying needs a vehicle connection, which this build does not have yet; \
-         use --dry-run --out DIR to export the mission files"
-    )
+    fly(args, mission)
 }
 
 /// Plans with the planner, checks, and writes every export (nothing in part on error).
@@ -47,4 +76,85 @@ fn dry_run(args: &Args, mission: &Mission) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("dry run of {} (nothing written)", args.mission.display()))?;
     println!("{report}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// The daemon: connect, plan, upload or stream, follow the clock, re-plan; summary at the end.
+fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
+    let url = args
+        .connect
+        .clone()
+        .context("--connect URL is required without --dry-run")?;
+    if let Some(a) = args.autopilot {
+        mission.mission.autopilot = a;
+    }
+    let mut link = LinkConfig::new(url);
+    if let Some(t) = &args.target {
+        link.target = Some(parse_target(t)?);
+    }
+    if let Some(k) = &args.signing_key {
+        link.signing_key = Some(read_signing_key(k)?);
+    }
+    let mut cfg = RunConfig::new(mission, link, args.mode);
+    cfg.arm = args.arm;
+    cfg.status_json = args.status_json;
+    cfg.estimates = args
+        .estimates
+        .as_deref()
+        .map(skyrelay::daemon::estimates::parse_source)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    if !(args.start_timeout_s.is_finite() && (1.0..=86_400.0).contains(&args.start_timeout_s)) {
+        anyhow::bail!(
+            "--start-timeout-s = {} is out of range: allowed [1, 86400]",
+            args.start_timeout_s
+        );
+    }
+    cfg.start_timeout = Duration::from_secs_f64(args.start_timeout_s);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    let summary = rt.block_on(skyrelay::daemon::run(cfg, shutdown_signal()))?;
+    println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
+    eprintln!(
+        "skyrelay run: {:?} after {:.1} s ({} mode): {} re-plan(s), {} failed re-plan(s), \
+         {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es)",
+        summary.outcome,
+        summary.flown_s,
+        summary.mode,
+        summary.replans.len(),
+        summary.replan_failures,
+        summary.upload_failures,
+        summary.tracking_error_mean_m,
+        summary.tracking_error_max_m,
+        summary.heartbeat_losses
+    );
+    Ok(match summary.outcome {
+        Outcome::HorizonEnd | Outcome::Signal => ExitCode::SUCCESS,
+        Outcome::HeartbeatLost => ExitCode::from(3),
+    })
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
 }

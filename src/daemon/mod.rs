@@ -8,4 +8,8 @@
 pub mod estimates;
 pub mod policy;
 pub mod replan;
+pub mod run;
 pub mod status;
+pub mod wiring;
+
+pub use run::{run, DaemonError, RunConfig, RunMode};

@@ -119,6 +119,8 @@ pub struct RunSummary {
     pub final_plan_avg_throughput_bps: f64,
     pub estimates_received: u32,
     pub estimates_rejected: u32,
+    /// Guided mode: setpoints sent.
+    pub setpoints_sent: u64,
 }
 
 #[cfg(test)]

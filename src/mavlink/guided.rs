@@ -2,11 +2,17 @@
 //! modes), takeoff, message rates, and SET_POSITION_TARGET_LOCAL_NED setpoints.
 //! Knows nothing of the paper.
 
-use super::telemetry::Heartbeat;
+use super::telemetry::{classify, Heartbeat, Telemetry};
+use super::transport::{Link, LinkError};
+use mavlink::dialects::common::MavResult;
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, PositionTargetTypemask,
     COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{broadcast, watch};
 
 /// Which firmware family's mode numbers to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,6 +182,214 @@ pub fn setpoint(
         target_component: target.1,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
     })
+}
+
+/// Why a confirmed command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandError {
+    #[error("{step}: {source}")]
+    Link {
+        step: &'static str,
+        #[source]
+        source: LinkError,
+    },
+    #[error("{step}: the vehicle answered {result:?}")]
+    Refused {
+        step: &'static str,
+        result: MavResult,
+    },
+    #[error("{step}: accepted, but the vehicle's HEARTBEAT did not show it within {timeout:?}")]
+    NotConfirmed {
+        step: &'static str,
+        timeout: Duration,
+    },
+}
+
+/// COMMAND_LONG timeout per attempt and retries (the spec's 1500 ms, 3 resends).
+pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(1500);
+pub const COMMAND_RETRIES: u32 = 3;
+
+/// Sends a command and requires MAV_RESULT_ACCEPTED.
+pub async fn command_accepted(
+    link: &Link,
+    step: &'static str,
+    (command, params): (MavCmd, [f32; 7]),
+) -> Result<(), CommandError> {
+    let result = link
+        .command_long(command, params, COMMAND_TIMEOUT, COMMAND_RETRIES)
+        .await
+        .map_err(|source| CommandError::Link { step, source })?;
+    if result == MavResult::MAV_RESULT_ACCEPTED {
+        Ok(())
+    } else {
+        Err(CommandError::Refused { step, result })
+    }
+}
+
+/// Waits until a HEARTBEAT of the target satisfies `pred`, up to `timeout`.
+pub async fn wait_heartbeat(
+    link: &Link,
+    timeout: Duration,
+    mut pred: impl FnMut(&Heartbeat) -> bool,
+) -> Option<Heartbeat> {
+    let target = link.target()?;
+    let mut rx = link.subscribe();
+    let wait = async {
+        loop {
+            match rx.recv().await {
+                Ok(m) => {
+                    let (h, msg) = &*m;
+                    if let Some(Telemetry::Heartbeat(hb)) =
+                        classify(h, msg, target.system, target.component)
+                    {
+                        if pred(&hb) {
+                            return Some(hb);
+                        }
+                    }
+                }
+                Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(broadcast::error::RecvError::Closed) => return None,
+            }
+        }
+    };
+    tokio::time::timeout(timeout, wait).await.ok().flatten()
+}
+
+/// How long a mode change or arming may take to show in the HEARTBEAT (it comes at 1 Hz).
+pub const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Sets a flight mode: MAV_CMD_DO_SET_MODE accepted, then a HEARTBEAT in that mode.
+pub async fn set_mode(link: &Link, fw: Firmware, mode: FlightMode) -> Result<(), CommandError> {
+    let step = match mode {
+        FlightMode::Mission => "set mode AUTO/MISSION",
+        FlightMode::Guided => "set mode GUIDED/OFFBOARD",
+        FlightMode::Brake => "set mode BRAKE",
+        FlightMode::Loiter => "set mode LOITER",
+    };
+    command_accepted(link, step, set_mode_params(fw, mode)).await?;
+    wait_heartbeat(link, CONFIRM_TIMEOUT, |hb| in_mode(fw, hb, mode))
+        .await
+        .map(|_| ())
+        .ok_or(CommandError::NotConfirmed {
+            step,
+            timeout: CONFIRM_TIMEOUT,
+        })
+}
+
+/// Arms: MAV_CMD_COMPONENT_ARM_DISARM accepted, then an armed HEARTBEAT.
+pub async fn arm(link: &Link) -> Result<(), CommandError> {
+    let step = "arm";
+    command_accepted(link, step, arm_params(true)).await?;
+    wait_heartbeat(link, CONFIRM_TIMEOUT, |hb| hb.armed)
+        .await
+        .map(|_| ())
+        .ok_or(CommandError::NotConfirmed {
+            step,
+            timeout: CONFIRM_TIMEOUT,
+        })
+}
+
+/// Commands a hold: BRAKE, else LOITER (ArduPilot); AUTO.LOITER (PX4).
+pub async fn hold(link: &Link, fw: Firmware) -> Result<FlightMode, CommandError> {
+    match set_mode(link, fw, FlightMode::Brake).await {
+        Ok(()) => Ok(FlightMode::Brake),
+        Err(e) if fw == Firmware::ArduCopter => {
+            tracing::warn!(error = %e, "BRAKE refused, trying LOITER");
+            set_mode(link, fw, FlightMode::Loiter)
+                .await
+                .map(|()| FlightMode::Loiter)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// One setpoint in the vehicle's LOCAL_NED frame (relative to its EKF origin).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetpointNed {
+    pub pos: [f64; 3],
+    pub vel: [f64; 3],
+    pub acc: [f64; 3],
+}
+
+impl SetpointNed {
+    /// Zero-velocity, zero-acceleration hold at `pos`.
+    pub fn hold(pos: [f64; 3]) -> Self {
+        SetpointNed {
+            pos,
+            vel: [0.0; 3],
+            acc: [0.0; 3],
+        }
+    }
+    fn is_finite(&self) -> bool {
+        self.pos
+            .iter()
+            .chain(&self.vel)
+            .chain(&self.acc)
+            .all(|x| x.is_finite())
+    }
+}
+
+/// What the stream sends: a function of the stream clock (seconds since the stream's epoch).
+pub type SetpointSource = Arc<dyn Fn(f64) -> SetpointNed + Send + Sync>;
+
+/// Counters of a setpoint stream.
+#[derive(Debug, Default)]
+pub struct StreamStats {
+    pub sent: AtomicU64,
+    pub send_errors: AtomicU64,
+    pub non_finite_skipped: AtomicU64,
+}
+
+/// Streams SET_POSITION_TARGET_LOCAL_NED at `hz` from whatever source `source` holds at each
+/// tick (swapping the source switches plans at the next setpoint). Ends when the source's
+/// sender is dropped. A non-finite setpoint is never sent (the previous one is repeated).
+pub async fn stream_setpoints(
+    link: Link,
+    hz: f64,
+    epoch: tokio::time::Instant,
+    mut source: watch::Receiver<SetpointSource>,
+    stats: Arc<StreamStats>,
+) {
+    let Some(target) = link.target() else {
+        tracing::error!("setpoint stream: no target");
+        return;
+    };
+    let period = Duration::from_secs_f64(1.0 / hz.clamp(0.1, 100.0));
+    let mut tick = tokio::time::interval(period);
+    let mut last: Option<SetpointNed> = None;
+    loop {
+        tick.tick().await;
+        if source.has_changed().is_err() {
+            return; // sender dropped
+        }
+        let now = tokio::time::Instant::now();
+        let t = now.duration_since(epoch).as_secs_f64();
+        let f = source.borrow_and_update().clone();
+        let mut sp = f(t);
+        if !sp.is_finite() {
+            stats.non_finite_skipped.fetch_add(1, Ordering::Relaxed);
+            match last {
+                Some(l) => sp = l,
+                None => continue,
+            }
+        }
+        last = Some(sp);
+        let ms = (t * 1000.0).clamp(0.0, u32::MAX as f64) as u32;
+        let msg = setpoint(
+            (target.system, target.component),
+            ms,
+            sp.pos,
+            sp.vel,
+            sp.acc,
+        );
+        match link.send(&msg).await {
+            Ok(()) => stats.sent.fetch_add(1, Ordering::Relaxed),
+            Err(e) => {
+                tracing::warn!(error = %e, "setpoint send failed");
+                stats.send_errors.fetch_add(1, Ordering::Relaxed)
+            }
+        };
+    }
 }
 
 #[cfg(test)]

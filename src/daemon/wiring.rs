@@ -1,0 +1,110 @@
+//! The daemon's calls into the mission builder and the mission protocol, in one place.
+
+use super::replan::ActivePlan;
+use crate::config::{Autopilot, Geodetic, Mission};
+use crate::mavlink::guided::Firmware;
+use crate::mavlink::mission_upload::{self, UploadConfig};
+use crate::mavlink::transport::Link;
+use crate::mission::waypoints::{build_mission, MissionOptions, MissionPlan};
+use mavlink::dialects::common::MavCmd;
+
+/// A mission built from a plan, with what the daemon needs to know about it.
+#[derive(Debug, Clone)]
+pub struct MissionItems {
+    pub mission: MissionPlan,
+    /// Mission time of the plan's time 0.
+    pub t0_s: f64,
+    /// Seq of the NAV_TAKEOFF item, if the mission has one.
+    pub takeoff_seq: Option<u16>,
+}
+
+impl MissionItems {
+    pub fn len(&self) -> usize {
+        self.mission.items.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.mission.items.is_empty()
+    }
+    /// Seq of the item to make current at mission time `tau`.
+    pub fn item_to_fly_next(&self, tau: f64) -> u16 {
+        self.mission.next_seq(tau - self.t0_s)
+    }
+}
+
+/// Builds the mission for `plan` from mission time `from_tau` on, relative altitudes to `home`.
+pub fn build_items(
+    plan: &ActivePlan,
+    mission: &Mission,
+    fw: Firmware,
+    home: Geodetic,
+    with_takeoff: bool,
+    from_tau: f64,
+) -> Result<MissionItems, String> {
+    let opts = MissionOptions {
+        autopilot: match fw {
+            Firmware::ArduCopter => Autopilot::Ardupilot,
+            Firmware::Px4 => Autopilot::Px4,
+        },
+        takeoff: with_takeoff,
+        tolerance_m: mission.mission.tolerance_m,
+        home,
+        start_s: (from_tau - plan.t0_s).max(0.0),
+    };
+    let mut mp = build_mission(&plan.plan, &opts).map_err(|e| e.to_string())?;
+    if fw == Firmware::ArduCopter {
+        // ArduCopter stores only the altitude of NAV_TAKEOFF (yaw is not kept, it reads back
+        // as 0): send what it stores, so the read-back verification compares like with like.
+        for it in &mut mp.items {
+            if it.command == MavCmd::MAV_CMD_NAV_TAKEOFF && it.param4.is_nan() {
+                it.param4 = 0.0;
+            }
+        }
+    }
+    let takeoff_seq = mp
+        .items
+        .iter()
+        .position(|i| i.command == MavCmd::MAV_CMD_NAV_TAKEOFF)
+        .map(|i| i as u16);
+    Ok(MissionItems {
+        mission: mp,
+        t0_s: plan.t0_s,
+        takeoff_seq,
+    })
+}
+
+/// What an upload reported.
+#[derive(Debug, Clone)]
+pub struct Uploaded {
+    pub items: usize,
+    pub seconds: f64,
+    pub verified: bool,
+}
+
+/// The protocol settings the daemon uses: the spec's defaults, verification on for the first
+/// upload. In-flight re-plans skip the read-back (the ACK after every item was requested is
+/// the proof; a lost final ACK is still settled by reading back) to keep the switch fast.
+pub fn upload_config(verify: bool) -> UploadConfig {
+    UploadConfig {
+        verify,
+        ..UploadConfig::default()
+    }
+}
+
+/// Uploads a whole mission (and verifies it by reading it back if `verify`).
+pub async fn upload(link: &Link, items: &MissionItems, verify: bool) -> Result<Uploaded, String> {
+    let r = mission_upload::upload(link, &items.mission.items, &upload_config(verify))
+        .await
+        .map_err(|e| e.to_string())?;
+    Ok(Uploaded {
+        items: r.items,
+        seconds: r.seconds,
+        verified: r.verified,
+    })
+}
+
+/// Makes `seq` current (MAV_CMD_DO_SET_MISSION_CURRENT, confirmed by MISSION_CURRENT).
+pub async fn set_current(link: &Link, seq: u16) -> Result<(), String> {
+    mission_upload::set_current(link, seq, &upload_config(false))
+        .await
+        .map_err(|e| e.to_string())
+}
