@@ -16,7 +16,13 @@ fn synthetic() -> skyrelay::daemon::run::Planner {
         } else {
             vec![[0.0, 0.0]; n]
         };
-        Ok(plan_from_accelerations(m, 0.0, [s.x_m, s.y_m], [s.vx_mps, s.vy_mps], &acc))
+        Ok(plan_from_accelerations(
+            m,
+            0.0,
+            [s.x_m, s.y_m],
+            [s.vx_mps, s.vy_mps],
+            &acc,
+        ))
     })
 }
 
@@ -28,10 +34,33 @@ async fn dev_mission_flight() {
     cfg.arm = true;
     cfg.status_json = true;
     cfg.planner = synthetic();
-    let s = tokio::time::timeout(Duration::from_secs(100), skyrelay::daemon::run(cfg, std::future::pending()))
-        .await
-        .unwrap();
+    let s = tokio::time::timeout(
+        Duration::from_secs(100),
+        skyrelay::daemon::run(cfg, std::future::pending()),
+    )
+    .await
+    .unwrap();
     eprintln!("{s:#?}");
     eprintln!("{}", mock.stderr());
+    s.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dev_guided_flight() {
+    let mock = Mock::start(&["--home=-35.363262,149.165237,584.0", "--duration", "120"]);
+    let m = Mission::load(manifest_dir().join("tests/data/daemon-short.toml")).unwrap();
+    let mut cfg = RunConfig::new(m, LinkConfig::new(mock.url()), RunMode::Guided);
+    cfg.arm = true;
+    cfg.status_json = true;
+    cfg.planner = synthetic();
+    let s = tokio::time::timeout(
+        Duration::from_secs(100),
+        skyrelay::daemon::run(cfg, std::future::pending()),
+    )
+    .await
+    .unwrap();
+    eprintln!("{s:#?}");
+    let sp = mock.messages_of_type("SET_POSITION_TARGET_LOCAL_NED");
+    eprintln!("setpoints {}", sp.len());
     s.unwrap();
 }

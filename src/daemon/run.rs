@@ -54,7 +54,9 @@ pub type Planner = Arc<dyn Fn(&Mission, Option<&Plan>) -> Result<Plan, String> +
 
 /// skyrelay's planner (`plan::make_plan`).
 pub fn default_planner() -> Planner {
-    Arc::new(|m: &Mission, _warm: Option<&Plan>| crate::plan::make_plan(m).map_err(|e| e.to_string()))
+    Arc::new(|m: &Mission, _warm: Option<&Plan>| {
+        crate::plan::make_plan(m).map_err(|e| e.to_string())
+    })
 }
 
 /// Everything a run needs.
@@ -577,20 +579,19 @@ impl Flight {
         plan: &ActivePlan,
         frame: &LocalFrame,
         origin: [f64; 3],
-        h: f64,
+        _h: f64,
         tau: f64,
     ) -> SetpointNed {
-        let end = tau >= plan.end_s();
-        let k = plan.sample(tau);
-        let p = frame.local_to_ned([k.pos[0], k.pos[1], h]);
-        let pos = [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]];
-        if end {
-            return SetpointNed::hold(pos);
+        // S in the vehicle's LOCAL_NED frame is minus the origin's position relative to S.
+        let offset = [-origin[0], -origin[1], -origin[2]];
+        let sp = crate::mission::setpoints::setpoint_at(&plan.plan, frame, tau - plan.t0_s, offset);
+        if tau >= plan.end_s() {
+            return SetpointNed::hold(sp.pos_ned);
         }
         SetpointNed {
-            pos,
-            vel: frame.vec_to_ned([k.vel[0], k.vel[1], 0.0]),
-            acc: frame.vec_to_ned([k.acc[0], k.acc[1], 0.0]),
+            pos: sp.pos_ned,
+            vel: sp.vel_ned,
+            acc: sp.acc_ned,
         }
     }
 
@@ -681,11 +682,22 @@ impl Flight {
     ) -> Result<Option<Outcome>, DaemonError> {
         let guided = self.cfg.mode == RunMode::Guided;
         let h = self.cfg.mission.site.altitude_m;
+        let mut start_hold_set = false;
         if guided {
-            // The stream starts before the mode switch: hold at the plan's start point.
+            // The stream starts before the mode switch. PX4: hold at the plan's start point
+            // (OFFBOARD takes off toward it). ArduCopter: hold where the vehicle is until it
+            // is airborne (its takeoff is a command; a landed Copter ignores guided targets),
+            // then the start point.
             let a = self.active.clone();
             let sp = Self::plan_setpoint(&a, &self.frame, self.origin_ned, h, 0.0);
-            self.start_stream(Self::hold_source(sp.pos));
+            let here = self.measured_ned().unwrap_or(sp.pos);
+            let airborne = self.measured.is_some_and(|m| m.pos[2] > 0.5 * h);
+            if self.fw == Firmware::ArduCopter && !airborne {
+                self.start_stream(Self::hold_source(here));
+            } else {
+                self.start_stream(Self::hold_source(sp.pos));
+                start_hold_set = true;
+            }
             tokio::time::sleep(Duration::from_millis(1200)).await; // PX4 wants ~1 s of stream
         }
         if self.cfg.arm {
@@ -750,6 +762,13 @@ impl Flight {
             self.on_message(&m);
             let Some(hb) = self.last_hb else { continue };
             let Some(meas) = self.measured else { continue };
+            if guided && !start_hold_set && meas.pos[2] > 0.9 * h {
+                let a = self.active.clone();
+                let sp = Self::plan_setpoint(&a, &self.frame, self.origin_ned, h, 0.0);
+                self.set_source(Self::hold_source(sp.pos));
+                start_hold_set = true;
+                tracing::info!("airborne: holding at the plan's start point");
+            }
             let ready = if guided {
                 // In GUIDED/OFFBOARD, armed, at altitude and near the start point.
                 hb.armed
@@ -1018,9 +1037,9 @@ impl Flight {
                 let t = std::time::Instant::now();
                 let plan: Plan =
                     tokio::task::spawn_blocking(move || planner(&mission, Some(&prev)))
-                .await
-                .map_err(|e| format!("planner task: {e}"))?
-                .map_err(|e| format!("solve: {e}"))?;
+                        .await
+                        .map_err(|e| format!("planner task: {e}"))?
+                        .map_err(|e| format!("solve: {e}"))?;
                 let solve_ms = t.elapsed().as_secs_f64() * 1e3;
                 let ap = ActivePlan::new(plan, start.tau_s, generation);
                 if !mission_mode {
