@@ -122,6 +122,15 @@ impl LocalFrame {
         [x, y, g.alt_m - self.origin.alt_m]
     }
 
+    /// S's position in the NED frame of a vehicle whose LOCAL_NED origin (EKF origin, or home
+    /// for the mock) is `local_origin`: the offset to add to NED-relative-to-S positions
+    /// (setpoints) so they are in the vehicle's LOCAL_NED. Same convention as
+    /// [`local_to_ned`](Self::local_to_ned): horizontal in S's tangent plane, down from heights.
+    pub fn origin_offset_ned(&self, local_origin: &Geodetic) -> [f64; 3] {
+        let o = self.local_to_ned(self.geodetic_to_local(local_origin));
+        [-o[0] + 0.0, -o[1] + 0.0, -o[2] + 0.0]
+    }
+
     /// A planar plan position at the flight height → WGS-84.
     pub fn plan_to_geodetic(&self, x: f64, y: f64) -> Geodetic {
         self.local_to_geodetic([x, y, self.altitude_m])
@@ -212,6 +221,23 @@ mod tests {
         let g = f.plan_to_geodetic(1000.0, 0.0);
         assert!(g.lon_deg > f.origin.lon_deg && (g.lat_deg - f.origin.lat_deg).abs() < 1e-6);
         assert!((g.alt_m - 550.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn origin_offset_moves_setpoints_into_the_vehicle_frame() {
+        let f = frames()[0];
+        // Vehicle origin 300 m east and 40 m north of S, 12 m lower.
+        let origin = f.local_to_geodetic([300.0, 40.0, -12.0]);
+        let off = f.origin_offset_ned(&origin);
+        assert!(
+            (off[0] - -40.0).abs() < 1e-3 && (off[1] - -300.0).abs() < 1e-3,
+            "{off:?}"
+        );
+        assert!((off[2] - -12.0).abs() < 1e-9, "{off:?}");
+        // A point 100 m above S is 112 m above the origin: down = -112.
+        let p = f.local_to_ned([0.0, 0.0, 100.0]);
+        assert!((p[2] + off[2] - -112.0).abs() < 1e-9);
+        assert_eq!(f.origin_offset_ned(&f.origin), [0.0, 0.0, 0.0]);
     }
 
     #[test]
