@@ -27,30 +27,9 @@ fn missions() -> Vec<(PathBuf, Mission)> {
         .collect()
 }
 
-/// The planner's plan; while the planner is still a stub (it says "not built"), a synthetic
-/// plan at the mission's limits (accelerating at A_max to V_max, braking, a sideways loop).
+/// The planner's plan.
 fn plan_for(m: &Mission) -> Plan {
-    match skyrelay::plan::make_plan(m) {
-        Ok(p) => p,
-        Err(e) if e.to_string().contains("not built") => {
-            use skyrelay::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
-            let n = m.slots();
-            let (v, a, dt) = (m.vehicle.v_max_mps, m.vehicle.a_max_mps2, m.horizon.slot_s);
-            let l = m.destination_distance_m();
-            let mut acc = transfer_accelerations(0.9 * l, v, a, dt, n, 3);
-            // Drop the trailing hover: the loop starts from rest.
-            while acc.last() == Some(&[0.0, 0.0]) {
-                acc.pop();
-            }
-            for k in 0..(n / 5) {
-                let th = k as f64 / (n / 5) as f64 * std::f64::consts::TAU;
-                acc.push([0.6 * a * th.sin(), 0.8 * a * th.cos()]);
-            }
-            acc.resize(n + 1, [0.0, 0.0]);
-            plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
-        }
-        Err(e) => panic!("{}: planner failed: {e}", m.name),
-    }
+    skyrelay::plan::make_plan(m).unwrap_or_else(|e| panic!("{}: planner failed: {e}", m.name))
 }
 
 #[test]
@@ -89,8 +68,17 @@ fn bundled_missions_load_and_are_named_after_their_files() {
 fn every_bundled_mission_within_tolerance_and_limits() {
     let dir = tempfile::tempdir().unwrap();
     println!(
-        "{:<16} {:>6} {:>6} {:>10} {:>9} {:>9} {:>9}",
-        "mission", "slots", "wps", "worst dev", "tol", "v max", "a max"
+        "{:<16} {:>5} {:>4} {:>5} {:>10} {:>10} {:>6} {:>10} {:>11} {:>8}",
+        "mission",
+        "slots",
+        "wps",
+        "items",
+        "dev@slots",
+        "dev@sub",
+        "tol",
+        "v max",
+        "a max",
+        "mean x"
     );
     for (_, m) in missions() {
         let plan = plan_for(&m);
@@ -160,20 +148,34 @@ fn every_bundled_mission_within_tolerance_and_limits() {
                 }
             }
         }
+        let mean_x = plan.slots.iter().map(|s| s.x_m).sum::<f64>() / plan.slots.len() as f64;
         println!(
-            "{:<16} {:>6} {:>6} {:>8.3} m {:>7.1} m {:>5.2} m/s {:>5.2} m/s²",
+            "{:<16} {:>5} {:>4} {:>5} {:>8.3} m {:>8.3} m {:>4} m {:>6.2} m/s {:>6.2} m/s² {:>6.0} m",
             m.name,
             plan.slots.len(),
             ex.mission.waypoints.len(),
+            ex.mission.items.len(),
             worst,
+            ex.mission.worst_deviation_m,
             tol,
             vm,
-            am
+            am,
+            mean_x
+        );
+        assert!(
+            ex.mission.worst_deviation_m <= tol && worst <= ex.mission.worst_deviation_m + 1e-9
         );
 
         // pymavlink loads the exported .waypoints with the same items.
         let out = dir.path().join(&m.name);
         export::write_dir(&plan, &ex, &out).unwrap();
+        let schema = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/qgc-plan.schema.json");
+        assert_eq!(
+            common::jsonschema_errors(&out.join("mission.plan"), &schema),
+            None,
+            "{}",
+            m.name
+        );
         let py = common::mavwp_load(&out.join("mission.waypoints"));
         assert_eq!(py.len(), ex.mission.items.len(), "{}", m.name);
         for (a, b) in ex.mission.items.iter().zip(&py) {
@@ -205,12 +207,6 @@ fn cli_dry_run_on_the_default_mission() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     let stderr = String::from_utf8_lossy(&o.stderr);
-    if stderr.contains("not built") {
-        // The planner is still a stub: the dry run must fail cleanly and write nothing.
-        assert!(!o.status.success());
-        assert!(!out.exists(), "nothing may be written on error");
-        return;
-    }
     assert!(o.status.success(), "{stdout}\n{stderr}");
     for f in export::FILES {
         assert!(out.join(f).is_file(), "{f} missing");
