@@ -148,8 +148,9 @@ pub struct Rf {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Buffer {
-    /// L_Q, bits; `inf` for an unlimited buffer.
-    #[serde(default = "d_buffer")]
+    /// L_Q, bits; `inf` for an unlimited buffer. JSON has no infinity: serde_json writes it
+    /// as `null`, which reads back as `inf` (so a plan.json round-trips).
+    #[serde(default = "d_buffer", deserialize_with = "de_inf_if_null")]
     pub size_bits: f64,
     /// L_req, slots; absent means delay-tolerant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -157,6 +158,11 @@ pub struct Buffer {
     /// Q[0], bits.
     #[serde(default)]
     pub initial_bits: f64,
+}
+
+/// A number, or `null` for +infinity (how serde_json writes an infinite f64).
+fn de_inf_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
 /// Which trajectory the planner produces.
@@ -818,6 +824,11 @@ delay_limit_slots = 5.0
         let text = format!("{text}\n[planner]\nscheme = \"delay-tolerant\"\n");
         let m = Mission::from_toml_str(&text).unwrap();
         assert!(m.buffer.size_bits.is_infinite());
+        // JSON writes inf as null; it reads back as inf.
+        let json = serde_json::to_string(&m).unwrap();
+        assert!(json.contains("\"size_bits\":null"), "{json}");
+        let back: Mission = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, m);
     }
 
     #[test]

@@ -169,6 +169,10 @@ fn every_bundled_mission_within_tolerance_and_limits() {
         // pymavlink loads the exported .waypoints with the same items.
         let out = dir.path().join(&m.name);
         export::write_dir(&plan, &ex, &out).unwrap();
+        let back: Plan =
+            serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap())
+                .unwrap_or_else(|e| panic!("{}: plan.json does not read back: {e}", m.name));
+        assert_eq!(back, plan, "{}: plan.json is not the plan", m.name);
         let schema = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/qgc-plan.schema.json");
         assert_eq!(
             common::jsonschema_errors(&out.join("mission.plan"), &schema),

@@ -74,7 +74,9 @@ fn dry_run(args: &Args, mission: &Mission) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("planning {}", args.mission.display()))?;
     let report = skyrelay::mission::export::dry_run(&plan, &args.out, args.autopilot)
         .with_context(|| format!("dry run of {} (nothing written)", args.mission.display()))?;
-    println!("{report}");
+    // A closed stdout (`| head`) is not an error of the dry run: the files are written.
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stdout(), "{report}");
     Ok(ExitCode::SUCCESS)
 }
 
