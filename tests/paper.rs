@@ -196,7 +196,11 @@ fn table_p2_infinite_buffer() {
     );
     // Several starts ran and the best was kept.
     assert!(rep.starts.len() >= 3);
-    let best = rep.starts.iter().map(|s| s.exact_bps).fold(0.0, f64::max);
+    let best = rep
+        .starts
+        .iter()
+        .filter_map(|s| s.exact_bps)
+        .fold(0.0, f64::max);
     assert_eq!(best, p.summary.avg_throughput_bps);
 }
 

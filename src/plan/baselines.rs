@@ -120,6 +120,24 @@ pub fn ferry(p: &Problem, d1_m: f64, d2_m: f64) -> Result<Ferry, PlanError> {
     Ok(Ferry { trajectory, sr, rd })
 }
 
+/// A shuttle: rest-to-rest moves at V_max/A_max back and forth between x1 and x2 (starting at
+/// x1), without dwelling (positions only: an SCA start for store-and-carry with a finite buffer).
+pub fn shuttle(p: &Problem, x1: f64, x2: f64) -> Vec<(f64, f64)> {
+    let vmax = p.vmax * 1e3 / p.dt;
+    let amax = p.amax * 1e3 / (p.dt * p.dt);
+    let there = rest_to_rest_move(x2 - x1, vmax, amax, p.dt);
+    let back: Vec<f64> = there.iter().map(|a| -a).collect();
+    let mut ax = Vec::with_capacity(p.n + 1);
+    while ax.len() < p.n + 1 && !there.is_empty() {
+        ax.extend_from_slice(&there);
+        ax.extend_from_slice(&back);
+    }
+    ax.resize(p.n + 1, 0.0);
+    let ay = vec![0.0; p.n + 1];
+    let t = Trajectory::integrate([x1, 0.0, 0.0, 0.0], &ax, &ay, p.dt);
+    t.x.into_iter().map(|x| (x, 0.0)).collect()
+}
+
 /// An oscillation x(t) = x_c + A·sin(ω·t) within V_max/A_max (positions only: an SCA start).
 pub fn oscillation(p: &Problem, x_c: f64, amp: f64) -> Vec<(f64, f64)> {
     let vmax = p.vmax * 1e3 / p.dt;

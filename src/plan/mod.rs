@@ -13,7 +13,6 @@ pub mod score;
 use crate::config::{ConfigError, Mission, Scheme};
 use crate::trajectory::{Plan, Slot, Summary};
 use problem::{Problem, Trajectory};
-use sca::ScaRun;
 use score::{Masks, Score};
 use std::time::Instant;
 
@@ -52,8 +51,10 @@ pub struct StartReport {
     /// Wall-clock per SCA iteration (update + solve), ms.
     pub iteration_ms: Vec<f64>,
     pub setup_ms: f64,
-    /// Exact score of the start's final trajectory, bit/s.
-    pub exact_bps: f64,
+    /// Exact score of the start's final trajectory, bit/s (`None` if pruned or failed).
+    pub exact_bps: Option<f64>,
+    /// Dropped early as dominated by another start.
+    pub pruned: bool,
 }
 
 /// What [`make_plan_report`] measured besides the plan.
@@ -167,69 +168,91 @@ fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
     }
     let amp = xb.min(l - xb).max(0.25 * l);
     out.push(("oscillation", baselines::oscillation(p, xb, amp)));
+    if p.lq.is_some() {
+        out.push(("shuttle", baselines::shuttle(p, 0.0, l)));
+    }
     out
 }
+
+/// A start is dropped when, after [`PRUNE_AFTER`] iterations, even [`PRUNE_HORIZON`] more
+/// iterations at its current rate of improvement would not lift it above the leading start by
+/// [`PRUNE_MARGIN`] (relative). The starts advance in lock-step, so this is deterministic.
+const PRUNE_AFTER: usize = 5;
+const PRUNE_HORIZON: f64 = 10.0;
+const PRUNE_MARGIN: f64 = 1e-4;
 
 fn best_of_starts(p: &Problem, m: &Mission) -> Result<(Trajectory, Score, Best), PlanError> {
     let max_it = m.planner.max_iterations;
     let tol = m.planner.tolerance;
     let starts = starts(p, m);
-    type StartResult = (&'static str, Result<(ScaRun, Score), PlanError>);
-    let results: Vec<StartResult> = std::thread::scope(|s| {
-        let handles: Vec<_> = starts
+    let names: Vec<&'static str> = starts.iter().map(|s| s.0).collect();
+    let mut states: Vec<sca::ScaState> = starts
+        .into_iter()
+        .map(|(_, init)| sca::ScaState::new(p, init, max_it, tol))
+        .collect();
+    let mut pruned = vec![false; states.len()];
+    while states.iter().any(|s| !s.done()) {
+        std::thread::scope(|sc| {
+            for st in states.iter_mut().filter(|s| !s.done()) {
+                sc.spawn(move || st.step());
+            }
+        });
+        let lead = states
             .iter()
-            .map(|(name, init)| {
-                (
-                    *name,
-                    s.spawn(move || {
-                        let run = sca::run(p, init, max_it, tol)?;
-                        let sc = score::score(p, &run.trajectory, None)?;
-                        Ok((run, sc))
-                    }),
-                )
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|(name, h)| {
-                (
-                    name,
-                    h.join().unwrap_or_else(|_| {
-                        Err(PlanError::Solver("an SCA worker thread panicked".into()))
-                    }),
-                )
-            })
-            .collect()
-    });
+            .filter_map(|s| s.objective())
+            .fold(f64::MIN, f64::max);
+        for (i, st) in states.iter_mut().enumerate() {
+            let r = &st.iterations;
+            if st.done() || r.len() < PRUNE_AFTER {
+                continue;
+            }
+            let (last, prev) = (r[r.len() - 1].objective_bps, r[r.len() - 2].objective_bps);
+            let projected = last + PRUNE_HORIZON * (last - prev).max(0.0);
+            if projected < lead + PRUNE_MARGIN * lead.abs() && last < lead {
+                st.stop();
+                pruned[i] = true;
+            }
+        }
+    }
     let mut all = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>)> = None;
     let mut first_err: Option<PlanError> = None;
-    for (name, r) in results {
-        match r {
-            Ok((run, sc)) => {
-                let conv: Vec<f64> = run.iterations.iter().map(|i| i.objective_bps).collect();
-                all.push(StartReport {
-                    name,
-                    convergence: conv.clone(),
-                    ipm_iterations: run.iterations.iter().map(|i| i.ipm_iterations).collect(),
-                    iteration_ms: run.iterations.iter().map(|i| i.ms).collect(),
-                    setup_ms: run.setup_ms,
-                    exact_bps: sc.avg_throughput_bps,
-                });
-                if best
-                    .as_ref()
-                    .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
-                {
-                    best = Some((run.trajectory, sc, name, conv));
-                }
-            }
+    for ((st, name), was_pruned) in states.into_iter().zip(names).zip(pruned) {
+        let run = match st.finish() {
+            Ok(r) => r,
             Err(e) => {
                 tracing::warn!("SCA start {name} failed: {e}");
-                if first_err.is_none() {
-                    first_err = Some(e);
+                first_err.get_or_insert(e);
+                continue;
+            }
+        };
+        let conv: Vec<f64> = run.iterations.iter().map(|i| i.objective_bps).collect();
+        let mut rep = StartReport {
+            name,
+            convergence: conv.clone(),
+            ipm_iterations: run.iterations.iter().map(|i| i.ipm_iterations).collect(),
+            iteration_ms: run.iterations.iter().map(|i| i.ms).collect(),
+            setup_ms: run.setup_ms,
+            exact_bps: None,
+            pruned: was_pruned,
+        };
+        if !was_pruned {
+            match score::score(p, &run.trajectory, None) {
+                Ok(sc) => {
+                    rep.exact_bps = Some(sc.avg_throughput_bps);
+                    if best
+                        .as_ref()
+                        .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
+                    {
+                        best = Some((run.trajectory, sc, name, conv));
+                    }
+                }
+                Err(e) => {
+                    first_err.get_or_insert(e);
                 }
             }
         }
+        all.push(rep);
     }
     match best {
         Some((t, s, name, convergence)) => Ok((

@@ -259,7 +259,7 @@ pub fn nz_index(a: &CscMatrix<f64>, row: usize, col: usize) -> Option<usize> {
 }
 
 /// Solver settings for every solve: presolve off (so in-place updates are always accepted),
-/// single-threaded QDLDL, quiet.
+/// single-threaded QDLDL, quiet (set SKYRELAY_VERBOSE to see Clarabel's log).
 pub fn settings(max_iter: u32, tol: f64, refine: bool) -> Result<DefaultSettings<f64>, PlanError> {
     DefaultSettingsBuilder::default()
         .verbose(std::env::var_os("SKYRELAY_VERBOSE").is_some())

@@ -490,79 +490,140 @@ impl<'a> Subproblem<'a> {
         // The SCA objective: average t_D minus the elastic penalty (zero once the trajectory
         // is inside the bounds' positive region), bit/s. A lower bound of the exact score.
         let obj = -sol.obj_val * 1e6;
-        if std::env::var_os("SKYRELAY_DEBUG").is_some() {
-            let (mut vs, mut vd) = (0.0f64, 0.0f64);
-            for k in 1..=n {
-                vs = vs.max(x[v.ts[k]] - p.links.r_fso(traj.x[k], traj.y[k]) / 1e6);
-                if k >= 2 {
-                    vd = vd.max(x[v.td[k]] - p.links.r_rf(traj.x[k], traj.y[k]) / 1e6);
+        Ok((traj, obj, sol.iterations))
+    }
+}
+
+/// Algorithm 1 from one start, advanced one SCA iteration at a time (so several starts can run
+/// in lock-step and be compared deterministically).
+pub struct ScaState<'a> {
+    p: &'a Problem,
+    init: Vec<(f64, f64)>,
+    sub: Option<Subproblem<'a>>,
+    pub iterations: Vec<IterationRecord>,
+    best: Option<Trajectory>,
+    error: Option<PlanError>,
+    done: bool,
+    max_iter: u32,
+    tol: f64,
+    setup_ms: f64,
+}
+
+impl<'a> ScaState<'a> {
+    pub fn new(p: &'a Problem, init: Vec<(f64, f64)>, max_iter: u32, tol: f64) -> ScaState<'a> {
+        ScaState {
+            p,
+            init,
+            sub: None,
+            iterations: Vec::new(),
+            best: None,
+            error: None,
+            done: max_iter == 0,
+            max_iter,
+            tol,
+            setup_ms: 0.0,
+        }
+    }
+
+    /// Whether the run has stopped (converged, iteration limit, failure or [`Self::stop`]).
+    pub fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Stops the run here (a dominated start); its last iterate is kept.
+    pub fn stop(&mut self) {
+        self.done = true;
+    }
+
+    /// The latest SCA objective, bit/s.
+    pub fn objective(&self) -> Option<f64> {
+        self.iterations.last().map(|r| r.objective_bps)
+    }
+
+    /// One SCA iteration: (re-)linearise at the last iterate, solve, record, test convergence.
+    /// A numerical failure after the first iteration keeps the last good iterate and stops.
+    pub fn step(&mut self) {
+        if self.done {
+            return;
+        }
+        let t = Instant::now();
+        let r = self.step_inner();
+        match r {
+            Ok((traj, obj, ipm)) => {
+                self.iterations.push(IterationRecord {
+                    objective_bps: obj,
+                    ipm_iterations: ipm,
+                    ms: t.elapsed().as_secs_f64() * 1e3,
+                });
+                self.best = Some(traj);
+                let k = self.iterations.len();
+                if k as u32 >= self.max_iter {
+                    self.done = true;
+                } else if k >= 2 {
+                    let prev = self.iterations[k - 2].objective_bps;
+                    if obj - prev <= self.tol * obj.abs().max(1.0) {
+                        self.done = true;
+                    }
                 }
             }
-            let sum_td: f64 = (2..=n).map(|k| x[v.td[k]]).sum::<f64>() / (n as f64 - 1.0) * 1e6;
-            let mut qmin = f64::MAX;
-            let mut rmax = 0.0f64;
-            for k in 1..=n {
-                qmin = qmin.min(x[v.q[k]]);
-                let prev = if k == 1 { p.q0 } else { x[v.q[k - 1]] };
-                let td = if k >= 2 { x[v.td[k]] } else { 0.0 };
-                rmax = rmax.max((x[v.q[k]] - prev - dt * (x[v.ts[k]] - td)).abs());
+            Err(e) => {
+                if self.best.is_some() {
+                    tracing::warn!(
+                        "SCA iteration {} failed ({e}); keeping iteration {}",
+                        self.iterations.len() + 1,
+                        self.iterations.len()
+                    );
+                } else {
+                    self.error = Some(e);
+                }
+                self.done = true;
             }
-            eprintln!("qmin {qmin:.3e} recursion residual {rmax:.3e}");
-            eprintln!("obj {obj:.7e} sum_td {sum_td:.7e} max viol tS {vs:.2e} tD {vd:.2e} Mbit/s");
         }
-        Ok((traj, obj, sol.iterations))
+    }
+
+    fn step_inner(&mut self) -> Result<(Trajectory, f64, u32), PlanError> {
+        match (&mut self.sub, &self.best) {
+            (None, _) => {
+                let t0 = Instant::now();
+                self.sub = Some(Subproblem::new(self.p, &self.init)?);
+                self.setup_ms = t0.elapsed().as_secs_f64() * 1e3;
+            }
+            (Some(sub), Some(traj)) => {
+                let pos: Vec<(f64, f64)> =
+                    traj.x.iter().copied().zip(traj.y.iter().copied()).collect();
+                sub.relinearize(&pos)?;
+            }
+            (Some(_), None) => return Err(PlanError::Solver("no iterate".into())),
+        }
+        match &mut self.sub {
+            Some(sub) => sub.solve(),
+            None => Err(PlanError::Solver("no subproblem".into())),
+        }
+    }
+
+    /// The run's result: its last iterate and record, or the error of its first iteration.
+    pub fn finish(self) -> Result<ScaRun, PlanError> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        let trajectory = self
+            .best
+            .ok_or_else(|| PlanError::Solver("no SCA iteration ran".into()))?;
+        Ok(ScaRun {
+            trajectory,
+            iterations: self.iterations,
+            setup_ms: self.setup_ms,
+        })
     }
 }
 
 /// Runs Algorithm 1 from the initial positions `init` (metres, slots 0..N+1): solve, re-linearise
 /// at the solution, repeat until the objective's relative improvement is below `tol` or after
-/// `max_iter` iterations. A numerical failure after the first iteration keeps the last good
-/// trajectory and stops.
+/// `max_iter` iterations.
 pub fn run(p: &Problem, init: &[(f64, f64)], max_iter: u32, tol: f64) -> Result<ScaRun, PlanError> {
-    let t0 = Instant::now();
-    let mut sub = Subproblem::new(p, init)?;
-    let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let mut iterations: Vec<IterationRecord> = Vec::new();
-    let mut best: Option<Trajectory> = None;
-    for it in 0..max_iter {
-        let t = Instant::now();
-        if it > 0 {
-            let traj = best
-                .as_ref()
-                .ok_or_else(|| PlanError::Solver("no iterate".into()))?;
-            let pos: Vec<(f64, f64)> = traj.x.iter().copied().zip(traj.y.iter().copied()).collect();
-            sub.relinearize(&pos)?;
-        }
-        let (traj, obj, ipm) = match sub.solve() {
-            Ok(r) => r,
-            Err(e) if best.is_none() => return Err(e),
-            Err(e) => {
-                tracing::warn!(
-                    "SCA iteration {} failed ({e}); keeping iteration {}",
-                    it + 1,
-                    it
-                );
-                break;
-            }
-        };
-        iterations.push(IterationRecord {
-            objective_bps: obj,
-            ipm_iterations: ipm,
-            ms: t.elapsed().as_secs_f64() * 1e3,
-        });
-        best = Some(traj);
-        let k = iterations.len();
-        if k >= 2 {
-            let prev = iterations[k - 2].objective_bps;
-            if obj - prev <= tol * obj.abs().max(1.0) {
-                break;
-            }
-        }
+    let mut st = ScaState::new(p, init.to_vec(), max_iter, tol);
+    while !st.done() {
+        st.step();
     }
-    let trajectory = best.ok_or_else(|| PlanError::Solver("max_iterations is 0".into()))?;
-    Ok(ScaRun {
-        trajectory,
-        iterations,
-        setup_ms,
-    })
+    st.finish()
 }

@@ -141,14 +141,6 @@ pub fn score(p: &Problem, traj: &Trajectory, masks: Option<Masks>) -> Result<Sco
             }
         });
     }
-    if std::env::var_os("SKYRELAY_DEBUG").is_some() {
-        eprintln!(
-            "LP status {:?} iters {} obj {:.7e}",
-            sol.status,
-            sol.iterations,
-            -sol.obj_val * 1e6
-        );
-    }
     let x = &sol.x;
     let mut c_sr = vec![0.0; n + 2];
     let mut c_rd = vec![0.0; n + 2];

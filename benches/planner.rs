@@ -1,0 +1,152 @@
+//! Planner benchmark (harness = false): prints two tables.
+//!
+//! 1. Whole plan, paper default (N = 200), P1 and P2, all starts, wall-clock over several runs.
+//! 2. Per-SCA-iteration cost for N = 200 … 3200 (T = N·1 s, P1, hover start, a fixed number of
+//!    SCA iterations): SCA iterations, interior-point iterations per SCA iteration, ms.
+//!
+//! Run: `cargo bench --bench planner` (add `-- --quick` for fewer repetitions).
+
+use skyrelay::config::{Mission, Scheme};
+use skyrelay::plan::problem::Problem;
+use skyrelay::plan::{make_plan_report, sca};
+use std::time::Instant;
+
+fn mission() -> Mission {
+    Mission::from_toml_str(include_str!("../missions/paper-default.toml")).expect("bundled mission")
+}
+
+/// Process CPU time (user + system, all threads), ms, from /proc/self/stat (Linux; the kernel's
+/// USER_HZ is 100 on every mainstream distribution). `None` elsewhere.
+fn cpu_ms() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let reps = if quick { 3 } else { 7 };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!("skyrelay planner benchmark ({cores} cores available, release build)\n");
+    println!("Whole plan, paper default N = 200, all starts ({reps} runs; goal < 300 ms each)");
+    println!(
+        "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8}  starts (SCA its, x = pruned)",
+        "case", "exact bit/s", "median ms", "min ms", "max ms", "CPU ms", "SCA its", "IPM its",
+    );
+    let cases = [
+        ("P1 LQ=2.5e9 Lreq=5", Scheme::DelayLimited, 2.5e9, Some(5.0)),
+        ("P2 LQ=2.5e9", Scheme::DelayTolerant, 2.5e9, None),
+        ("P2 LQ=inf", Scheme::DelayTolerant, f64::INFINITY, None),
+    ];
+    for (name, scheme, lq, lreq) in cases {
+        let mut m = mission();
+        m.planner.scheme = scheme;
+        m.buffer.size_bits = lq;
+        m.buffer.delay_limit_slots = lreq;
+        let mut ms = Vec::new();
+        let mut last = None;
+        let cpu0 = cpu_ms();
+        for _ in 0..reps {
+            let t = Instant::now();
+            let r = make_plan_report(&m);
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            last = Some(r);
+        }
+        let cpu = match (cpu0, cpu_ms()) {
+            (Some(a), Some(b)) => format!("{:.0}", (b - a) / reps as f64),
+            _ => "n/a".into(),
+        };
+        let (plan, rep) = match last {
+            Some(Ok(x)) => x,
+            Some(Err(e)) => {
+                println!("{name:<26} failed: {e}");
+                continue;
+            }
+            None => continue,
+        };
+        let starts: Vec<String> = rep
+            .starts
+            .iter()
+            .map(|s| {
+                let tag = if s.pruned { "x" } else { "" };
+                format!("{}{tag}({})", &s.name[..3], s.convergence.len())
+            })
+            .collect();
+        let (lo, hi) = (
+            ms.iter().copied().fold(f64::MAX, f64::min),
+            ms.iter().copied().fold(0.0, f64::max),
+        );
+        let ipm: u32 = rep
+            .starts
+            .iter()
+            .map(|s| s.ipm_iterations.iter().sum::<u32>())
+            .sum();
+        println!(
+            "{:<22} {:>12.5e} {:>9.1} {:>8.1} {:>8.1} {:>8} {:>7} {:>8}  {}",
+            name,
+            plan.summary.avg_throughput_bps,
+            median(&mut ms),
+            lo,
+            hi,
+            cpu,
+            plan.summary.iterations,
+            ipm,
+            starts.join(" ")
+        );
+    }
+
+    println!(
+        "\nPer SCA iteration, P1 (L_Q = 2.5e9, L_req = 5), T = N s, hover start, single thread"
+    );
+    println!(
+        "{:>6} {:>9} {:>10} {:>12} {:>12} {:>12} {:>12}",
+        "N", "SCA its", "IPM its", "IPM/SCA it", "ms/SCA it", "ms/IPM it", "setup ms"
+    );
+    let sizes: &[usize] = if quick {
+        &[200, 400, 800, 1600]
+    } else {
+        &[200, 400, 800, 1600, 3200]
+    };
+    for &n in sizes {
+        let mut m = mission();
+        m.horizon.duration_s = n as f64;
+        let p = match Problem::new(&m, Scheme::DelayLimited) {
+            Ok(p) => p,
+            Err(e) => {
+                println!("{n:>6} failed: {e}");
+                continue;
+            }
+        };
+        let xb = p.links.balance_point_m();
+        let init: Vec<(f64, f64)> = (0..n + 2)
+            .map(|k| (xb + 300.0 * (k as f64 * 0.05).sin(), 0.0))
+            .collect();
+        let its = 6;
+        // tol = 0: run exactly `its` iterations.
+        match sca::run(&p, &init, its, 0.0) {
+            Ok(run) => {
+                let k = run.iterations.len();
+                let ipm: u32 = run.iterations.iter().map(|i| i.ipm_iterations).sum();
+                let ms: f64 = run.iterations.iter().map(|i| i.ms).sum();
+                println!(
+                    "{:>6} {:>9} {:>10} {:>12.1} {:>12.2} {:>12.3} {:>12.2}",
+                    n,
+                    k,
+                    ipm,
+                    ipm as f64 / k as f64,
+                    ms / k as f64,
+                    ms / ipm as f64,
+                    run.setup_ms
+                );
+            }
+            Err(e) => println!("{n:>6} failed: {e}"),
+        }
+    }
+}
