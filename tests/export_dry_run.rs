@@ -59,10 +59,12 @@ fn check_all_files(plan: &Plan, out: &Path, autopilot: Autopilot) {
     let n_items = doc["mission"]["items"].as_array().unwrap().len();
     let home = usize::from(autopilot == Autopilot::Ardupilot);
     assert_eq!(n_items + home, ex.mission.items.len());
-    assert!(
-        doc["mission"]["items"][0]["params"][3].is_null(),
-        "NaN yaw as null"
-    );
+    // PX4's NaN yaw is written as null; ArduPilot items carry no NaN.
+    let yaw = &doc["mission"]["items"][0]["params"][3];
+    match autopilot {
+        Autopilot::Px4 => assert!(yaw.is_null(), "NaN yaw as null: {yaw}"),
+        Autopilot::Ardupilot => assert_eq!(yaw, 0.0),
+    }
     let mut broken = doc.clone();
     broken["mission"]["items"][1]["params"] = serde_json::json!([1, 2]);
     broken.as_object_mut().unwrap().remove("fileType");

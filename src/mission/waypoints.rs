@@ -301,6 +301,13 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
     };
     let (home_x, home_y) = (deg_to_e7(opts.home.lat_deg), deg_to_e7(opts.home.lon_deg));
+    // Yaw of NAV items: PX4 reads NaN as "keep the heading mode"; ArduCopter does not store
+    // the yaw of NAV_TAKEOFF / NAV_WAYPOINT (WP_YAW_BEHAVIOR rules) and reads it back as 0,
+    // so send 0 there and a read-back compares like with like.
+    let yaw = match opts.autopilot {
+        Autopilot::Ardupilot => 0.0,
+        Autopilot::Px4 => f32::NAN,
+    };
     if opts.autopilot == Autopilot::Ardupilot {
         push(
             &mut items,
@@ -318,7 +325,7 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
             &mut items,
             MISSION_ITEM_INT_DATA {
                 command: MavCmd::MAV_CMD_NAV_TAKEOFF,
-                param4: f32::NAN,
+                param4: yaw,
                 x: home_x,
                 y: home_y,
                 z: rel_alt,
@@ -350,7 +357,7 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
             &mut items,
             MISSION_ITEM_INT_DATA {
                 param1: r.hold as f32,
-                param4: f32::NAN, // yaw: keep the autopilot's heading mode
+                param4: yaw,
                 x,
                 y,
                 z: rel_alt,
@@ -698,9 +705,17 @@ scheme = "static"
                 assert_eq!(s + 1, w.seq);
             }
         }
+        assert!(
+            ap.items.iter().all(|i| !i.param4.is_nan()),
+            "ArduPilot: no NaN yaw"
+        );
         opts.autopilot = Autopilot::Px4;
         opts.takeoff = false;
         let px = build_mission(&plan, &opts).unwrap();
+        assert!(px
+            .waypoints
+            .iter()
+            .all(|w| px.items[w.seq as usize].param4.is_nan()));
         assert_eq!(px.items[0].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
         assert_eq!(px.items[0].frame, WAYPOINT_FRAME);
         assert_eq!(px.items.len(), ap.items.len() - 2);
