@@ -66,6 +66,7 @@ fn secs(field: &str, s: f64) -> anyhow::Result<Duration> {
 
 impl LinkArgs {
     pub fn link_config(&self) -> anyhow::Result<LinkConfig> {
+        transport::check_url(&self.connect)?;
         let mut c = LinkConfig::new(self.connect.clone());
         if let Some(t) = &self.target {
             c.target = Some(transport::parse_target(t)?);

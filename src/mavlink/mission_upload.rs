@@ -8,8 +8,8 @@
 //! - MISSION_COUNT is resent on the short timer until the first request arrives.
 //! - Retransmission runs on our own short timer: every `item_timeout` without a new request the
 //!   pending item (the one the vehicle asked for last) is resent, followed in order by the ones
-//!   after it up to one past the highest sent (`speculative_next`, a window growing by one per
-//!   silent timeout, at most 32): ArduPilot stores the item whose seq it waits for whenever it comes and
+//!   after it up to one past the highest sent (`speculative_next`: two items, one more per
+//!   timeout, up to 32 while the vehicle answers without progress, 4 while it is silent): ArduPilot stores the item whose seq it waits for whenever it comes and
 //!   NACKs any other with a harmless INVALID_SEQUENCE, PX4 ignores out-of-sequence items, so when
 //!   the vehicle's request was the datagram lost, the upload moves on without waiting for the
 //!   vehicle's own 1 s re-request. Success is ACCEPTED after every item was requested; if the
@@ -46,6 +46,8 @@ use tokio::sync::broadcast;
 
 /// Most items sent in one resend burst (see [`UploadConfig::speculative_next`]).
 pub const SPECULATION_WINDOW: u16 = 32;
+/// Most items in a resend burst while the vehicle says nothing at all.
+pub const SILENT_BURST: u16 = 4;
 
 /// Timeouts, retry budget and options of the mission protocol.
 #[derive(Debug, Clone)]
@@ -564,7 +566,13 @@ pub struct UploadMachine {
     resends: u32,
     nacks_tolerated: u32,
     restarts: u32,
-    any_item_sent: bool,
+    count_sent: bool,
+    /// Just restarted: ERROR NACKs of the previous attempt may still arrive.
+    stale_nack_grace: bool,
+    /// Items per resend burst (2 after progress, +1 per timeout in which the vehicle answered).
+    burst: u16,
+    /// A message of this transfer arrived since the last timeout.
+    heard: bool,
 }
 
 impl UploadMachine {
@@ -623,7 +631,10 @@ impl UploadMachine {
             resends: 0,
             nacks_tolerated: 0,
             restarts: 0,
-            any_item_sent: false,
+            count_sent: false,
+            stale_nack_grace: false,
+            burst: 2,
+            heard: false,
         })
     }
 
@@ -642,7 +653,9 @@ impl UploadMachine {
 
     /// What a failure now would leave on the vehicle.
     pub fn previous(&self) -> PreviousMission {
-        if !self.any_item_sent {
+        // ArduPilot truncates its mission to the new count when MISSION_COUNT arrives, then
+        // writes items in place; PX4 fills an inactive slot.
+        if !self.count_sent {
             return PreviousMission::Intact;
         }
         match self.flavor {
@@ -679,7 +692,6 @@ impl UploadMachine {
     }
 
     fn item_msg(&mut self, seq: u16) -> MavMessage {
-        self.any_item_sent = true;
         self.sent_max = Some(self.sent_max.map_or(seq, |m| m.max(seq)));
         MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone())
     }
@@ -716,6 +728,7 @@ impl UploadMachine {
         self.silent = Duration::ZERO;
         self.in_final = Duration::ZERO;
         self.final_resent = false;
+        self.count_sent = true;
         out.push(Action::Send(self.count_msg()));
         let t = self.cfg.resend_period();
         self.arm(out, t);
@@ -757,6 +770,7 @@ impl UploadMachine {
 
     fn on_timeout(&mut self, out: &mut Vec<Action<UploadOutcome>>) {
         self.silent += self.armed;
+        self.stale_nack_grace = false;
         match self.state {
             UpState::Idle | UpState::Done => {}
             UpState::Count => {
@@ -802,13 +816,17 @@ impl UploadMachine {
                 // short timeouts, not the vehicle's own re-request. The last item goes out
                 // unrequested only once everything before it was sent; an ACCEPTED after that
                 // is then only believed after reading the mission back.
+                // The burst grows to 32 only while the vehicle answers (NACKs, repeated requests)
+                // without progressing; a silent vehicle (rebooting, out of range, or ignoring
+                // out-of-sequence items like PX4) gets at most 4 items per timeout, not a flood
+                // a slow radio could not carry.
                 let pending = self.requested_max.unwrap_or(0);
                 let mut hi = pending;
                 if self.cfg.speculative_next && self.count() >= 2 {
                     let top = self.sent_max.map_or(pending, |m| m.saturating_add(1));
                     hi = top
                         .min(self.count() - 1)
-                        .min(pending.saturating_add(SPECULATION_WINDOW - 1))
+                        .min(pending.saturating_add(self.burst - 1))
                         .max(pending);
                 }
                 for seq in pending..=hi {
@@ -816,6 +834,17 @@ impl UploadMachine {
                     let m = self.item_msg(seq);
                     out.push(Action::Send(m));
                 }
+                // Next burst: one wider, up to the full window while the vehicle answers, up
+                // to SILENT_BURST while it says nothing.
+                let cap = if self.heard {
+                    SPECULATION_WINDOW
+                } else {
+                    SILENT_BURST
+                };
+                if self.burst < cap {
+                    self.burst += 1;
+                }
+                self.heard = false;
                 let t = self.cfg.item_timeout;
                 self.arm(out, t);
             }
@@ -855,6 +884,8 @@ impl UploadMachine {
             _ => {
                 self.requested_max = Some(seq);
                 self.silent = Duration::ZERO;
+                self.burst = 2;
+                self.heard = false; // progress, not "answering without progress"
             }
         }
         let m = self.item_msg(seq);
@@ -875,6 +906,12 @@ impl UploadMachine {
 
     fn on_message(&mut self, m: &MavMessage, out: &mut Vec<Action<UploadOutcome>>) {
         let mt = self.cfg.mission_type;
+        self.heard |= match m {
+            MavMessage::MISSION_REQUEST_INT(r) => r.mission_type == mt,
+            MavMessage::MISSION_REQUEST(r) => r.mission_type == mt,
+            MavMessage::MISSION_ACK(a) => a.mission_type == mt,
+            _ => false,
+        };
         match m {
             MavMessage::MISSION_REQUEST_INT(r)
                 if r.mission_type == mt && self.state != UpState::Idle =>
@@ -930,20 +967,41 @@ impl UploadMachine {
                 self.nacks_tolerated += 1;
                 self.silent = Duration::ZERO;
             }
-            (UpState::FinalAck, _) if self.final_resent => {
-                // Possibly the vehicle's answer to our resent last item after it completed:
-                // ambiguous, so settle by reading back.
+            (UpState::FinalAck, r) if r == MAV_MISSION_ERROR || self.final_resent => {
+                // ArduPilot answers an item after its upload completed (our resend, or a
+                // duplicated datagram overtaking the ACK) with ERROR: ambiguous. Keep waiting
+                // for the ACK; without one the final-ACK timeout settles by reading back.
+                // Not vehicle activity: the silence budget keeps running.
                 self.nacks_tolerated += 1;
-                let o = self.outcome(AckState::Missing, 0);
-                self.finish(out, Ok(o));
+            }
+            (UpState::Items, MAV_MISSION_ERROR) if self.sent_max == Some(self.count() - 1) => {
+                // The same, after a resend burst carried the last item.
+                self.nacks_tolerated += 1;
+            }
+            (UpState::Items, MAV_MISSION_ERROR) if self.restarts < self.cfg.max_restarts => {
+                // ArduPilot answers items with ERROR when no upload is in progress: it
+                // rebooted or gave up. Start over (within the restart budget); a vehicle that
+                // keeps failing is reported below.
+                tracing::warn!(
+                    "vehicle answered MAV_MISSION_ERROR at item {:?}: restarting the upload",
+                    self.requested_max
+                );
+                self.restarts += 1;
+                self.start_count(out);
+                self.stale_nack_grace = true;
+            }
+            (UpState::Count, MAV_MISSION_ERROR) if self.stale_nack_grace => {
+                // The rest of that burst's ERRORs, arriving after the restart.
+                self.nacks_tolerated += 1;
             }
             (state, result) => {
-                let step = match state {
-                    UpState::Count => Step::Count,
-                    UpState::Items => Step::Items,
-                    _ => Step::FinalAck,
+                let (step, previous) = match state {
+                    // The vehicle refused the count: nothing was replaced.
+                    UpState::Count => (Step::Count, PreviousMission::Intact),
+                    UpState::Items => (Step::Items, self.previous()),
+                    _ => (Step::FinalAck, self.previous()),
                 };
-                let e = nack_error(step, result, self.requested_max, self.previous());
+                let e = nack_error(step, result, self.requested_max, previous);
                 self.finish(out, Err(e));
             }
         }
@@ -1221,8 +1279,8 @@ fn close(a: f32, b: f32, abs: f32, rel: f32) -> bool {
 /// Compares what was sent with what the vehicle holds, within the encoding's precision:
 /// x/y within 1 unit (1e-7 deg), z within 1 cm (ArduPilot stores centimetres), params within
 /// f32 rounding (NaN equals NaN), frames `_INT` and plain equal (ArduPilot answers with the
-/// plain frame). ArduPilot: seq 0 (home) is skipped, and NAV_WAYPOINT keeps only param1 as
-/// whole seconds.
+/// plain frame). ArduPilot: seq 0 (home) is skipped, NAV_WAYPOINT and NAV_TAKEOFF keep only
+/// param1 as whole seconds, DO_CHANGE_SPEED param1 as an integer and param2/3.
 pub fn compare_missions(
     sent: &[MISSION_ITEM_INT_DATA],
     got: &[MISSION_ITEM_INT_DATA],
@@ -1275,27 +1333,46 @@ pub fn compare_missions(
                 g.autocontinue.to_string(),
             ));
         }
-        if (i64::from(s.x) - i64::from(g.x)).abs() > 1 {
+        // ArduPilot keeps no location for DO_CHANGE_SPEED (reads back 0, 0, 0).
+        let located =
+            !(flavor == Flavor::ArduPilot && s.command == MavCmd::MAV_CMD_DO_CHANGE_SPEED);
+        if located && (i64::from(s.x) - i64::from(g.x)).abs() > 1 {
             return Err(mismatch(seq, "x", s.x.to_string(), g.x.to_string()));
         }
-        if (i64::from(s.y) - i64::from(g.y)).abs() > 1 {
+        if located && (i64::from(s.y) - i64::from(g.y)).abs() > 1 {
             return Err(mismatch(seq, "y", s.y.to_string(), g.y.to_string()));
         }
-        if !close(s.z, g.z, 0.0101, 1e-6) {
+        if located && !close(s.z, g.z, 0.0101, 1e-6) {
             return Err(mismatch(seq, "z", s.z.to_string(), g.z.to_string()));
         }
-        let ap_waypoint = flavor == Flavor::ArduPilot && s.command == MavCmd::MAV_CMD_NAV_WAYPOINT;
+        // What AP_Mission stores (read back by ArduPilot): NAV_WAYPOINT / NAV_TAKEOFF keep
+        // only param1 in whole seconds; DO_CHANGE_SPEED keeps param1 (integer), 2 and 3.
+        #[derive(PartialEq)]
+        enum Keep {
+            Exact,
+            Whole,
+            Dropped,
+        }
+        let keep: [Keep; 4] = match (flavor, s.command) {
+            (Flavor::ArduPilot, MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_TAKEOFF) => {
+                [Keep::Whole, Keep::Dropped, Keep::Dropped, Keep::Dropped]
+            }
+            (Flavor::ArduPilot, MavCmd::MAV_CMD_DO_CHANGE_SPEED) => {
+                [Keep::Whole, Keep::Exact, Keep::Exact, Keep::Dropped]
+            }
+            _ => [Keep::Exact, Keep::Exact, Keep::Exact, Keep::Exact],
+        };
         let params = [
             ("param1", s.param1, g.param1),
             ("param2", s.param2, g.param2),
             ("param3", s.param3, g.param3),
             ("param4", s.param4, g.param4),
         ];
-        for (i, (name, a, b)) in params.into_iter().enumerate() {
-            let ok = if ap_waypoint {
-                i > 0 || close(a.trunc(), b.trunc(), 0.0, 0.0) || close(a, b, 1e-4, 1e-5)
-            } else {
-                close(a, b, 1e-4, 1e-5)
+        for ((name, a, b), keep) in params.into_iter().zip(keep) {
+            let ok = match keep {
+                Keep::Dropped => true,
+                Keep::Whole => close(a, b, 1e-4, 1e-5) || (a.is_finite() && b == a.trunc()),
+                Keep::Exact => close(a, b, 1e-4, 1e-5),
             };
             if !ok {
                 return Err(mismatch(seq, name, a.to_string(), b.to_string()));
@@ -1394,14 +1471,19 @@ async fn drive<M: Machine>(
     loop {
         for a in actions.drain(..) {
             match a {
-                Action::Send(m) => {
-                    link.send(&trace_send(m))
-                        .await
-                        .map_err(|source| MissionError::Link {
+                Action::Send(m) => match link.send(&trace_send(m)).await {
+                    Ok(()) => {}
+                    // A datagram that could not go out is a lost datagram: the timer resends.
+                    Err(e @ (LinkError::NoPeer | LinkError::Send(_))) => {
+                        tracing::debug!("mission message not sent: {e}");
+                    }
+                    Err(source) => {
+                        return Err(MissionError::Link {
                             step: machine.step_name_for_link(),
                             source,
-                        })?
-                }
+                        })
+                    }
+                },
                 Action::Arm(d) => timer = Some(tokio::time::Instant::now() + d),
                 Action::Finish(r) => return r,
             }

@@ -9,8 +9,12 @@
 //! frames itself with its own sequence counter (rust-mavlink's own `send` overwrites the sequence
 //! and hides signature drops).
 //!
-//! Known limit, inherited from rust-mavlink's `udpin`: replies go to the address of the last
-//! datagram received, whoever sent it. Prefer `udpout:` to a known vehicle or router endpoint.
+//! UDP is this module's own socket (framing still rust-mavlink's `MavlinkReader`, one reader per
+//! datagram, so a corrupted length can never swallow the next datagram). rust-mavlink's `udpin`
+//! replies to whoever sent the last datagram, so one garbage or foreign (or, with signing,
+//! unsigned) datagram would redirect the upload; here `udpin` replies to the address the
+//! target's own valid frames come from (before a target is known: the last valid frame's).
+//! TCP (`tcpout:`) is rust-mavlink's async connection.
 
 use ::mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA,
@@ -142,10 +146,20 @@ struct Counters {
     sent: AtomicU64,
 }
 
+/// The byte transport under the link.
+enum Io {
+    Udp {
+        socket: tokio::net::UdpSocket,
+        /// Where to send: fixed for udpout, learned for udpin.
+        dest: std::sync::Mutex<Option<std::net::SocketAddr>>,
+        listen: bool,
+    },
+    Stream(Box<AsyncConnection<MavMessage>>),
+}
+
 struct Inner {
-    conn: AsyncConnection<MavMessage>,
+    io: Io,
     config: LinkConfig,
-    udpin: bool,
     signing: Option<SigningData>,
     /// Serialises (sequence number, write) so sequence numbers follow write order.
     send_seq: Mutex<u8>,
@@ -226,7 +240,7 @@ pub fn read_signing_key(path: &Path) -> Result<[u8; 32], LinkError> {
 
 /// Normalises and checks a connection string; returns it in rust-mavlink's spelling and whether
 /// it is `udpin`.
-fn check_url(url: &str) -> Result<(String, bool), LinkError> {
+pub fn check_url(url: &str) -> Result<(String, bool), LinkError> {
     let bad = |reason: &str| LinkError::BadUrl {
         url: url.to_string(),
         reason: reason.to_string(),
@@ -259,22 +273,7 @@ impl Link {
     /// Opens the connection and starts the receive and HEARTBEAT tasks. Needs a tokio runtime.
     pub async fn connect(config: LinkConfig) -> Result<Link, LinkError> {
         let (url, udpin) = check_url(&config.url)?;
-        let open = ::mavlink::connect_async::<MavMessage>(&url);
-        let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
-            Ok(Ok(c)) => c,
-            Ok(Err(source)) => return Err(LinkError::Connect { url, source }),
-            Err(_) => {
-                return Err(LinkError::Connect {
-                    url,
-                    source: std::io::Error::new(
-                        std::io::ErrorKind::TimedOut,
-                        format!("no connection within {CONNECT_TIMEOUT:?}"),
-                    ),
-                })
-            }
-        };
-        conn.set_protocol_version(MavlinkVersion::V2);
-        conn.set_allow_recv_any_version(true);
+        let io = open_io(&url).await?;
         let signing = config.signing_key.map(|k| {
             SigningData::from_config(SigningConfig::new(k, config.signing_link_id, true, false))
         });
@@ -283,8 +282,7 @@ impl Link {
         let (target, _) = watch::channel(initial_target);
         let (closed, _) = watch::channel(None);
         let inner = Arc::new(Inner {
-            conn,
-            udpin,
+            io,
             signing,
             send_seq: Mutex::new(0),
             peer_known: AtomicBool::new(!udpin),
@@ -486,13 +484,23 @@ async fn send_on(inner: &Inner, msg: &MavMessage) -> Result<(), LinkError> {
         }
         None => raw.serialize_message(header, msg),
     }
-    let n = inner
-        .conn
-        .send_raw(&MAVLinkMessageRaw::V2(raw))
-        .await
-        .map_err(|e| LinkError::Send(e.to_string()))?;
-    if n == 0 {
-        return Err(LinkError::NoPeer);
+    match &inner.io {
+        Io::Udp { socket, dest, .. } => {
+            let to = dest.lock().ok().and_then(|d| *d).ok_or(LinkError::NoPeer)?;
+            socket
+                .send_to(raw.raw_bytes(), to)
+                .await
+                .map_err(|e| LinkError::Send(format!("to {to}: {e}")))?;
+        }
+        Io::Stream(conn) => {
+            let n = conn
+                .send_raw(&MAVLinkMessageRaw::V2(raw))
+                .await
+                .map_err(|e| LinkError::Send(e.to_string()))?;
+            if n == 0 {
+                return Err(LinkError::NoPeer);
+            }
+        }
     }
     *seq = seq.wrapping_add(1);
     inner.counters.sent.fetch_add(1, Ordering::Relaxed);
@@ -541,95 +549,206 @@ fn signature_ok(signing: &SigningData, raw: &MAVLinkMessageRaw) -> Result<(), bo
     }
 }
 
-async fn receive_loop(inner: Arc<Inner>) {
-    let c = &inner.counters;
-    loop {
-        let raw = match inner.conn.recv_raw().await {
-            Ok(r) => r,
-            Err(e) => {
-                // UDP retries internally; an error here is a dead stream (TCP EOF, socket error).
-                tracing::warn!("MAVLink receive stopped: {e}");
-                inner.closed.send_replace(Some(e.to_string()));
-                return;
+/// Opens the transport for a checked URL.
+async fn open_io(url: &str) -> Result<Io, LinkError> {
+    let err = |source: std::io::Error| LinkError::Connect {
+        url: url.to_string(),
+        source,
+    };
+    let (proto, addr) = url.split_once(':').unwrap_or(("", url));
+    match proto {
+        "udpin" | "udpout" => {
+            let resolved = tokio::net::lookup_host(addr)
+                .await
+                .map_err(err)?
+                .next()
+                .ok_or_else(|| {
+                    err(std::io::Error::new(
+                        std::io::ErrorKind::AddrNotAvailable,
+                        "host resolves to no address",
+                    ))
+                })?;
+            if proto == "udpin" {
+                let socket = tokio::net::UdpSocket::bind(resolved).await.map_err(err)?;
+                Ok(Io::Udp {
+                    socket,
+                    dest: std::sync::Mutex::new(None),
+                    listen: true,
+                })
+            } else {
+                let local: std::net::SocketAddr = if resolved.is_ipv6() {
+                    "[::]:0".parse().expect("literal")
+                } else {
+                    "0.0.0.0:0".parse().expect("literal")
+                };
+                let socket = tokio::net::UdpSocket::bind(local).await.map_err(err)?;
+                Ok(Io::Udp {
+                    socket,
+                    dest: std::sync::Mutex::new(Some(resolved)),
+                    listen: false,
+                })
             }
-        };
-        if inner.udpin && !inner.peer_known.load(Ordering::Acquire) {
+        }
+        _ => {
+            let open = ::mavlink::connect_async::<MavMessage>(url);
+            let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
+                Ok(Ok(c)) => c,
+                Ok(Err(source)) => return Err(err(source)),
+                Err(_) => {
+                    return Err(err(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        format!("no connection within {CONNECT_TIMEOUT:?}"),
+                    )))
+                }
+            };
+            conn.set_protocol_version(MavlinkVersion::V2);
+            conn.set_allow_recv_any_version(true);
+            Ok(Io::Stream(Box::new(conn)))
+        }
+    }
+}
+
+/// What one frame turned out to be.
+#[derive(PartialEq, Eq)]
+enum Verdict {
+    /// From the target (or, before one is known, any valid frame): a valid reply address.
+    FromTarget,
+    Other,
+}
+
+/// Checks, decodes, filters and publishes one frame.
+/// `from`: the datagram's source on udpin, made the reply address (before anything is
+/// published) when the frame is from the target.
+fn handle_frame(
+    inner: &Inner,
+    raw: &MAVLinkMessageRaw,
+    from: Option<std::net::SocketAddr>,
+) -> Verdict {
+    let learn = || {
+        if let (Some(addr), Io::Udp { dest, .. }) = (from, &inner.io) {
+            if let Ok(mut d) = dest.lock() {
+                *d = Some(addr);
+            }
             inner.peer_known.store(true, Ordering::Release);
         }
-        if let Some(s) = &inner.signing {
-            match signature_ok(s, &raw) {
-                Ok(()) => {}
-                Err(true) => {
-                    c.unsigned_dropped.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                }
-                Err(false) => {
-                    c.bad_signature_dropped.fetch_add(1, Ordering::Relaxed);
-                    continue;
+    };
+    let c = &inner.counters;
+    if let Some(s) = &inner.signing {
+        match signature_ok(s, raw) {
+            Ok(()) => {}
+            Err(true) => {
+                c.unsigned_dropped.fetch_add(1, Ordering::Relaxed);
+                return Verdict::Other;
+            }
+            Err(false) => {
+                c.bad_signature_dropped.fetch_add(1, Ordering::Relaxed);
+                return Verdict::Other;
+            }
+        }
+    }
+    let msg = match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::trace!("undecodable frame id {}: {e}", raw.message_id());
+            c.undecodable.fetch_add(1, Ordering::Relaxed);
+            return Verdict::Other;
+        }
+    };
+    let header = MavHeader {
+        system_id: raw.system_id(),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    let current = *inner.target.borrow();
+    let target = match current {
+        Some(t) => t,
+        None => {
+            let MavMessage::HEARTBEAT(hb) = &msg else {
+                c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
+                learn(); // a valid peer, the best address we have yet
+                return Verdict::FromTarget;
+            };
+            let Ok(sys) = u8::try_from(header.system_id) else {
+                c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
+                learn();
+                return Verdict::FromTarget;
+            };
+            let wanted = match inner.config.target {
+                Some((s, comp)) => s == sys && comp == header.component_id,
+                None => is_autopilot_heartbeat(hb),
+            };
+            if !wanted {
+                c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
+                learn();
+                return Verdict::FromTarget;
+            }
+            learn();
+            let t = Target {
+                system: sys,
+                component: header.component_id,
+                autopilot: hb.autopilot,
+                mav_type: hb.mavtype,
+            };
+            tracing::info!(
+                "target autopilot {}:{} ({:?}, {:?})",
+                t.system,
+                t.component,
+                t.autopilot,
+                t.mav_type
+            );
+            inner.target.send_replace(Some(t));
+            t
+        }
+    };
+    if header.system_id != u32::from(target.system) {
+        c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
+        return Verdict::Other;
+    }
+    learn();
+    if header.component_id == target.component && matches!(msg, MavMessage::HEARTBEAT(_)) {
+        if let Ok(mut g) = inner.last_heartbeat.lock() {
+            *g = Some(Instant::now());
+        }
+    }
+    c.received.fetch_add(1, Ordering::Relaxed);
+    let _ = inner.tx.send(Arc::new((header, msg)));
+    Verdict::FromTarget
+}
+
+async fn receive_loop(inner: Arc<Inner>) {
+    match &inner.io {
+        Io::Udp { socket, listen, .. } => {
+            let mut buf = vec![0u8; 65_536];
+            loop {
+                let (n, from) = match socket.recv_from(&mut buf).await {
+                    Ok(x) => x,
+                    Err(e) => {
+                        // ICMP "port unreachable" and the like surface here on some systems:
+                        // not fatal for a datagram socket.
+                        tracing::debug!("UDP receive error: {e}");
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                        continue;
+                    }
+                };
+                let mut reader = ::mavlink::MavlinkReader::new(&buf[..n]);
+                let from = listen.then_some(from);
+                while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+                    handle_frame(&inner, &raw, from);
                 }
             }
         }
-        let msg = match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-            Ok(m) => m,
-            Err(e) => {
-                tracing::trace!("undecodable frame id {}: {e}", raw.message_id());
-                c.undecodable.fetch_add(1, Ordering::Relaxed);
-                continue;
-            }
-        };
-        let header = MavHeader {
-            system_id: raw.system_id(),
-            component_id: raw.component_id(),
-            sequence: raw.sequence(),
-        };
-        let current = *inner.target.borrow();
-        let target = match current {
-            Some(t) => t,
-            None => {
-                let MavMessage::HEARTBEAT(hb) = &msg else {
-                    c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                };
-                let Ok(sys) = u8::try_from(header.system_id) else {
-                    c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                };
-                let wanted = match inner.config.target {
-                    Some((s, comp)) => s == sys && comp == header.component_id,
-                    None => is_autopilot_heartbeat(hb),
-                };
-                if !wanted {
-                    c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
-                    continue;
+        Io::Stream(conn) => loop {
+            match conn.recv_raw().await {
+                Ok(raw) => {
+                    handle_frame(&inner, &raw, None);
                 }
-                let t = Target {
-                    system: sys,
-                    component: header.component_id,
-                    autopilot: hb.autopilot,
-                    mav_type: hb.mavtype,
-                };
-                tracing::info!(
-                    "target autopilot {}:{} ({:?}, {:?})",
-                    t.system,
-                    t.component,
-                    t.autopilot,
-                    t.mav_type
-                );
-                inner.target.send_replace(Some(t));
-                t
+                Err(e) => {
+                    tracing::warn!("MAVLink receive stopped: {e}");
+                    inner.closed.send_replace(Some(e.to_string()));
+                    return;
+                }
             }
-        };
-        if header.system_id != u32::from(target.system) {
-            c.foreign_dropped.fetch_add(1, Ordering::Relaxed);
-            continue;
-        }
-        if header.component_id == target.component && matches!(msg, MavMessage::HEARTBEAT(_)) {
-            if let Ok(mut g) = inner.last_heartbeat.lock() {
-                *g = Some(Instant::now());
-            }
-        }
-        c.received.fetch_add(1, Ordering::Relaxed);
-        let _ = inner.tx.send(Arc::new((header, msg)));
+        },
     }
 }
 
@@ -795,9 +914,8 @@ mod tests {
                 }
             }
         });
-        // The injector's datagrams moved the vehicle's udpin reply address to the injector
-        // (rust-mavlink's last-sender rule); a companion heartbeat moves it back.
-        tokio::time::sleep(Duration::from_millis(120)).await;
+        // The injector's datagrams must not have moved the vehicle's udpin reply address
+        // (rust-mavlink's own udpin would now answer the injector): the ACK reaches us at once.
         let r = companion
             .command_long(
                 MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -812,5 +930,57 @@ mod tests {
         let s = companion.stats();
         assert!(s.sent >= 3 && s.received >= 2, "{s:?}");
         assert_eq!(s.unsigned_dropped + s.bad_signature_dropped, 0, "{s:?}");
+    }
+
+    /// tcpout through rust-mavlink: a TCP "vehicle" sending a MAVLink 1 HEARTBEAT is discovered
+    /// (MAVLink 1 accepted in), and what we send arrives as MAVLink 2.
+    #[tokio::test]
+    async fn tcpout_discovers_and_sends_v2() {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let server = tokio::spawn(async move {
+            let (mut sock, _) = listener.accept().await.unwrap();
+            let mut raw = ::mavlink::MAVLinkV1MessageRaw::new();
+            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_STANDBY,
+                mavlink_version: 3,
+            });
+            raw.serialize_message(
+                MavHeader {
+                    system_id: 7,
+                    component_id: 1,
+                    sequence: 0,
+                },
+                &hb,
+            );
+            sock.write_all(raw.raw_bytes()).await.unwrap();
+            let mut buf = [0u8; 64];
+            sock.read_exact(&mut buf[..1]).await.unwrap();
+            buf[0]
+        });
+        let mut cfg = LinkConfig::new(format!("tcpout:127.0.0.1:{port}"));
+        cfg.heartbeat_period = Duration::from_millis(20);
+        let link = Link::connect(cfg).await.unwrap();
+        let t = link.wait_for_target(Duration::from_secs(5)).await.unwrap();
+        assert_eq!(
+            (t.system, t.component, t.autopilot),
+            (7, 1, MavAutopilot::MAV_AUTOPILOT_PX4)
+        );
+        assert_eq!(server.await.unwrap(), 0xFD, "MAVLink 2 magic");
+    }
+
+    #[tokio::test]
+    async fn udpin_sends_nothing_before_a_peer() {
+        let link = Link::connect(LinkConfig::new("udpin:127.0.0.1:0"))
+            .await
+            .unwrap();
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        assert!(matches!(link.send(&hb).await, Err(LinkError::NoPeer)));
+        assert_eq!(link.stats().sent, 0);
     }
 }

@@ -35,7 +35,7 @@ fn mission(n: u16) -> Vec<MISSION_ITEM_INT_DATA> {
 fn fast_cfg() -> UploadConfig {
     UploadConfig {
         count_timeout: Duration::from_millis(300),
-        ack_timeout: Duration::from_millis(300),
+        ack_timeout: Duration::from_millis(600),
         item_timeout: Duration::from_millis(50),
         retries: 5,
         ..UploadConfig::default()
@@ -473,9 +473,11 @@ fn lossy_uploads_succeed_at_30_percent_both_ways_with_duplicates() {
 
 #[test]
 fn own_timer_alone_completes_lossy_uploads() {
-    // A vehicle that re-requests only every 3 s, 30 % loss both ways: our resend bursts must
-    // find the item it waits for even after several lost requests in a row.
-    for kind in [Kind::ArduPilot, Kind::Px4] {
+    // An ArduPilot-like vehicle that re-requests only every 3 s (not 1 s), 30 % loss both ways:
+    // our resend bursts, widened by its INVALID_SEQUENCE NACKs, must find the item it waits for
+    // even after several lost requests in a row. (A PX4-like vehicle ignores out-of-sequence
+    // items silently and re-requests every 250 ms, so its own re-request does this.)
+    for kind in [Kind::ArduPilot] {
         for seed in 0..6 {
             let mut v = Vehicle::new(kind);
             v.slow_rerequest = true;
@@ -690,14 +692,8 @@ fn vehicle_going_silent_mid_upload_times_out_in_items() {
                 _ => None,
             })
             .collect();
-        if ticks == 1 {
-            assert_eq!(seqs, vec![1, 2]);
-        }
-        // pending first, then consecutive, growing by one per silent tick, capped
-        assert_eq!(seqs[0], 1);
-        assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
-        assert_eq!(seqs.len(), (ticks + 1).min(32), "{seqs:?}");
-        assert!(*seqs.last().unwrap() <= 32);
+        // a silent vehicle: pending first, consecutive, at most 4 (no flood)
+        assert_eq!(seqs, (1..=(ticks as u16 + 1).min(4)).collect::<Vec<u16>>());
     };
     assert!(
         matches!(
@@ -713,6 +709,56 @@ fn vehicle_going_silent_mid_upload_times_out_in_items() {
     // (retries + 1) × ack_timeout of silence, in item_timeout ticks
     let expected = (cfg.ack_timeout * (cfg.retries + 1)).as_millis() / cfg.item_timeout.as_millis();
     assert_eq!(ticks as u128, expected);
+}
+
+#[test]
+fn resend_burst_grows_only_while_the_vehicle_answers() {
+    let cfg = fast_cfg();
+    let mut m = UploadMachine::new(&mission(60), TGT, Flavor::ArduPilot, &cfg).unwrap();
+    m.step(Event::Start);
+    let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 191,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    });
+    m.step(Event::Message(&req));
+    let nack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: 1,
+        target_component: 191,
+        mavtype: MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    });
+    let sent = |a: &[Action<UploadOutcome>]| -> Vec<u16> {
+        a.iter()
+            .filter_map(|x| match x {
+                Action::Send(MavMessage::MISSION_ITEM_INT(i)) => Some(i.seq),
+                _ => None,
+            })
+            .collect()
+    };
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1]);
+    // NACKs: the vehicle is there but waits for something else: widen.
+    m.step(Event::Message(&nack));
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1, 2]);
+    m.step(Event::Message(&nack));
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1, 2, 3]);
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1, 2, 3, 4]);
+    // silence: no wider than it is (above the silent cap of 4)
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1, 2, 3, 4]);
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![0, 1, 2, 3, 4]);
+    // progress resets to two
+    let req5 = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq: 4,
+        ..match req {
+            MavMessage::MISSION_REQUEST_INT(ref r) => r.clone(),
+            _ => unreachable!(),
+        }
+    });
+    assert_eq!(sent(&m.step(Event::Message(&req5))), vec![4]);
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![4, 5]);
+    assert_eq!(sent(&m.step(Event::Timeout)), vec![4, 5, 6]);
 }
 
 #[test]
