@@ -567,8 +567,8 @@ pub struct UploadMachine {
     nacks_tolerated: u32,
     restarts: u32,
     count_sent: bool,
-    /// Just restarted: ERROR NACKs of the previous attempt may still arrive.
-    stale_nack_grace: bool,
+    /// An ERROR NACK seen while waiting for the first request.
+    count_nack: Option<MavMissionResult>,
     /// Items per resend burst (2 after progress, +1 per timeout in which the vehicle answered).
     burst: u16,
     /// A message of this transfer arrived since the last timeout.
@@ -632,7 +632,7 @@ impl UploadMachine {
             nacks_tolerated: 0,
             restarts: 0,
             count_sent: false,
-            stale_nack_grace: false,
+            count_nack: None,
             burst: 2,
             heard: false,
         })
@@ -729,6 +729,7 @@ impl UploadMachine {
         self.in_final = Duration::ZERO;
         self.final_resent = false;
         self.count_sent = true;
+        self.count_nack = None;
         out.push(Action::Send(self.count_msg()));
         let t = self.cfg.resend_period();
         self.arm(out, t);
@@ -770,17 +771,19 @@ impl UploadMachine {
 
     fn on_timeout(&mut self, out: &mut Vec<Action<UploadOutcome>>) {
         self.silent += self.armed;
-        self.stale_nack_grace = false;
         match self.state {
             UpState::Idle | UpState::Done => {}
             UpState::Count => {
                 if self.silent >= self.cfg.silence_budget(self.cfg.count_timeout) {
-                    let e = MissionError::Timeout {
-                        step: Step::Count,
-                        seq: None,
-                        silent: self.silent,
-                        resends: self.resends,
-                        previous: self.previous(),
+                    let e = match self.count_nack {
+                        Some(r) => nack_error(Step::Count, r, None, PreviousMission::Intact),
+                        None => MissionError::Timeout {
+                            step: Step::Count,
+                            seq: None,
+                            silent: self.silent,
+                            resends: self.resends,
+                            previous: self.previous(),
+                        },
                     };
                     return self.finish(out, Err(e));
                 }
@@ -988,11 +991,13 @@ impl UploadMachine {
                 );
                 self.restarts += 1;
                 self.start_count(out);
-                self.stale_nack_grace = true;
             }
-            (UpState::Count, MAV_MISSION_ERROR) if self.stale_nack_grace => {
-                // The rest of that burst's ERRORs, arriving after the restart.
+            (UpState::Count, MAV_MISSION_ERROR) => {
+                // A late ERROR for an item of the previous transfer (or of this one before a
+                // restart), or PX4's "busy": keep resending COUNT; if the budget runs out, this
+                // NACK is the error reported.
                 self.nacks_tolerated += 1;
+                self.count_nack = Some(MAV_MISSION_ERROR);
             }
             (state, result) => {
                 let (step, previous) = match state {
@@ -1040,6 +1045,7 @@ pub struct DownloadMachine {
     silent: Duration,
     armed: Duration,
     resends: u32,
+    last_nack: Option<MavMissionResult>,
 }
 
 impl DownloadMachine {
@@ -1057,6 +1063,7 @@ impl DownloadMachine {
             silent: Duration::ZERO,
             armed: Duration::ZERO,
             resends: 0,
+            last_nack: None,
         })
     }
 
@@ -1173,12 +1180,17 @@ impl DownloadMachine {
                 };
                 if self.silent >= self.cfg.silence_budget(passive) {
                     let first_missing = self.got.iter().position(Option::is_none).map(|p| p as u16);
-                    let e = MissionError::Timeout {
-                        step: self.step_name(),
-                        seq: first_missing,
-                        silent: self.silent,
-                        resends: self.resends,
-                        previous: PreviousMission::Intact,
+                    let e = match self.last_nack {
+                        Some(r) => {
+                            nack_error(self.step_name(), r, first_missing, PreviousMission::Intact)
+                        }
+                        None => MissionError::Timeout {
+                            step: self.step_name(),
+                            seq: first_missing,
+                            silent: self.silent,
+                            resends: self.resends,
+                            previous: PreviousMission::Intact,
+                        },
                     };
                     self.finish(&mut out, Err(e));
                     return out;
@@ -1245,13 +1257,18 @@ impl DownloadMachine {
                 self.arm(out, t);
             }
             MavMessage::MISSION_ACK(a) if a.mission_type == mt => {
-                if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED
-                    || a.mavtype == MavMissionResult::MAV_MISSION_INVALID_SEQUENCE
-                {
-                    return; // stale or harmless
+                use MavMissionResult::*;
+                match a.mavtype {
+                    MAV_MISSION_ACCEPTED | MAV_MISSION_INVALID_SEQUENCE => {} // stale or harmless
+                    // Busy (an upload still in progress: ArduPilot DENIED, PX4 ERROR) or a
+                    // late ERROR for an item of the upload just finished: keep asking until
+                    // the silence budget ends, then report this NACK.
+                    MAV_MISSION_ERROR | MAV_MISSION_DENIED => self.last_nack = Some(a.mavtype),
+                    other => {
+                        let e = nack_error(self.step_name(), other, None, PreviousMission::Intact);
+                        self.finish(out, Err(e));
+                    }
                 }
-                let e = nack_error(self.step_name(), a.mavtype, None, PreviousMission::Intact);
-                self.finish(out, Err(e));
             }
             _ => {}
         }

@@ -807,6 +807,41 @@ fn stale_and_out_of_range_requests_are_ignored() {
 }
 
 #[test]
+fn late_error_nack_at_count_is_tolerated_a_lasting_one_reported() {
+    let cfg = fast_cfg();
+    let err = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: 1,
+        target_component: 191,
+        mavtype: MavMissionResult::MAV_MISSION_ERROR,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    });
+    let req0 = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 191,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    });
+    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::ArduPilot, &cfg).unwrap();
+    m.step(Event::Start);
+    assert!(m.step(Event::Message(&err)).is_empty());
+    assert!(!m.is_done());
+    let a = m.step(Event::Message(&req0));
+    assert!(matches!(&a[0], Action::Send(MavMessage::MISSION_ITEM_INT(i)) if i.seq == 0));
+    // a vehicle that answers every COUNT with ERROR: reported as ERROR after the budget
+    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::Px4, &cfg).unwrap();
+    m.step(Event::Start);
+    let e = loop {
+        m.step(Event::Message(&err));
+        if let Some(Action::Finish(r)) = m.step(Event::Timeout).pop() {
+            break r.unwrap_err();
+        }
+    };
+    assert!(matches!(e, MissionError::VehicleError { step: Step::Count, .. }), "{e:?}");
+    assert_eq!(e.previous(), Some(PreviousMission::Intact));
+}
+
+#[test]
 fn stale_ack_before_any_request_is_ignored() {
     let mut m = UploadMachine::new(&mission(5), TGT, Flavor::Px4, &fast_cfg()).unwrap();
     m.step(Event::Start);
@@ -924,6 +959,67 @@ fn lossy_download_pipelines_and_completes() {
     cfg.download_window = 1;
     let r = run_download(&cfg, &mut v, &mut lossless());
     assert_eq!(r.result.unwrap().items.len(), 300);
+}
+
+#[test]
+fn download_tolerates_busy_and_stale_nacks_then_reports_them() {
+    let cfg = fast_cfg();
+    let nack = |r| {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: 1,
+            target_component: 191,
+            mavtype: r,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        })
+    };
+    // A late ERROR (for an item of the upload just finished) does not end the download.
+    let mut m = DownloadMachine::new(TGT, &cfg).unwrap();
+    m.step(Event::Start);
+    assert!(m
+        .step(Event::Message(&nack(MavMissionResult::MAV_MISSION_ERROR)))
+        .is_empty());
+    let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 1,
+        target_system: 1,
+        target_component: 191,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    });
+    let a = m.step(Event::Message(&count));
+    assert!(matches!(&a[0], Action::Send(MavMessage::MISSION_REQUEST_INT(r)) if r.seq == 0));
+    // A vehicle that stays busy: DENIED reported once the budget is spent.
+    let mut m = DownloadMachine::new(TGT, &cfg).unwrap();
+    m.step(Event::Start);
+    let mut ticks = 0;
+    let e = loop {
+        ticks += 1;
+        assert!(ticks < 1000);
+        m.step(Event::Message(&nack(MavMissionResult::MAV_MISSION_DENIED)));
+        if let Some(Action::Finish(r)) = m.step(Event::Timeout).pop() {
+            break r.unwrap_err();
+        }
+    };
+    assert!(
+        matches!(
+            e,
+            MissionError::Denied {
+                step: Step::DownloadCount,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // Any other NACK ends it at once.
+    let mut m = DownloadMachine::new(TGT, &cfg).unwrap();
+    m.step(Event::Start);
+    let a = m.step(Event::Message(&nack(
+        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+    )));
+    assert!(matches!(
+        &a[..],
+        [Action::Finish(Err(MissionError::Unsupported { .. }))]
+    ));
 }
 
 #[test]
