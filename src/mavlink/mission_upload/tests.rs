@@ -837,7 +837,16 @@ fn late_error_nack_at_count_is_tolerated_a_lasting_one_reported() {
             break r.unwrap_err();
         }
     };
-    assert!(matches!(e, MissionError::VehicleError { step: Step::Count, .. }), "{e:?}");
+    assert!(
+        matches!(
+            e,
+            MissionError::VehicleError {
+                step: Step::Count,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
     assert_eq!(e.previous(), Some(PreviousMission::Intact));
 }
 
