@@ -361,6 +361,7 @@ class Mock:
         self.current = 1 if self.ap else 0
         self.mission_state = "not_started"
         self.nav = None  # active navigation command state in AUTO
+        self.last_nav_tgt = None
         self.wp_speed = min(WPNAV_SPEED_MPS, a.v_max)
         self.last_sim = now()
         self.est_latest = {}
@@ -1341,7 +1342,11 @@ class Mock:
         if self.mission_state != "complete":
             self.mission_state = "complete"
             self.current = max(0, len(self.mission) - 1)
-            self.hold = self.stopping_point()
+            last = self.last_nav_tgt
+            if last is not None and vnorm([last[i] - self.pos[i] for i in range(3)]) <= WPNAV_RADIUS_M:
+                self.hold = list(last)  # at rest on the last waypoint: loiter there
+            else:
+                self.hold = self.stopping_point()
             self.send_mission_current()
 
     def has_later_nav(self, seq):
@@ -1383,13 +1388,18 @@ class Mock:
                     self.item_reached(nav["seq"])
                 else:
                     return self.approach(tgt, SPEED_UP_MPS)
-            elif d <= nav["radius"]:
-                nav["reached_t"] = t
-                self.item_reached(nav["seq"])
             else:
                 brake = not self.has_later_nav(nav["seq"])
-                return self.approach(tgt, self.wp_speed, brake=brake)
+                # reached inside WPNAV_RADIUS (ArduPilot tests its moving target, which leads
+                # the vehicle; the mock tests the vehicle itself, a little earlier for a
+                # waypoint it stops at)
+                if d <= nav["radius"]:
+                    nav["reached_t"] = t
+                    self.item_reached(nav["seq"])
+                else:
+                    return self.approach(tgt, self.wp_speed, brake=brake)
         if t - nav["reached_t"] >= nav["hold"]:
+            self.last_nav_tgt = list(tgt)
             self.current = nav["seq"] + 1
             self.nav = None
             self.next_nav(t)
