@@ -154,6 +154,11 @@ impl Policy {
         self.resume = true;
     }
 
+    /// Since when the tracking error has been above `drift_m` without a break, if it is.
+    pub fn drift_since(&self) -> Option<f64> {
+        self.above_since
+    }
+
     /// The latest measured visibility and SNR (what a re-plan should use).
     pub fn latest(&self) -> (f64, f64) {
         (self.vis_km, self.snr_db)

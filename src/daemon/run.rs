@@ -150,6 +150,8 @@ struct Measured {
 /// The result of one re-plan task.
 struct ReplanDone {
     reasons: Reasons,
+    triggered_s: f64,
+    drift_since_s: Option<f64>,
     started: Instant,
     start: ReplanStart,
     result: Result<(ActivePlan, Option<MissionItems>, f64, usize), String>,
@@ -196,6 +198,8 @@ struct Flight {
     stream: Option<watch::Sender<SetpointSource>>,
     stream_stats: Arc<StreamStats>,
     holding: bool,
+    /// Mission time at which the loop ended.
+    flown_s: f64,
 }
 
 /// Runs the daemon until the horizon ends or `shutdown` resolves.
@@ -306,6 +310,7 @@ pub async fn run(
         stream: None,
         stream_stats: Arc::new(StreamStats::default()),
         holding: false,
+        flown_s: 0.0,
         cfg,
     };
 
@@ -340,14 +345,15 @@ pub async fn run(
     let started = f.start_flight(&mut rx, &mut shutdown).await;
     let outcome = match started {
         Err(e) => {
-            f.stop_stream_with_hold().await;
+            f.stop_stream_with_hold(false).await;
             return Err(e);
         }
         Ok(Some(o)) => o,
         Ok(None) => f.fly(&mut rx, &mut est_rx, &mut shutdown).await,
     };
     if f.cfg.mode == RunMode::Guided {
-        f.stop_stream_with_hold().await;
+        f.stop_stream_with_hold(outcome == Outcome::HorizonEnd)
+            .await;
     }
     f.state = log_state(
         f.state,
@@ -579,27 +585,61 @@ impl Flight {
         plan: &ActivePlan,
         frame: &LocalFrame,
         origin: [f64; 3],
-        _h: f64,
+        a_max: f64,
         tau: f64,
     ) -> SetpointNed {
         // S in the vehicle's LOCAL_NED frame is minus the origin's position relative to S.
         let offset = [-origin[0], -origin[1], -origin[2]];
-        let sp = crate::mission::setpoints::setpoint_at(&plan.plan, frame, tau - plan.t0_s, offset);
-        if tau >= plan.end_s() {
+        let end = plan.end_s();
+        if tau <= end {
+            let sp =
+                crate::mission::setpoints::setpoint_at(&plan.plan, frame, tau - plan.t0_s, offset);
+            return SetpointNed {
+                pos: sp.pos_ned,
+                vel: sp.vel_ned,
+                acc: sp.acc_ned,
+            };
+        }
+        // After the plan's end: brake at A_max along the final velocity, then hold (no jump
+        // in commanded position or velocity, acceleration within A_max).
+        let sp = crate::mission::setpoints::setpoint_at(&plan.plan, frame, end - plan.t0_s, offset);
+        let v = sp.vel_ned;
+        let speed = v[0].hypot(v[1]);
+        let t_stop = if a_max > 0.0 { speed / a_max } else { 0.0 };
+        let tb = (tau - end).min(t_stop);
+        if speed <= 1e-9 {
             return SetpointNed::hold(sp.pos_ned);
         }
-        SetpointNed {
-            pos: sp.pos_ned,
-            vel: sp.vel_ned,
-            acc: sp.acc_ned,
+        let u = [v[0] / speed, v[1] / speed];
+        let s = speed * tb - 0.5 * a_max * tb * tb;
+        let vs = speed - a_max * tb;
+        let pos = [
+            sp.pos_ned[0] + u[0] * s,
+            sp.pos_ned[1] + u[1] * s,
+            sp.pos_ned[2],
+        ];
+        if tau - end >= t_stop {
+            return SetpointNed::hold(pos);
         }
+        SetpointNed {
+            pos,
+            vel: [u[0] * vs, u[1] * vs, 0.0],
+            acc: [-u[0] * a_max, -u[1] * a_max, 0.0],
+        }
+    }
+
+    /// Seconds the braking after the active plan's end takes.
+    fn brake_time_s(&self) -> f64 {
+        let k = self.active.sample(self.active.end_s());
+        let a = self.cfg.mission.vehicle.a_max_mps2;
+        k.vel[0].hypot(k.vel[1]) / a
     }
 
     /// A stream source following `old` until `new.t0`, then `new`.
     fn follow_source(&self, old: Arc<ActivePlan>, new: Option<Arc<ActivePlan>>) -> SetpointSource {
         let frame = self.frame;
         let origin = self.origin_ned;
-        let h = self.cfg.mission.site.altitude_m;
+        let h = self.cfg.mission.vehicle.a_max_mps2;
         let shift = self
             .epoch
             .map_or(0.0, |e| (e - self.stream_epoch).as_secs_f64());
@@ -652,13 +692,20 @@ impl Flight {
         }
     }
 
-    /// Guided mode at the end: zero-velocity hold where the vehicle is, then a hold mode.
-    async fn stop_stream_with_hold(&mut self) {
+    /// Guided mode at the end: at the horizon's end the stream brakes along the plan's final
+    /// velocity (no jump); on a signal or an error it holds where the vehicle is; then a hold
+    /// mode.
+    async fn stop_stream_with_hold(&mut self, brake: bool) {
         if self.stream.is_none() {
             return;
         }
-        if let Some(p) = self.measured_ned() {
-            self.set_source(Self::hold_source(p));
+        if brake && !self.holding {
+            let t = self.brake_time_s().min(30.0);
+            tokio::time::sleep(Duration::from_secs_f64(t + 0.5)).await;
+        } else if !self.holding {
+            if let Some(p) = self.measured_ned() {
+                self.set_source(Self::hold_source(p));
+            }
         }
         tokio::time::sleep(Duration::from_millis(300)).await;
         if self.armed {
@@ -689,7 +736,13 @@ impl Flight {
             // is airborne (its takeoff is a command; a landed Copter ignores guided targets),
             // then the start point.
             let a = self.active.clone();
-            let sp = Self::plan_setpoint(&a, &self.frame, self.origin_ned, h, 0.0);
+            let sp = Self::plan_setpoint(
+                &a,
+                &self.frame,
+                self.origin_ned,
+                self.cfg.mission.vehicle.a_max_mps2,
+                0.0,
+            );
             let here = self.measured_ned().unwrap_or(sp.pos);
             let airborne = self.measured.is_some_and(|m| m.pos[2] > 0.5 * h);
             if self.fw == Firmware::ArduCopter && !airborne {
@@ -721,6 +774,17 @@ impl Flight {
                         )
                         .await?;
                         tracing::info!(alt_m = home_rel_alt, "takeoff commanded");
+                        // Taking off: the stream's target is now the plan's start point.
+                        let a = self.active.clone();
+                        let sp = Self::plan_setpoint(
+                            &a,
+                            &self.frame,
+                            self.origin_ned,
+                            self.cfg.mission.vehicle.a_max_mps2,
+                            0.0,
+                        );
+                        self.set_source(Self::hold_source(sp.pos));
+                        start_hold_set = true;
                     } else {
                         guided::set_mode(&self.link, self.fw, mode).await?;
                         tracing::info!("mode AUTO");
@@ -764,7 +828,13 @@ impl Flight {
             let Some(meas) = self.measured else { continue };
             if guided && !start_hold_set && meas.pos[2] > 0.9 * h {
                 let a = self.active.clone();
-                let sp = Self::plan_setpoint(&a, &self.frame, self.origin_ned, h, 0.0);
+                let sp = Self::plan_setpoint(
+                    &a,
+                    &self.frame,
+                    self.origin_ned,
+                    self.cfg.mission.vehicle.a_max_mps2,
+                    0.0,
+                );
                 self.set_source(Self::hold_source(sp.pos));
                 start_hold_set = true;
                 tracing::info!("airborne: holding at the plan's start point");
@@ -835,6 +905,7 @@ impl Flight {
         loop {
             tokio::select! {
                 _ = shutdown.as_mut() => {
+                    self.flown_s = self.tau().unwrap_or(0.0);
                     tracing::info!("signal received: stopping");
                     return Outcome::Signal;
                 }
@@ -842,6 +913,7 @@ impl Flight {
                     Some(m) => self.on_message(&m),
                     None => {
                         tracing::error!("link closed");
+                        self.flown_s = self.tau().unwrap_or(0.0);
                         return Outcome::HeartbeatLost;
                     }
                 },
@@ -860,6 +932,11 @@ impl Flight {
                 _ = tick.tick() => {
                     let Some(tau) = self.tau() else { continue };
                     if tau >= horizon {
+                        self.flown_s = tau;
+                        if self.holding {
+                            tracing::error!(tau, "horizon end with the HEARTBEAT still lost");
+                            return Outcome::HeartbeatLost;
+                        }
                         tracing::info!(tau, "horizon end");
                         return Outcome::HorizonEnd;
                     }
@@ -1022,6 +1099,11 @@ impl Flight {
         tracing::info!(reason = %reasons, tau, start_s = start.tau_s, x_m = start.state.x_m, y_m = start.state.y_m,
             queue_bits = start.queue_bits, visibility_km = start.visibility_km, snr_db = start.reference_snr_db, "re-plan started");
         let (tx, rx) = oneshot::channel();
+        let drift_since_s = if reasons.drift {
+            self.policy.drift_since()
+        } else {
+            None
+        };
         let link = self.link.clone();
         let fw = self.fw;
         let home = self.home.unwrap_or(self.cfg.mission.site.source);
@@ -1060,6 +1142,8 @@ impl Flight {
             .await;
             let _ = tx.send(ReplanDone {
                 reasons,
+                triggered_s: tau,
+                drift_since_s,
                 started,
                 start,
                 result,
@@ -1114,6 +1198,8 @@ impl Flight {
                 );
                 self.records.push(ReplanRecord {
                     at_s: tau,
+                    triggered_s: d.triggered_s,
+                    drift_since_s: d.drift_since_s,
                     reason: d.reasons.to_string(),
                     solve_ms,
                     latency_ms: latency * 1e3,
@@ -1140,7 +1226,7 @@ impl Flight {
         RunSummary {
             outcome,
             mode: self.cfg.mode.as_str(),
-            flown_s: self.tau().unwrap_or(0.0),
+            flown_s: self.flown_s,
             replans: self.records.clone(),
             replan_failures: self.replan_failures,
             upload_failures: self.upload_failures,

@@ -91,7 +91,12 @@ pub enum Outcome {
 /// One re-plan, as recorded in the summary.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplanRecord {
+    /// Mission time the new plan took over (mission mode: set-current confirmed).
     pub at_s: f64,
+    /// Mission time the re-plan was triggered.
+    pub triggered_s: f64,
+    /// For a drift re-plan: when the tracking error went above `drift_m` (and stayed there).
+    pub drift_since_s: Option<f64>,
     pub reason: String,
     pub solve_ms: f64,
     /// Trigger to new mission acknowledged (mission mode) or stream switched (guided), ms.

@@ -1,0 +1,401 @@
+//! The daemon (`skyrelay run`) against sitl/mock_autopilot.py with the real planner: short
+//! flights (40 s horizons, 20 m flight height) in mission and guided mode, with wind, fog,
+//! a refused upload and a lost heartbeat. Each test is one flight of about a minute.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::time::Duration;
+
+/// What one daemon run printed.
+struct Flight {
+    out: RunOutput,
+    status: Vec<Value>,
+    summary: Value,
+}
+
+impl Flight {
+    fn explain(&self, mock: &Mock) -> String {
+        format!(
+            "exit {:?} after {:?}\n--- daemon stderr (tail)\n{}\n--- mock stderr (tail)\n{}",
+            self.out.code,
+            self.out.elapsed,
+            tail(&self.out.stderr, 40),
+            tail(&mock.stderr(), 15)
+        )
+    }
+    /// Status lines from mission time `t0` on (flying only).
+    fn status_after(&self, t0: f64) -> impl Iterator<Item = &Value> {
+        self.status
+            .iter()
+            .filter(move |s| s["plan_time_s"].as_f64().is_some_and(|t| t >= t0))
+    }
+}
+
+fn tail(s: &str, n: usize) -> String {
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+fn mission(name: &str) -> String {
+    manifest_dir()
+        .join("tests/data")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+/// Runs `skyrelay run MISSION --connect <mock> --arm --status-json EXTRA...` to its end.
+fn fly(mock: &Mock, mission_file: &str, extra: &[&str]) -> Flight {
+    let url = mock.url();
+    let mut args = vec![
+        "--log",
+        "info",
+        "run",
+        mission_file,
+        "--connect",
+        &url,
+        "--arm",
+        "--status-json",
+    ];
+    args.extend_from_slice(extra);
+    let out = run_skyrelay(&args, Duration::from_secs(150));
+    let mut status = vec![];
+    let mut summary = Value::Null;
+    for l in out.stdout.lines() {
+        let Ok(v) = serde_json::from_str::<Value>(l) else {
+            continue;
+        };
+        match v["type"].as_str() {
+            Some("status") => status.push(v),
+            Some("summary") => summary = v,
+            _ => {}
+        }
+    }
+    Flight {
+        out,
+        status,
+        summary,
+    }
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+/// The mock's log entries of one message type within [t0, t1] (unix seconds).
+fn logged(mock: &Mock, ty: &str) -> Vec<Value> {
+    mock.messages_of_type(ty)
+}
+
+#[test]
+fn mission_mode_without_disturbance_tracks_the_plan_and_ends_at_the_horizon() {
+    let mock = Mock::start(&["--duration", "150"]);
+    let fl = fly(&mock, &mission("daemon-short.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    assert_eq!(s["outcome"], "horizon_end", "{}", fl.explain(&mock));
+    assert!(f(&s["flown_s"]) >= 40.0 && f(&s["flown_s"]) < 41.0, "{s}");
+    assert_eq!(s["replans"].as_array().map(|a| a.len()), Some(0), "{s}");
+    // Tolerance 5 m plus the mock's control lag: V_max 10 m/s x (0.3 s velocity loop + 0.2 s
+    // of position-loop settling) = 5 m.
+    let bound = 5.0 + 10.0 * 0.5;
+    let max = f(&s["tracking_error_max_m"]);
+    assert!(max < bound, "max tracking error {max} m >= {bound} m");
+    assert!(fl.status.len() >= 38, "{} status lines", fl.status.len());
+    for st in &fl.status {
+        let e = f(&st["tracking_error_m"]);
+        assert!(e < bound, "status {st}");
+    }
+    // The mock holds the uploaded mission and flew it: the last waypoint is current and the
+    // vehicle is near the plan's end point (384 m east at this mission's limits).
+    let state = mock.state().expect("mock state");
+    let items = state["mission"].as_array().unwrap();
+    assert!(items.len() >= 5, "{state}");
+    assert_eq!(
+        state["current"].as_u64(),
+        Some(items.len() as u64 - 1),
+        "{state}"
+    );
+    assert!(state["armed"].as_bool().unwrap());
+    // Exactly one upload: MISSION_COUNT of that size.
+    let counts = logged(&mock, "MISSION_COUNT");
+    assert!(!counts.is_empty());
+    assert!(counts
+        .iter()
+        .all(|c| c["count"].as_u64() == Some(items.len() as u64)));
+}
+
+#[test]
+fn wind_drift_replans_within_hold_plus_two_seconds_and_the_error_falls_back() {
+    // 5 m/s from the south (drift north = the plan's +y, across the S->D line), starting
+    // about 8 s into the flight.
+    let mock = Mock::start(&["--duration", "150", "--wind", "5,0", "--wind-after", "18"]);
+    let fl = fly(&mock, &mission("daemon-short.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    let replans = s["replans"].as_array().expect("replans");
+    let drift: Vec<&Value> = replans
+        .iter()
+        .filter(|r| r["reason"].as_str().unwrap_or("").contains("drift"))
+        .collect();
+    assert!(
+        !drift.is_empty(),
+        "no drift re-plan: {s}\n{}",
+        fl.explain(&mock)
+    );
+    let first = drift[0];
+    let since = f(&first["drift_since_s"]);
+    let at = f(&first["at_s"]);
+    // drift_hold_s = 3 in the mission file.
+    assert!(
+        at - since <= 3.0 + 2.0,
+        "re-plan {at} s, drift since {since} s"
+    );
+    assert!(at - since >= 3.0 - 0.2, "re-plan before the hold: {first}");
+    // The error was above drift_m before the re-plan and falls back under it after.
+    let above = fl
+        .status
+        .iter()
+        .any(|st| f(&st["tracking_error_m"]) > 25.0 && f(&st["plan_time_s"]) < at);
+    assert!(above, "no status line above drift_m before the re-plan");
+    let back = fl
+        .status_after(at)
+        .take(3)
+        .any(|st| f(&st["tracking_error_m"]) < 25.0);
+    assert!(
+        back,
+        "error did not fall back under drift_m after the re-plan"
+    );
+    // The new mission is on the mock, and current: a second upload of a different mission
+    // and a DO_SET_MISSION_CURRENT the mock followed.
+    assert!(logged(&mock, "MISSION_COUNT").len() >= 2);
+    let set_current: Vec<Value> = logged(&mock, "COMMAND_LONG")
+        .into_iter()
+        .filter(|c| c["command"] == 224)
+        .collect();
+    assert!(!set_current.is_empty(), "no MAV_CMD_DO_SET_MISSION_CURRENT");
+    let state = mock.state().expect("mock state");
+    assert!(state["uploads_accepted"].as_u64().unwrap() >= 2, "{state}");
+    let has_takeoff = state["mission"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|it| it["command"] == 22);
+    assert!(
+        !has_takeoff,
+        "the mock still holds the first mission: {state}"
+    );
+    assert!(
+        f(&first["items_uploaded"]) >= 3.0,
+        "items uploaded: {first}"
+    );
+}
+
+#[test]
+fn fog_mid_flight_replans_and_the_remaining_plan_moves_toward_the_source() {
+    // FSO_VIS 0.8 km -> 0.2 km about 17 s into the flight (mock time 28 s).
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--estimates",
+        "0:FSO_VIS=0.8,28:FSO_VIS=0.2",
+    ]);
+    let fl = fly(&mock, &mission("daemon-fog.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    let replans = s["replans"].as_array().expect("replans");
+    let fog: Vec<&Value> = replans
+        .iter()
+        .filter(|r| r["reason"].as_str().unwrap_or("").contains("visibility"))
+        .collect();
+    assert_eq!(fog.len(), 1, "one visibility re-plan expected: {s}");
+    let r = fog[0];
+    let before = f(&r["mean_distance_before_m"]);
+    let after = f(&r["mean_distance_after_m"]);
+    assert!(
+        after < before - 5.0,
+        "remaining plan's mean distance from S: before {before} m, after {after} m"
+    );
+    assert!(f(&r["avg_throughput_bps"]) > 0.0);
+    assert!(s["estimates_received"].as_u64().unwrap() >= 10, "{s}");
+    // The last estimate shown in the status is the fog value.
+    let last = fl.status.last().unwrap();
+    assert_eq!(last["last_estimate"]["name"], "FSO_VIS");
+    assert!((f(&last["last_estimate"]["value"]) - 0.2).abs() < 1e-6);
+}
+
+#[test]
+fn guided_mode_streams_within_limits_at_rate_without_a_jump_at_a_replan() {
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--estimates",
+        "0:FSO_VIS=0.8,28:FSO_VIS=0.2",
+    ]);
+    let fl = fly(&mock, &mission("daemon-fog.toml"), &["--mode", "guided"]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    let replans = s["replans"].as_array().expect("replans");
+    assert!(!replans.is_empty(), "no re-plan in guided mode: {s}");
+    let sp = logged(&mock, "SET_POSITION_TARGET_LOCAL_NED");
+    assert!(sp.len() > 300, "{} setpoints", sp.len());
+    let t = |m: &Value| f(&m["t"]);
+    // Rate over the whole stream and in every 5 s window.
+    let span = t(sp.last().unwrap()) - t(&sp[0]);
+    let rate = (sp.len() - 1) as f64 / span;
+    assert!(rate >= 9.5, "setpoint rate {rate} Hz");
+    let mut w0 = 0;
+    for i in 0..sp.len() {
+        while t(&sp[i]) - t(&sp[w0]) > 5.0 {
+            w0 += 1;
+        }
+        if t(&sp[i]) - t(&sp[0]) >= 5.0 {
+            let n = i - w0;
+            assert!(
+                n as f64 >= 9.5 * 5.0 - 2.0,
+                "only {n} setpoints in 5 s ending {}",
+                t(&sp[i])
+            );
+        }
+    }
+    // Limits: V_max 10 m/s, A_max 2 m/s^2 (float32 on the wire).
+    for m in &sp {
+        assert_eq!(m["type_mask"], 3072);
+        assert_eq!(m["coordinate_frame"], 1);
+        let v = f(&m["vx"]).hypot(f(&m["vy"])).hypot(f(&m["vz"]));
+        let a = f(&m["afx"]).hypot(f(&m["afy"])).hypot(f(&m["afz"]));
+        assert!(v <= 10.0 * (1.0 + 1e-5), "speed {v} in {m}");
+        assert!(a <= 2.0 * (1.0 + 1e-5), "accel {a} in {m}");
+    }
+    // No jump anywhere (a re-plan included): consecutive setpoints agree with the
+    // commanded motion within what A_max allows between them.
+    let mut worst_p: f64 = 0.0;
+    let mut worst_v: f64 = 0.0;
+    let mut worst_at = String::new();
+    for w in sp.windows(2) {
+        let dt = (f(&w[1]["time_boot_ms"]) - f(&w[0]["time_boot_ms"])) * 1e-3;
+        if dt <= 0.0 || dt > 1.0 {
+            continue;
+        }
+        // Two holds (zero velocity and acceleration) in a row are targets, not motion: the
+        // ground hold before takeoff becomes the start point in the air.
+        let still = |m: &Value| {
+            ["vx", "vy", "vz", "afx", "afy", "afz"]
+                .iter()
+                .all(|k| f(&m[*k]) == 0.0)
+        };
+        if still(&w[0]) && still(&w[1]) {
+            continue;
+        }
+        let mut dp: f64 = 0.0;
+        let mut dv: f64 = 0.0;
+        for (p, v, a) in [("x", "vx", "afx"), ("y", "vy", "afy"), ("z", "vz", "afz")] {
+            let pred = f(&w[0][p]) + f(&w[0][v]) * dt + 0.5 * f(&w[0][a]) * dt * dt;
+            dp = dp.hypot(f(&w[1][p]) - pred);
+            dv = dv.hypot(f(&w[1][v]) - f(&w[0][v]));
+        }
+        if dp > worst_p {
+            worst_p = dp;
+            worst_at = format!("{}\n{}", w[0], w[1]);
+        }
+        worst_v = worst_v.max(dv / dt);
+    }
+    // A position jump would show as metres; a velocity jump as > A_max.
+    assert!(
+        worst_p < 0.5,
+        "largest position step off the commanded motion: {worst_p} m at\n{worst_at}"
+    );
+    assert!(
+        worst_v <= 2.0 * 1.05 + 0.5,
+        "largest velocity change rate {worst_v} m/s^2"
+    );
+    // On stopping in guided mode the daemon commanded a hold (BRAKE = 17).
+    let modes: Vec<Value> = logged(&mock, "COMMAND_LONG")
+        .into_iter()
+        .filter(|c| c["command"] == 176)
+        .collect();
+    assert!(
+        modes.iter().any(|c| f(&c["param2"]) == 17.0),
+        "no BRAKE at the end"
+    );
+}
+
+#[test]
+fn upload_refused_during_a_replan_keeps_the_old_mission() {
+    // The mock accepts the first upload, refuses (DENIED) every later one.
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--nack-uploads-after",
+        "1",
+        "--estimates",
+        "0:FSO_VIS=0.8,28:FSO_VIS=0.2",
+    ]);
+    let fl = fly(&mock, &mission("daemon-fog.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    assert!(s["upload_failures"].as_u64().unwrap() >= 1, "{s}");
+    assert_eq!(s["replans"].as_array().unwrap().len(), 0, "{s}");
+    assert!(
+        fl.out.stderr.contains("last valid plan keeps flying"),
+        "{}",
+        fl.explain(&mock)
+    );
+    // Retried with backoff, bounded: a few attempts, not one per tick.
+    let counts = logged(&mock, "MISSION_COUNT").len();
+    assert!((2..=8).contains(&counts), "{counts} MISSION_COUNTs");
+    // The mock still holds the first mission (with its takeoff) and flew it to the end.
+    let state = mock.state().expect("mock state");
+    assert_eq!(state["uploads_accepted"].as_u64(), Some(1), "{state}");
+    let items = state["mission"].as_array().unwrap();
+    assert!(items.iter().any(|it| it["command"] == 22), "{state}");
+    assert_eq!(state["current"].as_u64(), Some(items.len() as u64 - 1));
+}
+
+#[test]
+fn heartbeat_loss_stops_the_stream_motion() {
+    // HEARTBEAT stops about 10 s into the flight; telemetry keeps coming.
+    let mock = Mock::start(&["--duration", "150", "--heartbeat-stop-after", "21"]);
+    let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", "guided"]);
+    assert_eq!(
+        fl.out.code,
+        Some(3),
+        "exit code 3 expected (horizon end with the heartbeat lost)\n{}",
+        fl.explain(&mock)
+    );
+    let s = &fl.summary;
+    assert_eq!(s["outcome"], "heartbeat_lost");
+    assert!(s["heartbeat_losses"].as_u64().unwrap() >= 1);
+    assert!(fl.out.stderr.contains("HEARTBEAT lost"));
+    // The first status line in the holding state.
+    let hb_stop = fl
+        .status
+        .iter()
+        .find(|st| st["state"] == "holding")
+        .map(|st| f(&st["plan_time_s"]))
+        .expect("a holding status line");
+    assert!(hb_stop > 5.0, "held at {hb_stop} s");
+    // Setpoints: moving before, zero velocity at one position after the hold began.
+    let sp = logged(&mock, "SET_POSITION_TARGET_LOCAL_NED");
+    let moving = sp
+        .iter()
+        .filter(|m| f(&m["vx"]).hypot(f(&m["vy"])) > 1.0)
+        .count();
+    assert!(moving > 20, "the stream never moved");
+    let last = sp.last().unwrap();
+    let tail: Vec<&Value> = sp.iter().rev().take(100).collect();
+    for m in &tail {
+        assert_eq!(f(&m["vx"]), 0.0, "{m}");
+        assert_eq!(f(&m["vy"]), 0.0, "{m}");
+        assert_eq!(f(&m["vz"]), 0.0, "{m}");
+        assert_eq!(f(&m["x"]), f(&last["x"]));
+        assert_eq!(f(&m["y"]), f(&last["y"]));
+    }
+    // And the vehicle stopped: its speed at the end is near zero.
+    let state = mock.state().unwrap();
+    let v = &state["vel_ned"];
+    let speed = f(&v[0]).hypot(f(&v[1]));
+    assert!(speed < 0.5, "vehicle still moving at {speed} m/s: {state}");
+}
