@@ -50,16 +50,7 @@ pub fn build_items(
         home,
         start_s: (from_tau - plan.t0_s).max(0.0),
     };
-    let mut mp = build_mission(&plan.plan, &opts).map_err(|e| e.to_string())?;
-    if fw == Firmware::ArduCopter {
-        // ArduCopter stores only the altitude of NAV_TAKEOFF (yaw is not kept, it reads back
-        // as 0): send what it stores, so the read-back verification compares like with like.
-        for it in &mut mp.items {
-            if it.command == MavCmd::MAV_CMD_NAV_TAKEOFF && it.param4.is_nan() {
-                it.param4 = 0.0;
-            }
-        }
-    }
+    let mp = build_mission(&plan.plan, &opts).map_err(|e| e.to_string())?;
     let takeoff_seq = mp
         .items
         .iter()
