@@ -780,3 +780,55 @@ fn cli_upload_download_and_exit_codes() {
         out.stderr
     );
 }
+
+/// set_current (confirmed by MISSION_CURRENT), its refusal, clear, and download on its own.
+#[test]
+fn set_current_clear_and_download() {
+    let rt = runtime();
+    for personality in ["ardupilot", "px4"] {
+        let ardupilot = personality == "ardupilot";
+        let mock = Mock::start(&["--personality", personality, "--drop", "0.05"]);
+        rt.block_on(async {
+            let link = connect(mock.url()).await;
+            let cfg = test_cfg();
+            let items = mission(20, ardupilot);
+            mission_upload::upload(&link, &items, &cfg)
+                .await
+                .expect("upload");
+            mission_upload::set_current(&link, 7, &cfg)
+                .await
+                .unwrap_or_else(|e| panic!("{personality}: set_current: {e}"));
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while mock.state().map(|s| s["current"] != 7).unwrap_or(true) {
+                assert!(
+                    Instant::now() < deadline,
+                    "the mock's current item is not 7"
+                );
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            let e = mission_upload::set_current(&link, 500, &cfg)
+                .await
+                .expect_err("seq beyond the mission");
+            assert_eq!(e.step(), Some(Step::SetCurrent), "{e}");
+            let got = mission_upload::download(&link, &cfg)
+                .await
+                .expect("download");
+            mission_upload::compare_missions(
+                &items,
+                &got,
+                if ardupilot {
+                    mission_upload::Flavor::ArduPilot
+                } else {
+                    mission_upload::Flavor::Px4
+                },
+            )
+            .expect("download matches the upload");
+            mission_upload::clear(&link, &cfg).await.expect("clear");
+            let got = mission_upload::download(&link, &cfg)
+                .await
+                .expect("download after clear");
+            // ArduPilot always holds home at seq 0.
+            assert_eq!(got.len(), usize::from(ardupilot), "{personality}: {got:?}");
+        });
+    }
+}
