@@ -12,7 +12,9 @@
 //! leg as far as every check sample — every slot, plus three sub-slot samples between slots —
 //! stays within `tolerance_m` of where the leg model puts the vehicle at that sample's time
 //! (synchronised distance, as in TD-TR trajectory compression). Every slot is thus within the
-//! tolerance at its own time, and so is the path between slots.
+//! tolerance at its own time, and so is the path between slots. ArduCopter stores hold times
+//! in whole seconds, so for ArduPilot holds are rounded down and the vehicle leaves the
+//! fraction earlier, with the next leg checked from that earlier departure.
 //!
 //! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), [NAV_TAKEOFF], start waypoint at
 //! the plan's position at `start_s`, then per leg DO_CHANGE_SPEED + NAV_WAYPOINT.
@@ -489,10 +491,22 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
         speed: 0.0,
         slot: (plan.slots.iter().any(|s| (s.t_s - k0.t).abs() < 1e-9)).then_some(k0.slot),
     }];
-    let mut cur = 0usize; // key index the vehicle departs from
+    // ArduCopter stores a waypoint's hold (param1) in whole seconds: round holds down there
+    // and let the vehicle leave the fraction earlier (the next leg is checked from then on).
+    let whole_seconds = opts.autopilot == Autopilot::Ardupilot;
+    let quantize = |h: f64| {
+        if whole_seconds {
+            (h + 1e-6).floor().max(0.0)
+        } else {
+            h
+        }
+    };
+    let mut cur = 0usize; // key index the plan has been covered to
+    let mut td = k0.t; // departure time from the current waypoint
     while cur + 1 < n_keys {
         let w = out.last().map(|r| r.p).unwrap_or(k0.p);
-        let td = key(cur).t;
+        // First sample the vehicle is in motion for: after the departure.
+        let first = samples.partition_point(|s| s.t <= td + 1e-9).max(1);
         // Where the plan hovers (every sample within hold_eps of the waypoint), hold.
         let mut hold_end = cur;
         while hold_end + 1 < n_keys
@@ -504,17 +518,19 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
         }
         if hold_end > cur {
             if let Some(last) = out.last_mut() {
-                last.hold += key(hold_end).t - td;
+                last.hold = quantize(key(hold_end).t - last.arrival);
+                td = last.arrival + last.hold;
             }
             cur = hold_end;
             continue;
         }
-        // Try to end the leg at key j; returns (feasible, is_hold, end, speed, worst).
+        // Try to end the leg at key j; returns (feasible, is_hold, end, speed, worst, at).
         let eval = |j: usize, allow_hold: bool| {
             let kj = key(j);
             let hold = allow_hold && dist(kj.p, w) < hold_eps;
             let e = if hold { w } else { kj.p };
-            let (dev, at) = leg_deviation(&samples, cur * step + 1..=j * step, td, w, kj.t, e);
+            let lo = first.min(j * step);
+            let (dev, at) = leg_deviation(&samples, lo..=j * step, td, w, kj.t, e);
             let speed = if hold { 0.0 } else { dist(e, w) / (kj.t - td) };
             (dev <= tol, hold, e, speed, dev, at)
         };
@@ -554,7 +570,8 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
         let kj = key(j);
         if hold {
             if let Some(last) = out.last_mut() {
-                last.hold += kj.t - td;
+                last.hold = quantize(kj.t - last.arrival);
+                td = last.arrival + last.hold;
             }
         } else {
             out.push(RawWaypoint {
@@ -564,6 +581,7 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
                 speed,
                 slot: Some(kj.slot),
             });
+            td = kj.t;
         }
         cur = j;
     }
@@ -762,6 +780,33 @@ scheme = "static"
             build_mission(&plan, &opts),
             Err(WaypointError::StartOutsidePlan { .. })
         ));
+    }
+
+    #[test]
+    fn ardupilot_holds_are_whole_seconds_from_a_fractional_start() {
+        let m = mission("");
+        let plan = curvy_plan(&m);
+        let mut opts = MissionOptions::from_mission(&m, &plan);
+        opts.start_s = 0.4; // inside the first hover
+        opts.takeoff = false;
+        let ap = build_mission(&plan, &opts).unwrap();
+        assert!(ap.waypoints[0].hold_s >= 3.0, "{:?}", ap.waypoints[0]);
+        for w in &ap.waypoints {
+            assert_eq!(w.hold_s.fract(), 0.0, "{w:?}");
+            assert_eq!(ap.items[w.seq as usize].param1.fract(), 0.0);
+        }
+        assert!(
+            ap.worst_deviation_m <= m.mission.tolerance_m,
+            "{}",
+            ap.worst_deviation_m
+        );
+        opts.autopilot = Autopilot::Px4;
+        let px = build_mission(&plan, &opts).unwrap();
+        assert!(
+            (px.waypoints[0].hold_s.fract() - 0.6).abs() < 1e-9,
+            "{:?}",
+            px.waypoints[0]
+        );
     }
 
     #[test]
