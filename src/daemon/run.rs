@@ -134,6 +134,9 @@ pub enum DaemonError {
 
 /// How long without a HEARTBEAT counts as lost.
 pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
+/// Bounds of the lead a re-plan plans ahead by (its expected trigger-to-switch latency), s.
+const MIN_LEAD_S: f64 = 0.3;
+const MAX_LEAD_S: f64 = 8.0;
 /// Control-loop tick.
 const TICK: Duration = Duration::from_millis(100);
 /// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (id, Hz).
@@ -265,8 +268,9 @@ pub async fn run(
         .await
         .map_err(|e| DaemonError::Plan(e.to_string()))?
         .map_err(DaemonError::Plan)?;
+    let initial_solve_s = t.elapsed().as_secs_f64();
     tracing::info!(
-        solve_ms = t.elapsed().as_secs_f64() * 1e3,
+        solve_ms = initial_solve_s * 1e3,
         avg_throughput_bps = plan.summary.avg_throughput_bps,
         slots = plan.slots.len(),
         "initial plan"
@@ -306,7 +310,9 @@ pub async fn run(
         hb_losses: 0,
         estimates_received: 0,
         estimates_rejected: 0,
-        lead_s: 0.5,
+        // First guess of a re-plan's latency: the initial solve (a re-plan solves a shorter
+        // horizon) plus room for the upload; then learnt from each re-plan.
+        lead_s: (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S),
         stream: None,
         stream_stats: Arc::new(StreamStats::default()),
         holding: false,
@@ -1160,7 +1166,7 @@ impl Flight {
                 let guided = self.cfg.mode == RunMode::Guided;
                 if guided && tau > d.start.tau_s - 0.5 / self.cfg.mission.mission.setpoint_hz {
                     // Too late to switch without a jump: retry with a longer lead.
-                    self.lead_s = (self.lead_s * 2.0).min(4.0);
+                    self.lead_s = (self.lead_s * 2.0).min(MAX_LEAD_S);
                     self.replan_failures += 1;
                     let _ = self.policy.failed(tau, d.reasons);
                     tracing::warn!(latency_s = latency, new_lead_s = self.lead_s, "re-plan finished after its switch time; discarded, keeping the current plan");
@@ -1179,7 +1185,7 @@ impl Flight {
                     self.items = items;
                 }
                 // Keep the lead a bit above what re-plans take.
-                self.lead_s = (1.5 * latency).clamp(0.3, 4.0);
+                self.lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
                 self.policy.replanned(
                     tau,
                     d.reasons,
