@@ -23,6 +23,10 @@ use std::time::Instant;
 
 const NONE: usize = usize::MAX;
 const LIMIT_MARGIN: f64 = 1e-4;
+/// Interior-point gap tolerance of the subproblems. (A looser tolerance in early iterations
+/// was tried: it saves ~5 % of the IPM iterations but its solutions overstate the objective by
+/// up to 3e-5, so the SCA record was no longer monotone. Not worth it.)
+const GAP_TOL: f64 = 1e-6;
 /// Penalty on the elastic slacks, relative to the objective weight of t_D. Any value > 1 makes
 /// the penalty exact: a slot whose bound is negative then carries t = 0.
 const ELASTIC_PENALTY: f64 = 10.0;
@@ -33,8 +37,6 @@ struct Vars {
     y: Vec<usize>,
     vx: Vec<usize>,
     vy: Vec<usize>,
-    ax: Vec<usize>,
-    ay: Vec<usize>,
     ts: Vec<usize>,
     td: Vec<usize>,
     q: Vec<usize>,
@@ -51,8 +53,6 @@ impl Vars {
             y: vec![NONE; n + 2],
             vx: vec![NONE; n + 2],
             vy: vec![NONE; n + 2],
-            ax: vec![NONE; n + 2],
-            ay: vec![NONE; n + 2],
             ts: vec![NONE; n + 2],
             td: vec![NONE; n + 2],
             q: vec![NONE; n + 2],
@@ -74,12 +74,6 @@ impl Vars {
             v.vx[k] = take();
             if !planar {
                 v.vy[k] = take();
-            }
-            if k <= n {
-                v.ax[k] = take();
-                if !planar {
-                    v.ay[k] = take();
-                }
             }
             if (1..=n).contains(&k) {
                 v.ts[k] = take();
@@ -184,28 +178,28 @@ impl<'a> Subproblem<'a> {
         let mut rows = Rows::default();
 
         // --- zero cone: dynamics (paper (C_q&v&a_P0)), start/end states, queue recursion.
+        // The acceleration is eliminated: a[n]·δt² = v̂[n+1] − v̂[n], so the position equation
+        // q[n+1] = q[n] + v̂[n] + ½â[n] becomes q[n+1] = q[n] + ½(v̂[n] + v̂[n+1]).
         for k in 0..=n {
             rows.zero(
                 &[
                     (v.x[k + 1], 1.0),
                     (v.x[k], -1.0),
-                    (v.vx[k], -1.0),
-                    (v.ax[k], -0.5),
+                    (v.vx[k], -0.5),
+                    (v.vx[k + 1], -0.5),
                 ],
                 0.0,
             );
-            rows.zero(&[(v.vx[k + 1], 1.0), (v.vx[k], -1.0), (v.ax[k], -1.0)], 0.0);
             if !p.planar {
                 rows.zero(
                     &[
                         (v.y[k + 1], 1.0),
                         (v.y[k], -1.0),
-                        (v.vy[k], -1.0),
-                        (v.ay[k], -0.5),
+                        (v.vy[k], -0.5),
+                        (v.vy[k + 1], -0.5),
                     ],
                     0.0,
                 );
-                rows.zero(&[(v.vy[k + 1], 1.0), (v.vy[k], -1.0), (v.ay[k], -1.0)], 0.0);
             }
         }
         for (state, k) in [(p.start, 0), (p.end, n + 1)] {
@@ -261,8 +255,8 @@ impl<'a> Subproblem<'a> {
                 rows.nonneg(&[(v.vx[k], 1.0)], vmax);
                 rows.nonneg(&[(v.vx[k], -1.0)], vmax);
                 if k <= n {
-                    rows.nonneg(&[(v.ax[k], 1.0)], amax);
-                    rows.nonneg(&[(v.ax[k], -1.0)], amax);
+                    rows.nonneg(&[(v.vx[k + 1], 1.0), (v.vx[k], -1.0)], amax);
+                    rows.nonneg(&[(v.vx[k + 1], -1.0), (v.vx[k], 1.0)], amax);
                 }
             }
         } else {
@@ -275,8 +269,8 @@ impl<'a> Subproblem<'a> {
                 if k <= n {
                     rows.soc(&[
                         (&[], amax),
-                        (&[(v.ax[k], -1.0)], 0.0),
-                        (&[(v.ay[k], -1.0)], 0.0),
+                        (&[(v.vx[k + 1], -1.0), (v.vx[k], 1.0)], 0.0),
+                        (&[(v.vy[k + 1], -1.0), (v.vy[k], 1.0)], 0.0),
                     ]);
                 }
             }
@@ -388,7 +382,7 @@ impl<'a> Subproblem<'a> {
             &a,
             &rows.b,
             &rows.cones,
-            settings(100, 1e-6, false)?,
+            settings(100, GAP_TOL, false)?,
         )
         .map_err(|e| PlanError::Solver(format!("SCA subproblem: {e}")))?;
         Ok(Subproblem {
@@ -547,7 +541,10 @@ impl<'a> ScaState<'a> {
             return;
         }
         let t = Instant::now();
-        let r = self.step_inner();
+        // A panic inside the solver must not take the caller (the daemon) down: it becomes an
+        // error of this start.
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step_inner()))
+            .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())));
         match r {
             Ok((traj, obj, ipm)) => {
                 self.iterations.push(IterationRecord {

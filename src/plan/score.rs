@@ -123,7 +123,8 @@ pub fn score(p: &Problem, traj: &Trajectory, masks: Option<Masks>) -> Result<Sco
         settings(200, 1e-9, true)?,
     )
     .map_err(|e| PlanError::Solver(format!("scoring LP: {e}")))?;
-    solver.solve();
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve()))
+        .map_err(|_| PlanError::Solver("the scoring LP solver panicked".into()))?;
     let sol = &solver.solution;
     if !usable(sol.status) {
         let status = format!("{:?}", sol.status);
