@@ -30,10 +30,7 @@ struct JsonReport {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = args.link.upload_config()?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let rt = super::upload::runtime()?;
     rt.block_on(async move {
         let (link, target) = match args.link.open().await {
             Ok(x) => x,

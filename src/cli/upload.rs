@@ -138,9 +138,10 @@ struct JsonReport<'a> {
     link: LinkStats,
 }
 
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+/// One thread: the receive task and the protocol driver hand each message over without a
+/// cross-thread wake-up, which is most of the per-item latency on loopback.
+pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("cannot start the async runtime")
