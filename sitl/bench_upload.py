@@ -36,6 +36,8 @@ SIZES = [int(x) for x in os.environ.get("SIZES", "100,500").split(",")]
 LOSS = float(os.environ.get("LOSS", "0.3"))
 LOSS_RUNS = int(os.environ.get("LOSS_RUNS", "8"))
 LOSS_ITEMS = int(os.environ.get("LOSS_ITEMS", "100"))
+LOSS_TOOLS = os.environ.get("LOSS_TOOLS", "skyrelay,pymavlink").split(",")
+LOSS_PERSONALITIES = os.environ.get("LOSS_PERSONALITIES", "ardupilot,px4").split(",")
 TMP = tempfile.mkdtemp(prefix="skyrelay-bench-")
 
 
@@ -198,12 +200,12 @@ def speed():
 def loss():
     print(f"== robustness: {LOSS_RUNS} uploads of {LOSS_ITEMS} items per case, mock dropping "
           f"{LOSS:.0%} of datagrams each way")
-    for pers in ("ardupilot", "px4"):
+    for pers in LOSS_PERSONALITIES:
         home = pers == "ardupilot"
         items = make_items(LOSS_ITEMS, home_item=home)
         wpl = os.path.join(TMP, f"loss-{pers}.waypoints")
         write_wpl(items, wpl)
-        for tool in ("skyrelay", "pymavlink"):
+        for tool in LOSS_TOOLS:
             verified, secs, fails = 0, [], []
             for run in range(LOSS_RUNS):
                 peer, port = mock(["--personality", pers, "--drop", str(LOSS), "--seed",

@@ -4,6 +4,7 @@
 # each way against the mock autopilot (ArduPilot and PX4 personalities).
 #   bash sitl/bench_upload.sh
 # Knobs (env): RUNS=5 SIZES=100,500 LOSS=0.3 LOSS_RUNS=8 LOSS_ITEMS=100 SKIP_SPEED=1 SKIP_LOSS=1
+#   LOSS_TOOLS=skyrelay,pymavlink LOSS_PERSONALITIES=ardupilot,px4
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=sitl/.venv
