@@ -1517,7 +1517,10 @@ async fn drive<M: Machine>(
             }
             r = rx.recv() => match r {
                 Ok(msg) => {
-                    if msg.0.system_id == u32::from(target.0) && reboot.observe(&msg.1) {
+                    if msg.0.system_id == u32::from(target.0)
+                        && msg.0.component_id == target.1
+                        && reboot.observe(&msg.1)
+                    {
                         tracing::warn!("vehicle reboot detected (time_boot_ms went backwards)");
                         actions = machine.step(Event::Rebooted);
                     } else if relevant(link, target, &msg) {
