@@ -624,3 +624,71 @@ pub fn run(p: &Problem, init: &[(f64, f64)], max_iter: u32, tol: f64) -> Result<
     }
     st.finish()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Mission, PlanarState, Scheme};
+
+    fn problem(planar: bool) -> Problem {
+        let mut m = Mission::from_toml_str(include_str!("../../missions/paper-default.toml"))
+            .expect("bundled mission");
+        m.horizon.duration_s = 40.0;
+        if !planar {
+            m.vehicle.start = Some(PlanarState {
+                x_m: 1000.0,
+                y_m: 50.0,
+                vx_mps: 5.0,
+                vy_mps: 0.0,
+            });
+        }
+        Problem::new(&m, Scheme::DelayLimited).expect("valid")
+    }
+
+    /// Updating the linearisation in place gives the same subproblem as assembling it afresh
+    /// at the new point (so the fixed sparsity pattern and the nz-index map are right).
+    #[test]
+    fn in_place_update_equals_fresh_assembly() {
+        for planar in [true, false] {
+            let p = problem(planar);
+            let a: Vec<(f64, f64)> = (0..p.n + 2)
+                .map(|k| (1568.0 - 5.0 * k as f64, 0.0))
+                .collect();
+            let b: Vec<(f64, f64)> = (0..p.n + 2)
+                .map(|k| (800.0 + 20.0 * k as f64, 30.0))
+                .collect();
+            let mut updated = Subproblem::new(&p, &a).unwrap();
+            updated.solve().unwrap();
+            updated.relinearize(&b).unwrap();
+            let (_, o1, _) = updated.solve().unwrap();
+            let mut fresh = Subproblem::new(&p, &b).unwrap();
+            let (_, o2, _) = fresh.solve().unwrap();
+            // (The optimal trajectories need not be unique; the optimal values are.)
+            assert!(
+                (o1 - o2).abs() <= 1e-5 * o2.abs(),
+                "planar={planar}: {o1} vs {o2}"
+            );
+            assert_eq!(updated.nz, fresh.nz);
+            assert_eq!(updated.b, fresh.b);
+        }
+    }
+
+    /// The subproblem's objective at the linearisation point's own solution is a lower bound
+    /// of the exact rates: every t_S, t_D sits below R_FSO, R_RF at the solved positions.
+    #[test]
+    fn solution_rates_stay_below_exact_rates() {
+        let p = problem(true);
+        let a: Vec<(f64, f64)> = vec![(1568.0, 0.0); p.n + 2];
+        let mut s = Subproblem::new(&p, &a).unwrap();
+        s.solve().unwrap();
+        let x = s.solver.solution.x.clone();
+        let v = &s.vars;
+        for k in 1..=p.n {
+            let (px, py) = (x[v.x[k]] * 1e3, 0.0);
+            assert!(x[v.ts[k]] <= p.links.r_fso(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
+            if k >= 2 {
+                assert!(x[v.td[k]] <= p.links.r_rf(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
+            }
+        }
+    }
+}
