@@ -399,3 +399,75 @@ fn heartbeat_loss_stops_the_stream_motion() {
     let speed = f(&v[0]).hypot(f(&v[1]));
     assert!(speed < 0.5, "vehicle still moving at {speed} m/s: {state}");
 }
+
+#[test]
+fn px4_guided_takes_udp_estimates_and_holds_on_sigint() {
+    let mock = Mock::start(&["--duration", "150", "--personality", "px4"]);
+    let est_port = free_udp_port();
+    let est = format!("udp:127.0.0.1:{est_port}");
+    let url = mock.url();
+    let daemon = Skyrelay::spawn(&[
+        "--log",
+        "info",
+        "run",
+        &mission("daemon-short.toml"),
+        "--connect",
+        &url,
+        "--arm",
+        "--mode",
+        "guided",
+        "--status-json",
+        "--estimates",
+        &est,
+    ]);
+    // Airborne at the flight height (20 m): the plan's clock is running.
+    let flying = wait_until(Duration::from_secs(60), || {
+        let st = mock.state()?;
+        (f(&st["pos_ned"][2]) < -18.0).then_some(())
+    });
+    assert!(flying.is_some(), "never reached the flight height");
+    std::thread::sleep(Duration::from_secs(3));
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.send_to(b"{\"FSO_VISS\": 0.2}\n", ("127.0.0.1", est_port))
+        .unwrap(); // a typo: rejected, logged
+    sock.send_to(b"{\"FSO_VIS\": 0.2}\n", ("127.0.0.1", est_port))
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(6));
+    let before_signal = mock.messages_of_type("COMMAND_LONG").len();
+    daemon.signal(2);
+    let out = daemon.wait(Duration::from_secs(30));
+    assert_eq!(
+        out.code,
+        Some(0),
+        "{}\n{}",
+        tail(&out.stderr, 40),
+        mock.stderr()
+    );
+    let summary: Value = out
+        .stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .find(|v| v["type"] == "summary")
+        .expect("summary line");
+    assert_eq!(summary["outcome"], "signal");
+    assert!(f(&summary["flown_s"]) < 25.0, "{summary}");
+    let replans = summary["replans"].as_array().unwrap();
+    assert!(
+        replans
+            .iter()
+            .any(|r| r["reason"].as_str().unwrap().contains("visibility")),
+        "no visibility re-plan from the UDP estimate: {summary}"
+    );
+    assert_eq!(summary["estimates_received"].as_u64(), Some(1), "{summary}");
+    assert!(out.stderr.contains("FSO_VISS"), "typo not reported");
+    // After the signal: a hold mode, PX4 AUTO.LOITER (DO_SET_MODE main 4, sub 3).
+    let after: Vec<Value> = mock.messages_of_type("COMMAND_LONG")[before_signal..].to_vec();
+    assert!(
+        after
+            .iter()
+            .any(|c| c["command"] == 176 && f(&c["param2"]) == 4.0 && f(&c["param3"]) == 3.0),
+        "no AUTO.LOITER after SIGINT: {after:?}"
+    );
+    let st = mock.state().unwrap();
+    assert_eq!(st["behaviour"], "LOITER", "{st}");
+}

@@ -1257,3 +1257,45 @@ pub enum StatusLine<'a> {
     Status(&'a Status),
     Summary(&'a RunSummary),
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::replan::tests::{line_plan, mission};
+
+    #[test]
+    fn after_the_plan_the_stream_brakes_within_a_max_without_a_jump() {
+        let m = mission();
+        let frame = LocalFrame::from_mission(&m);
+        // 10 m/s along x (east, bearing 90) for 10 s, from mission time 5 s.
+        let p = ActivePlan::new(line_plan(&m, 10, 10.0), 5.0, 0);
+        let a_max = 2.0;
+        let origin = [1.0, -2.0, 0.5];
+        let at = |tau| Flight::plan_setpoint(&p, &frame, origin, a_max, tau);
+        let end = at(15.0);
+        assert!((end.vel[1] - 10.0).abs() < 1e-9, "{end:?}");
+        let dt = 0.1;
+        let mut prev = end;
+        let mut tau = 15.0;
+        while tau < 22.0 {
+            tau += dt;
+            let s = at(tau);
+            let pred = prev.pos[1] + prev.vel[1] * dt + 0.5 * prev.acc[1] * dt * dt;
+            assert!(
+                (s.pos[1] - pred).abs() < 1e-6 + 0.5 * a_max * dt * dt,
+                "{tau}: {s:?}"
+            );
+            assert!((s.vel[1] - prev.vel[1]).abs() <= a_max * dt + 1e-9, "{tau}");
+            assert!(s.acc[1].abs() <= a_max + 1e-12);
+            prev = s;
+        }
+        // Stopped 25 m beyond the end (v^2 / 2a), zero velocity, holding.
+        let last = at(30.0);
+        assert_eq!(last.vel, [0.0; 3]);
+        assert!((last.pos[1] - (end.pos[1] + 25.0)).abs() < 1e-6, "{last:?}");
+        // Offsets: S sits at -origin in the vehicle's frame.
+        let start = at(5.0);
+        assert!((start.pos[0] + 1.0).abs() < 1e-6 && (start.pos[1] - 2.0).abs() < 1e-6);
+        assert!((start.pos[2] - (-(m.site.altitude_m) - 0.5)).abs() < 1e-6);
+    }
+}
