@@ -468,6 +468,15 @@ fn px4_guided_takes_udp_estimates_and_holds_on_sigint() {
             .any(|c| c["command"] == 176 && f(&c["param2"]) == 4.0 && f(&c["param3"]) == 3.0),
         "no AUTO.LOITER after SIGINT: {after:?}"
     );
-    let st = mock.state().unwrap();
-    assert_eq!(st["behaviour"], "LOITER", "{st}");
+    assert!(
+        out.stderr.contains("hold commanded"),
+        "{}",
+        tail(&out.stderr, 20)
+    );
+    // The mock's state file is rewritten at 5 Hz: give it a moment.
+    let loiter = wait_until(Duration::from_secs(3), || {
+        let st = mock.state()?;
+        (st["behaviour"] == "LOITER").then_some(())
+    });
+    assert!(loiter.is_some(), "mock not in LOITER: {:?}", mock.state());
 }
