@@ -342,3 +342,69 @@ fn build_plan(
         slots,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::PlanarState;
+
+    fn paper_default() -> Mission {
+        Mission::from_toml_str(include_str!("../../missions/paper-default.toml"))
+            .expect("bundled mission")
+    }
+
+    /// The re-plan mission at whole slot `k` of `plan`, built as `daemon::replan` builds it:
+    /// measured state = the plan's slot-k state, Q[0] = its queue there, the whole slots left.
+    fn replan_at(m: &Mission, plan: &Plan, k: usize) -> Mission {
+        let s = &plan.slots[k];
+        let mut r = m.clone();
+        r.horizon.duration_s = m.horizon.duration_s - s.t_s;
+        r.vehicle.start = Some(PlanarState {
+            x_m: s.x_m,
+            y_m: s.y_m,
+            vx_mps: s.vx_mps,
+            vy_mps: s.vy_mps,
+        });
+        r.buffer.initial_bits = s.queue_bits;
+        r.validate().expect("valid re-plan mission");
+        r
+    }
+
+    /// Checks a plan against its mission: V/A limits, dynamics, 0 ≤ Q ≤ L_Q, delay limit.
+    pub(super) fn assert_valid(m: &Mission, p: &Plan) {
+        let (vmax, amax) = (m.vehicle.v_max_mps, m.vehicle.a_max_mps2);
+        for s in &p.slots {
+            assert!(
+                s.vx_mps.hypot(s.vy_mps) <= vmax * (1.0 + 1e-6),
+                "slot {}",
+                s.n
+            );
+            assert!(
+                s.ax_mps2.hypot(s.ay_mps2) <= amax * (1.0 + 1e-6),
+                "slot {}",
+                s.n
+            );
+            assert!(s.queue_bits >= -1.0 && s.queue_bits <= m.buffer.size_bits * (1.0 + 1e-9));
+        }
+        assert!(p.dynamics_residual() < 1e-6, "{}", p.dynamics_residual());
+        if let Some(l) = m.buffer.delay_limit_slots {
+            assert!(p.summary.avg_delay_slots <= l * (1.0 + 1e-6));
+        }
+        assert!(p.summary.avg_throughput_bps > 0.0);
+    }
+
+    /// A delay-limited re-plan at t = 20 s that carries the relay's queue over (≈ 0.9 Gbit
+    /// mid-sweep) is planned, meets the delay limit and delivers.
+    #[test]
+    fn replan_with_initial_queue_is_feasible() {
+        let m = paper_default();
+        let base = make_plan(&m).expect("paper default plan");
+        let r = replan_at(&m, &base, 20);
+        assert!(r.buffer.initial_bits > 1e8, "{}", r.buffer.initial_bits);
+        let p = make_plan(&r).expect("re-plan with queue");
+        assert_valid(&r, &p);
+        let s = r.vehicle.start.unwrap();
+        assert_eq!((p.slots[0].x_m, p.slots[0].vx_mps), (s.x_m, s.vx_mps));
+        assert!((p.slots[0].queue_bits - r.buffer.initial_bits).abs() < 1.0);
+    }
+}

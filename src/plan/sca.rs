@@ -14,6 +14,12 @@
 //! * FSO: the tangent of the exact rate in the distance d = |q − q_S| (R_FSO is convex in d):
 //!   t_S ≤ a − b·d, as the cone b·|(x, y, H)| ≤ a − t_S. The paper's high-SNR bound is not used:
 //!   at k1 ≈ 4.3 it is negative beyond ≈ 900 m (see `link::fso`).
+//!
+//! Elastic rows (exact L1 penalty, so they are zero whenever the true row can hold): with a fixed
+//! start/end state the FSO/RF bounds carry slacks; with a delay limit and a backlog Q[0] > 0 the
+//! average-delay row carries one too, so no linearisation makes a subproblem infeasible. A slack
+//! still positive at convergence means the SCA found no feasible trajectory; the exact scoring
+//! LP of the final trajectory then decides, and reports Infeasible if it is.
 
 use super::problem::{infeasible, settings, usable, Problem, Rows, Trajectory};
 use super::PlanError;
@@ -43,11 +49,13 @@ struct Vars {
     /// Elastic slacks of the FSO / RF bounds (only with a fixed start or end state).
     es: Vec<usize>,
     ed: Vec<usize>,
+    /// Elastic slack of the average-delay row (only with a delay limit and Q[0] > 0).
+    el: usize,
     count: usize,
 }
 
 impl Vars {
-    fn new(n: usize, planar: bool, elastic: bool) -> Vars {
+    fn new(n: usize, planar: bool, elastic: bool, elastic_delay: bool) -> Vars {
         let mut v = Vars {
             x: vec![NONE; n + 2],
             y: vec![NONE; n + 2],
@@ -58,6 +66,7 @@ impl Vars {
             q: vec![NONE; n + 2],
             es: vec![NONE; n + 2],
             ed: vec![NONE; n + 2],
+            el: NONE,
             count: 0,
         };
         let mut c = 0;
@@ -88,6 +97,9 @@ impl Vars {
             if elastic && (2..=n).contains(&k) {
                 v.ed[k] = take();
             }
+        }
+        if elastic_delay {
+            v.el = take();
         }
         v.count = c;
         v
@@ -169,7 +181,8 @@ impl<'a> Subproblem<'a> {
     pub fn new(p: &'a Problem, pos: &[(f64, f64)]) -> Result<Subproblem<'a>, PlanError> {
         let n = p.n;
         let elastic = p.start.is_some() || p.end.is_some();
-        let v = Vars::new(n, p.planar, elastic);
+        let elastic_delay = p.lreq.is_some() && p.q0 > 0.0;
+        let v = Vars::new(n, p.planar, elastic, elastic_delay);
         // Speed and acceleration limits with a 1e-4 relative margin, so that the interior-point
         // solution (feasible to ~1e-8 in these units) is within the true limits.
         let (vmax, amax) = (p.vmax * (1.0 - LIMIT_MARGIN), p.amax * (1.0 - LIMIT_MARGIN));
@@ -239,7 +252,17 @@ impl<'a> Subproblem<'a> {
                 e.push((v.q[k], 1.0));
                 e.push((v.ts[k], -lreq * dt));
             }
+            // With a backlog Q[0] > 0 the row can be infeasible at a poor linearisation (the
+            // backlog must be drained through slots whose rate bounds are still small there):
+            // Σ Q − L_req·δt·Σ t_S ≤ L_req·δt·e with e ≥ 0 (Mbit/s, like one slot's t_S) and
+            // an exact penalty on e.
+            if elastic_delay {
+                e.push((v.el, -lreq * dt));
+            }
             rows.nonneg(&e, 0.0);
+            if elastic_delay {
+                rows.nonneg(&[(v.el, -1.0)], 0.0);
+            }
         }
         if elastic {
             for k in 1..=n {
@@ -374,6 +397,9 @@ impl<'a> Subproblem<'a> {
                     q[v.ed[k]] = ELASTIC_PENALTY * w;
                 }
             }
+        }
+        if elastic_delay {
+            q[v.el] = ELASTIC_PENALTY * w;
         }
         let pm = CscMatrix::<f64>::zeros((v.count, v.count));
         let solver = DefaultSolver::new(
@@ -671,6 +697,31 @@ mod tests {
             assert_eq!(updated.nz, fresh.nz);
             assert_eq!(updated.b, fresh.b);
         }
+    }
+
+    /// A backlog Q[0] under a delay limit, linearised where the FSO bound is weak (the vehicle
+    /// near D, no fixed start state so no rate slacks): the elastic delay row keeps the first
+    /// subproblem feasible, and the SCA then reaches a plan the exact LP accepts.
+    #[test]
+    fn backlog_under_delay_limit_is_feasible_from_a_bad_linearisation() {
+        let mut m = Mission::from_toml_str(include_str!("../../missions/paper-default.toml"))
+            .expect("bundled mission");
+        m.horizon.duration_s = 60.0;
+        m.buffer.initial_bits = 9e8;
+        let p = Problem::new(&m, Scheme::DelayLimited).expect("valid");
+        assert!(p.start.is_none() && p.end.is_none());
+        let at_d: Vec<(f64, f64)> = vec![(2000.0, 0.0); p.n + 2];
+        let mut s = Subproblem::new(&p, &at_d).unwrap();
+        let (_, obj, _) = s.solve().expect("first subproblem feasible");
+        assert!(obj.is_finite());
+        let run = run(&p, &at_d, 100, 1e-5).expect("SCA");
+        let sc = crate::plan::score::score(&p, &run.trajectory, None).expect("exact LP feasible");
+        assert!(sc.avg_throughput_bps > 0.0);
+        assert!(
+            sc.avg_delay_slots <= 5.0 * (1.0 + 1e-6),
+            "{}",
+            sc.avg_delay_slots
+        );
     }
 
     /// The subproblem's objective at the linearisation point's own solution is a lower bound
