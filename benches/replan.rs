@@ -1,7 +1,10 @@
 //! Re-plan latency, trigger to new mission acknowledged, against sitl/mock_autopilot.py on
 //! loopback: the daemon's own path (re-plan Mission from a measured state, solve, build the
-//! items, upload, set-current confirmed by MISSION_CURRENT), 200-slot remaining horizon,
-//! 20 re-plans, median and spread printed per phase. Goal: median under 250 ms.
+//! items, upload, set-current confirmed by MISSION_CURRENT), 200-slot remaining horizon, the
+//! plan's own queue carried over, warm start from the flying plan (`plan::make_plan_warm`, as
+//! the daemon does), 20 re-plans, median and spread printed per phase; refused re-plans (no
+//! delay-feasible plan, the daemon keeps the old one) are listed and not timed as re-plans.
+//! Goal: median under 250 ms.
 //!
 //! Run: `bash scripts/test.sh --lib` once (creates sitl/.venv), then
 //! `SKYRELAY_PYTHON=sitl/.venv/bin/python cargo bench --bench replan`.
@@ -86,10 +89,15 @@ fn main() {
         let (mut total, mut solve, mut build, mut upload, mut current) =
             (vec![], vec![], vec![], vec![], vec![]);
         let mut n_items = vec![];
+        let mut refused = vec![];
+        let mut cold = vec![];
         for k in 0..RUNS {
-            // A measured state off the plan (as after a gust), re-planned over the full
-            // 200 remaining slots, with a fog estimate.
-            let at = base.sample(5.0 + 9.0 * k as f64);
+            // A measured state off the plan (as after a gust) at plan time tau, with the plan's
+            // own queue there and a fog estimate, re-planned over a full 200 slots (the new
+            // plan's clock starts at 0); warm started from the flying plan at tau (the daemon's
+            // planner hook), which holds its last state past its end at 200 s.
+            let tau = 5.0 + 9.0 * k as f64;
+            let at = base.sample(tau);
             let start = ReplanStart {
                 tau_s: 0.0,
                 state: PlanarState {
@@ -98,14 +106,27 @@ fn main() {
                     vx_mps: at.vel[0] * 0.8,
                     vy_mps: at.vel[1] * 0.8,
                 },
-                queue_bits: 0.0,
+                queue_bits: base.queue_bits_at(tau),
                 visibility_km: if k % 2 == 0 { 0.5 } else { 0.8 },
                 reference_snr_db: mission.rf.reference_snr_db,
             };
             let t0 = Instant::now();
             let m = replan_mission(&mission, &start).expect("re-plan mission");
             assert_eq!(m.slots(), 200);
-            let plan = skyrelay::plan::make_plan(&m).expect("solve");
+            let plan = match skyrelay::plan::make_plan_warm(&m, &base.plan, tau) {
+                Ok(p) => p,
+                Err(e) => {
+                    // The daemon keeps flying the last plan; counted, not timed as a re-plan.
+                    let ms = t0.elapsed().as_secs_f64() * 1e3;
+                    println!(
+                        "re-plan {k} (tau {tau} s, queue {:.3e} bit, FSO_VIS {} km) refused \
+                         after {ms:.0} ms: {e}",
+                        start.queue_bits, start.visibility_km
+                    );
+                    refused.push(ms);
+                    continue;
+                }
+            };
             let t1 = Instant::now();
             let ap = ActivePlan::new(plan, 0.0, 1);
             let items = wiring::build_items(&ap, &mission, fw, home, false, 0.0).unwrap();
@@ -122,12 +143,24 @@ fn main() {
             upload.push(ms(t2, t3));
             current.push(ms(t3, t4));
             n_items.push(items.len() as f64);
+            // For comparison (not part of the latency): the cold multi-start solve.
+            let tc = Instant::now();
+            if skyrelay::plan::make_plan(&m).is_ok() {
+                cold.push(tc.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        if total.is_empty() {
+            println!("every re-plan was refused: no latency figures");
+            return;
         }
         let max = |v: &[f64]| v.iter().cloned().fold(f64::NAN, f64::max);
         let min = |v: &[f64]| v.iter().cloned().fold(f64::NAN, f64::min);
         println!(
-            "re-plan latency, trigger -> new mission acknowledged and current ({RUNS} re-plans, \
-             200-slot remaining horizon, paper-default mission, ArduPilot mock on loopback)"
+            "re-plan latency, trigger -> new mission acknowledged and current ({} of {RUNS} \
+             re-plans planned, {} refused; 200-slot remaining horizon, paper-default mission, \
+             warm start, ArduPilot mock on loopback)",
+            total.len(),
+            refused.len()
         );
         println!("{:<28}{:>10}{:>10}{:>10}", "phase", "median", "min", "max");
         for (name, v) in [
@@ -141,6 +174,14 @@ fn main() {
             println!("{:<28}{:>10.1}{:>10.1}{:>10.1}", name, median(v), lo, hi);
         }
         println!("items per mission: median {:.0}", median(&mut n_items));
+        if !cold.is_empty() {
+            let (lo, hi) = (min(&cold), max(&cold));
+            println!(
+                "for comparison, cold multi-start solve (make_plan) of the same missions (ms): \
+                 median {:.1}, min {lo:.1}, max {hi:.1}",
+                median(&mut cold)
+            );
+        }
         let med = median(&mut total);
         println!(
             "goal: median total < 250 ms -> {}",

@@ -49,13 +49,19 @@ impl RunMode {
 }
 
 /// The planner the daemon calls: the mission to solve and, for a re-plan, the plan flying now
-/// (for a warm start).
-pub type Planner = Arc<dyn Fn(&Mission, Option<&Plan>) -> Result<Plan, String> + Send + Sync>;
+/// with the time of the new plan's slot 0 on that plan's clock (for a warm start).
+pub type Planner =
+    Arc<dyn Fn(&Mission, Option<(&Plan, f64)>) -> Result<Plan, String> + Send + Sync>;
 
-/// skyrelay's planner (`plan::make_plan`).
+/// skyrelay's planner: `plan::make_plan` for the first plan, `plan::make_plan_warm` (warm
+/// start from the plan flying now, cold fallback) for a re-plan.
 pub fn default_planner() -> Planner {
-    Arc::new(|m: &Mission, _warm: Option<&Plan>| {
-        crate::plan::make_plan(m).map_err(|e| e.to_string())
+    Arc::new(|m: &Mission, warm: Option<(&Plan, f64)>| {
+        match warm {
+            Some((prev, t_now_s)) => crate::plan::make_plan_warm(m, prev, t_now_s),
+            None => crate::plan::make_plan(m),
+        }
+        .map_err(|e| e.to_string())
     })
 }
 
@@ -1119,12 +1125,14 @@ impl Flight {
         let epoch = self.epoch;
         let started = Instant::now();
         let prev = self.active.plan.clone();
+        // The new plan's slot 0 on the flying plan's clock.
+        let t_prev_s = start.tau_s - self.active.t0_s;
         let planner = self.cfg.planner.clone();
         tokio::spawn(async move {
             let result = async {
                 let t = std::time::Instant::now();
                 let plan: Plan =
-                    tokio::task::spawn_blocking(move || planner(&mission, Some(&prev)))
+                    tokio::task::spawn_blocking(move || planner(&mission, Some((&prev, t_prev_s))))
                         .await
                         .map_err(|e| format!("planner task: {e}"))?
                         .map_err(|e| format!("solve: {e}"))?;

@@ -131,6 +131,92 @@ pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanErr
     ))
 }
 
+/// Re-plans warm: the SCA runs from the previous plan's own trajectory instead of the cold
+/// multi-start set.
+///
+/// `mission` is the re-plan mission (start state = the measured state, Q[0], the whole slots
+/// left, the latest link estimates); `t_now_s` is the time of its slot 0 on `previous`'s clock.
+/// The warm start is `previous` sampled at t_now + k·δt (held at its last state past its end),
+/// shifted in its first [`WARM_BLEND_SLOTS`] slots by a linearly fading offset so that it starts
+/// at the measured position. It is only a linearisation point: the subproblem imposes the start
+/// state and V/A limits itself (with its elastic rate slacks), so the start need not be
+/// kinematically feasible. A hover at the balance point runs beside it (two SCA runs in
+/// lock-step, one thread each, the dominated one pruned after a few iterations) as a guard
+/// against a stale previous plan (e.g. after a large change of the link estimates).
+///
+/// Falls back to the cold multi-start [`make_plan`] when the warm run fails; when the hover run
+/// scores better (the previous plan is then no longer a good start) it runs the rest of the
+/// cold set and keeps the best of it and the hover run (the cold result, without re-running
+/// the hover start). Only delay-limited and delay-tolerant plans use a warm start; the
+/// baselines are planned as by [`make_plan`].
+pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Result<Plan, PlanError> {
+    let scheme = mission.planner.scheme;
+    if !matches!(scheme, Scheme::DelayLimited | Scheme::DelayTolerant)
+        || previous.slots.is_empty()
+        || !t_now_s.is_finite()
+    {
+        return make_plan(mission);
+    }
+    let t0 = Instant::now();
+    let p = Problem::new(mission, scheme)?;
+    let init = warm_start(&p, previous, t_now_s, mission);
+    let hover = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
+    let (traj, score, best) = match best_of(&p, mission, vec![("warm", init), ("hover", hover)]) {
+        Ok((t, s, b)) if b.name == "warm" => (t, s, b),
+        Ok((t, s, b)) => {
+            // The previous plan is no longer a good start: the rest of the cold set, against
+            // the hover run already in hand.
+            tracing::info!("warm start scored below a hover start; re-planning cold");
+            let rest: Vec<_> = starts(&p, mission)
+                .into_iter()
+                .filter(|s| s.0 != "hover")
+                .collect();
+            match best_of(&p, mission, rest) {
+                Ok(c) if c.1.avg_throughput_bps > s.avg_throughput_bps => c,
+                _ => (t, s, b),
+            }
+        }
+        Err(e) => {
+            tracing::info!("warm start failed ({e}); re-planning cold");
+            return make_plan(mission);
+        }
+    };
+    let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let it = best.convergence.len() as u32;
+    Ok(build_plan(
+        mission,
+        &p,
+        &traj,
+        &score,
+        best.convergence,
+        it,
+        solve_ms,
+    ))
+}
+
+/// Slots over which the warm start blends from the measured position onto the previous plan.
+pub const WARM_BLEND_SLOTS: usize = 10;
+
+/// The warm start's positions (metres, slots 0..N+1): `previous` re-timed to the new slots,
+/// offset to the measured start position with a linear fade over [`WARM_BLEND_SLOTS`] slots.
+fn warm_start(p: &Problem, previous: &Plan, t_now_s: f64, m: &Mission) -> Vec<(f64, f64)> {
+    let at = |k: usize| previous.sample(t_now_s + k as f64 * p.dt).pos;
+    let first = at(0);
+    let (dx, dy) = m
+        .vehicle
+        .start
+        .as_ref()
+        .map_or((0.0, 0.0), |s| (s.x_m - first[0], s.y_m - first[1]));
+    (0..p.n + 2)
+        .map(|k| {
+            let w = 1.0 - (k as f64 / WARM_BLEND_SLOTS as f64).min(1.0);
+            let q = at(k);
+            let y = if p.planar { 0.0 } else { q[1] + w * dy };
+            (q[0] + w * dx, y)
+        })
+        .collect()
+}
+
 fn no_fixed_states(m: &Mission, scheme: Scheme) -> Result<(), PlanError> {
     for (field, s) in [
         ("vehicle.start", &m.vehicle.start),
@@ -182,9 +268,18 @@ const PRUNE_HORIZON: f64 = 10.0;
 const PRUNE_MARGIN: f64 = 1e-4;
 
 fn best_of_starts(p: &Problem, m: &Mission) -> Result<(Trajectory, Score, Best), PlanError> {
+    best_of(p, m, starts(p, m))
+}
+
+/// Runs the SCA from each of `starts` in lock-step (one thread per live start), prunes the
+/// dominated ones, scores the survivors exactly and keeps the best.
+fn best_of(
+    p: &Problem,
+    m: &Mission,
+    starts: Vec<(&'static str, Vec<(f64, f64)>)>,
+) -> Result<(Trajectory, Score, Best), PlanError> {
     let max_it = m.planner.max_iterations;
     let tol = m.planner.tolerance;
-    let starts = starts(p, m);
     let names: Vec<&'static str> = starts.iter().map(|s| s.0).collect();
     let mut states: Vec<sca::ScaState> = starts
         .into_iter()
@@ -406,5 +501,44 @@ mod tests {
         let s = r.vehicle.start.unwrap();
         assert_eq!((p.slots[0].x_m, p.slots[0].vx_mps), (s.x_m, s.vx_mps));
         assert!((p.slots[0].queue_bits - r.buffer.initial_bits).abs() < 1.0);
+    }
+
+    /// The warm re-plan at t = 20 s (queue carried over, and a measured state off the plan)
+    /// is valid and within 1 % of the cold multi-start plan's exact throughput.
+    #[test]
+    fn warm_replan_matches_cold() {
+        let m = paper_default();
+        let base = make_plan(&m).expect("paper default plan");
+        for (label, off) in [("on plan", 0.0), ("30 m off", 30.0)] {
+            let mut r = replan_at(&m, &base, 20);
+            if let Some(s) = r.vehicle.start.as_mut() {
+                s.x_m += off;
+                s.y_m += off;
+            }
+            let t = Instant::now();
+            let cold = make_plan(&r).expect("cold re-plan");
+            let cold_ms = t.elapsed().as_secs_f64() * 1e3;
+            let t = Instant::now();
+            let warm = make_plan_warm(&r, &base, 20.0).expect("warm re-plan");
+            let warm_ms = t.elapsed().as_secs_f64() * 1e3;
+            println!(
+                "t = 20 s re-plan ({label}): cold {cold_ms:.0} ms {} it {:.4e} bit/s; \
+                 warm {warm_ms:.0} ms {} it {:.4e} bit/s",
+                cold.summary.iterations,
+                cold.summary.avg_throughput_bps,
+                warm.summary.iterations,
+                warm.summary.avg_throughput_bps
+            );
+            assert_valid(&r, &warm);
+            let s = r.vehicle.start.unwrap();
+            assert_eq!((warm.slots[0].x_m, warm.slots[0].y_m), (s.x_m, s.y_m));
+            assert_eq!(warm.slots.len(), r.slots() + 2);
+            assert!(
+                warm.summary.avg_throughput_bps >= 0.99 * cold.summary.avg_throughput_bps,
+                "{label}: warm {} < 0.99 x cold {}",
+                warm.summary.avg_throughput_bps,
+                cold.summary.avg_throughput_bps
+            );
+        }
     }
 }
