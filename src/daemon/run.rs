@@ -665,6 +665,17 @@ impl Flight {
         })
     }
 
+    /// The active plan's setpoint at its start (mission time 0), in the vehicle's LOCAL_NED frame.
+    fn plan_start_setpoint(&self) -> SetpointNed {
+        Self::plan_setpoint(
+            &self.active,
+            &self.frame,
+            self.origin_ned,
+            self.cfg.mission.vehicle.a_max_mps2,
+            0.0,
+        )
+    }
+
     fn hold_source(pos: [f64; 3]) -> SetpointSource {
         Arc::new(move |_t: f64| SetpointNed::hold(pos))
     }
@@ -747,14 +758,7 @@ impl Flight {
             // (OFFBOARD takes off toward it). ArduCopter: hold where the vehicle is until it
             // is airborne (its takeoff is a command; a landed Copter ignores guided targets),
             // then the start point.
-            let a = self.active.clone();
-            let sp = Self::plan_setpoint(
-                &a,
-                &self.frame,
-                self.origin_ned,
-                self.cfg.mission.vehicle.a_max_mps2,
-                0.0,
-            );
+            let sp = self.plan_start_setpoint();
             let here = self.measured_ned().unwrap_or(sp.pos);
             let airborne = self.measured.is_some_and(|m| m.pos[2] > 0.5 * h);
             if self.fw == Firmware::ArduCopter && !airborne {
@@ -787,14 +791,7 @@ impl Flight {
                         .await?;
                         tracing::info!(alt_m = home_rel_alt, "takeoff commanded");
                         // Taking off: the stream's target is now the plan's start point.
-                        let a = self.active.clone();
-                        let sp = Self::plan_setpoint(
-                            &a,
-                            &self.frame,
-                            self.origin_ned,
-                            self.cfg.mission.vehicle.a_max_mps2,
-                            0.0,
-                        );
+                        let sp = self.plan_start_setpoint();
                         self.set_source(Self::hold_source(sp.pos));
                         start_hold_set = true;
                     } else {
@@ -839,14 +836,7 @@ impl Flight {
             let Some(hb) = self.last_hb else { continue };
             let Some(meas) = self.measured else { continue };
             if guided && !start_hold_set && meas.pos[2] > 0.9 * h {
-                let a = self.active.clone();
-                let sp = Self::plan_setpoint(
-                    &a,
-                    &self.frame,
-                    self.origin_ned,
-                    self.cfg.mission.vehicle.a_max_mps2,
-                    0.0,
-                );
+                let sp = self.plan_start_setpoint();
                 self.set_source(Self::hold_source(sp.pos));
                 start_hold_set = true;
                 tracing::info!("airborne: holding at the plan's start point");
