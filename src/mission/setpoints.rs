@@ -160,77 +160,65 @@ fn slot_of(plan: &Plan, t_s: f64) -> usize {
 /// Checks every setpoint against V_max / A_max (relative slack [`LIMIT_SLACK`]); the error
 /// names the slot and the value.
 pub fn check_limits(plan: &Plan, stream: &[Setpoint]) -> Result<LimitsUsed, LimitError> {
-    let vmax = plan.parameters.vehicle.v_max_mps;
-    let amax = plan.parameters.vehicle.a_max_mps2;
-    let mut used = LimitsUsed::default();
-    for s in stream {
-        let (v, a) = (s.speed_mps(), s.accel_mps2());
-        if !within(v, vmax) {
-            return Err(LimitError::Speed {
-                slot: slot_of(plan, s.t_s),
-                t_s: s.t_s,
-                value_mps: v,
-                limit_mps: vmax,
-            });
-        }
-        if !within(a, amax) {
-            return Err(LimitError::Accel {
-                slot: slot_of(plan, s.t_s),
-                t_s: s.t_s,
-                value_mps2: a,
-                limit_mps2: amax,
-            });
-        }
-        if v > used.max_speed_mps {
-            used.max_speed_mps = v;
-            used.max_speed_t_s = s.t_s;
-        }
-        if a > used.max_accel_mps2 {
-            used.max_accel_mps2 = a;
-            used.max_accel_t_s = s.t_s;
-        }
-    }
-    Ok(used)
+    check_samples(
+        plan,
+        stream
+            .iter()
+            .map(|s| (slot_of(plan, s.t_s), s.t_s, s.speed_mps(), s.accel_mps2())),
+    )
 }
 
 /// Checks the plan's own slots (speed at each slot, acceleration applied from it) against
 /// V_max / A_max. Within a slot the speed is linear in time, so this bounds the whole path.
 pub fn check_plan_limits(plan: &Plan) -> Result<LimitsUsed, LimitError> {
+    let last = plan.slots.len().saturating_sub(1);
+    check_samples(
+        plan,
+        plan.slots.iter().enumerate().map(|(i, s)| {
+            // The last slot's acceleration is never applied.
+            let a = if i == last {
+                0.0
+            } else {
+                s.ax_mps2.hypot(s.ay_mps2)
+            };
+            (s.n, s.t_s, s.vx_mps.hypot(s.vy_mps), a)
+        }),
+    )
+}
+
+/// The shared check behind [`check_limits`] and [`check_plan_limits`]: samples of
+/// (slot, t, speed, acceleration) against the plan's V_max / A_max, recording the largest used.
+fn check_samples(
+    plan: &Plan,
+    samples: impl Iterator<Item = (usize, f64, f64, f64)>,
+) -> Result<LimitsUsed, LimitError> {
     let vmax = plan.parameters.vehicle.v_max_mps;
     let amax = plan.parameters.vehicle.a_max_mps2;
     let mut used = LimitsUsed::default();
-    let last = plan.slots.len().saturating_sub(1);
-    for (i, s) in plan.slots.iter().enumerate() {
-        let v = s.vx_mps.hypot(s.vy_mps);
-        // The last slot's acceleration is never applied.
-        let a = if i == last {
-            0.0
-        } else {
-            s.ax_mps2.hypot(s.ay_mps2)
-        };
+    for (slot, t_s, v, a) in samples {
         if !within(v, vmax) {
             return Err(LimitError::Speed {
-                slot: s.n,
-                t_s: s.t_s,
+                slot,
+                t_s,
                 value_mps: v,
                 limit_mps: vmax,
             });
         }
         if !within(a, amax) {
             return Err(LimitError::Accel {
-                slot: s.n,
-                t_s: s.t_s,
+                slot,
+                t_s,
                 value_mps2: a,
                 limit_mps2: amax,
             });
         }
         if v > used.max_speed_mps {
             used.max_speed_mps = v;
-            used.max_speed_t_s = s.t_s;
+            used.max_speed_t_s = t_s;
         }
         if a > used.max_accel_mps2 {
             used.max_accel_mps2 = a;
-            used.max_accel_t_s = s.t_s;
+            used.max_accel_t_s = t_s;
         }
     }
     Ok(used)
