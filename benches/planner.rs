@@ -106,8 +106,17 @@ fn main() {
         "\nPer SCA iteration, P1 (L_Q = 2.5e9, L_req = 5), T = N s, hover start, single thread"
     );
     println!(
-        "{:>6} {:>9} {:>10} {:>12} {:>12} {:>12} {:>12}",
-        "N", "SCA its", "IPM its", "IPM/SCA it", "ms/SCA it", "ms/IPM it", "setup ms"
+        "{:>6} {:>9} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10} {:>10}",
+        "N",
+        "SCA its",
+        "IPM its",
+        "IPM/SCA it",
+        "ms/SCA it",
+        "ms/IPM it",
+        "setup ms",
+        "nnz(KKT)",
+        "nnz(L)",
+        "ns/nnz(L)"
     );
     let sizes: &[usize] = if quick {
         &[200, 400, 800, 1600]
@@ -135,15 +144,19 @@ fn main() {
                 let k = run.iterations.len();
                 let ipm: u32 = run.iterations.iter().map(|i| i.ipm_iterations).sum();
                 let ms: f64 = run.iterations.iter().map(|i| i.ms).sum();
+                let (nnz_a, nnz_l) = run.kkt_nnz;
                 println!(
-                    "{:>6} {:>9} {:>10} {:>12.1} {:>12.2} {:>12.3} {:>12.2}",
+                    "{:>6} {:>9} {:>10} {:>12.1} {:>12.2} {:>12.3} {:>12.2} {:>10} {:>10} {:>10.1}",
                     n,
                     k,
                     ipm,
                     ipm as f64 / k as f64,
                     ms / k as f64,
                     ms / ipm as f64,
-                    run.setup_ms
+                    run.setup_ms,
+                    nnz_a,
+                    nnz_l,
+                    ms / ipm as f64 * 1e6 / nnz_l.max(1) as f64
                 );
             }
             Err(e) => println!("{n:>6} failed: {e}"),

@@ -263,9 +263,19 @@ fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
 /// A start is dropped when, after [`PRUNE_AFTER`] iterations, even [`PRUNE_HORIZON`] more
 /// iterations at its current rate of improvement would not lift it above the leading start by
 /// [`PRUNE_MARGIN`] (relative). The starts advance in lock-step, so this is deterministic.
-const PRUNE_AFTER: usize = 5;
+const PRUNE_AFTER: usize = 3;
 const PRUNE_HORIZON: f64 = 10.0;
 const PRUNE_MARGIN: f64 = 1e-4;
+
+/// Two iterates closer than this everywhere (metres) are taken to converge to the same point.
+const COINCIDE_M: f64 = 10.0;
+
+/// Largest horizontal distance between two trajectories over their common slots, metres.
+fn max_deviation_m(a: &Trajectory, b: &Trajectory) -> f64 {
+    (0..a.len().min(b.len()))
+        .map(|k| (a.x[k] - b.x[k]).hypot(a.y[k] - b.y[k]))
+        .fold(0.0, f64::max)
+}
 
 fn best_of_starts(p: &Problem, m: &Mission) -> Result<(Trajectory, Score, Best), PlanError> {
     best_of(p, m, starts(p, m))
@@ -286,10 +296,16 @@ fn best_of(
         .map(|(_, init)| sca::ScaState::new(p, init, max_it, tol))
         .collect();
     let mut pruned = vec![false; states.len()];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     while states.iter().any(|s| !s.done()) {
+        // One thread per core, each stepping its share of the live starts in turn (more
+        // threads than cores would only time-slice the cores and thrash their caches).
+        let mut live_states: Vec<&mut sca::ScaState> =
+            states.iter_mut().filter(|s| !s.done()).collect();
+        let per = live_states.len().div_ceil(threads);
         std::thread::scope(|sc| {
-            for st in states.iter_mut().filter(|s| !s.done()) {
-                sc.spawn(move || st.step());
+            for chunk in live_states.chunks_mut(per.max(1)) {
+                sc.spawn(move || chunk.iter_mut().for_each(|st| st.step()));
             }
         });
         let lead = states
@@ -304,6 +320,28 @@ fn best_of(
             let (last, prev) = (r[r.len() - 1].objective_bps, r[r.len() - 2].objective_bps);
             let projected = last + PRUNE_HORIZON * (last - prev).max(0.0);
             if projected < lead + PRUNE_MARGIN * lead.abs() && last < lead {
+                st.stop();
+                pruned[i] = true;
+            }
+        }
+        // A start whose iterate has come within COINCIDE_M of a converged start's final
+        // trajectory, below it in objective, is converging to the same fixed point: stop it.
+        let finals: Vec<(f64, Trajectory)> = states
+            .iter()
+            .filter(|s| s.converged())
+            .filter_map(|s| Some((s.objective()?, s.trajectory()?.clone())))
+            .collect();
+        for (i, st) in states.iter_mut().enumerate() {
+            if st.done() {
+                continue;
+            }
+            let (Some(obj), Some(t)) = (st.objective(), st.trajectory()) else {
+                continue;
+            };
+            if finals
+                .iter()
+                .any(|(o, f)| obj <= *o && max_deviation_m(t, f) < COINCIDE_M)
+            {
                 st.stop();
                 pruned[i] = true;
             }

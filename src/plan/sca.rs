@@ -43,7 +43,6 @@ struct Vars {
     y: Vec<usize>,
     vx: Vec<usize>,
     vy: Vec<usize>,
-    ts: Vec<usize>,
     td: Vec<usize>,
     q: Vec<usize>,
     /// Elastic slacks of the FSO / RF bounds (only with a fixed start or end state).
@@ -61,7 +60,6 @@ impl Vars {
             y: vec![NONE; n + 2],
             vx: vec![NONE; n + 2],
             vy: vec![NONE; n + 2],
-            ts: vec![NONE; n + 2],
             td: vec![NONE; n + 2],
             q: vec![NONE; n + 2],
             es: vec![NONE; n + 2],
@@ -85,7 +83,6 @@ impl Vars {
                 v.vy[k] = take();
             }
             if (1..=n).contains(&k) {
-                v.ts[k] = take();
                 v.q[k] = take();
             }
             if (2..=n).contains(&k) {
@@ -109,6 +106,8 @@ impl Vars {
 /// Where the SCA-dependent coefficients of one FSO cone live.
 struct FsoCone {
     r0: usize,
+    /// −c_k: the constant of t_S[k] = E_k + c_k moved to the cone's first b entry.
+    b0_shift: f64,
     r_h: usize,
     nz_x: usize,
     nz_y: Option<usize>,
@@ -141,6 +140,8 @@ pub struct ScaRun {
     pub iterations: Vec<IterationRecord>,
     /// Time to assemble the data and create the solver, ms.
     pub setup_ms: f64,
+    /// Nonzeros of the KKT matrix and of its LDL factor (Clarabel's linear-solver info).
+    pub kkt_nnz: (usize, usize),
 }
 
 /// The persistent convex subproblem: Clarabel solver plus the map of the entries the
@@ -225,19 +226,27 @@ impl<'a> Subproblem<'a> {
                 }
             }
         }
+        // The queue recursion (paper (C_Q)) Q[n] = Q[n−1] + δt·(t_S[n] − t_D[n]) eliminates t_S:
+        // t_S[n] = (Q[n] − Q[n−1])/δt + t_D[n] (t_D[1] ≡ 0, Q[0] the constant Q0), so t_S has
+        // no column and the recursion no row (a tenth of the KKT system). `ts_of(k)` is t_S[k]
+        // as (entries, constant).
         let dt = p.dt;
-        for k in 1..=n {
-            let mut e = vec![(v.q[k], 1.0), (v.ts[k], -dt)];
+        let ts_of = |k: usize| -> (Vec<(usize, f64)>, f64) {
+            let mut e = vec![(v.q[k], 1.0 / dt)];
             if k >= 2 {
-                e.push((v.q[k - 1], -1.0));
-                e.push((v.td[k], dt));
+                e.push((v.q[k - 1], -1.0 / dt));
+                e.push((v.td[k], 1.0));
             }
-            rows.zero(&e, if k == 1 { p.q0 } else { 0.0 });
-        }
+            (e, if k == 1 { -p.q0 / dt } else { 0.0 })
+        };
+        let neg =
+            |e: &[(usize, f64)]| -> Vec<(usize, f64)> { e.iter().map(|&(j, a)| (j, -a)).collect() };
 
         // --- nonnegative cone: rates ≥ 0, 0 ≤ Q ≤ L_Q, delay, and the 1-D speed/accel boxes.
         for k in 1..=n {
-            rows.nonneg(&[(v.ts[k], -1.0)], 0.0);
+            // t_S[k] ≥ 0: −E_k ≤ c_k.
+            let (e, c) = ts_of(k);
+            rows.nonneg(&neg(&e), c);
             if k >= 2 {
                 rows.nonneg(&[(v.td[k], -1.0)], 0.0);
             }
@@ -247,10 +256,15 @@ impl<'a> Subproblem<'a> {
             }
         }
         if let Some(lreq) = p.lreq {
+            // Σ Q[n] ≤ L_req·δt·Σ t_S[n] (paper (C_delay)), where δt·Σ t_S telescopes to
+            // Q[N] − Q0 + δt·Σ_{n≥2} t_D[n]: Σ Q − L_req·Q[N] − L_req·δt·Σ t_D ≤ −L_req·Q0.
             let mut e = Vec::with_capacity(2 * n);
             for k in 1..=n {
-                e.push((v.q[k], 1.0));
-                e.push((v.ts[k], -lreq * dt));
+                let c = if k == n { 1.0 - lreq } else { 1.0 };
+                e.push((v.q[k], c));
+                if k >= 2 {
+                    e.push((v.td[k], -lreq * dt));
+                }
             }
             // With a backlog Q[0] > 0 the row can be infeasible at a poor linearisation (the
             // backlog must be drained through slots whose rate bounds are still small there):
@@ -259,7 +273,7 @@ impl<'a> Subproblem<'a> {
             if elastic_delay {
                 e.push((v.el, -lreq * dt));
             }
-            rows.nonneg(&e, 0.0);
+            rows.nonneg(&e, -lreq * p.q0);
             if elastic_delay {
                 rows.nonneg(&[(v.el, -1.0)], 0.0);
             }
@@ -303,12 +317,13 @@ impl<'a> Subproblem<'a> {
         // With a fixed start/end state the trajectory may have to pass where a bound is
         // negative (far from the linearisation point); elastic slacks e ≥ 0 with an exact
         // penalty keep the subproblem feasible: t ≤ bound + e.
+        // The FSO head t_S − e ≤ a + …: with t_S = E_k + c_k the constant moves to b (`b0_shift`).
         let fso_head = |k: usize| -> Vec<(usize, f64)> {
+            let mut e = ts_of(k).0;
             if elastic {
-                vec![(v.ts[k], 1.0), (v.es[k], -1.0)]
-            } else {
-                vec![(v.ts[k], 1.0)]
+                e.push((v.es[k], -1.0));
             }
+            e
         };
         let rf_head = |k: usize| -> Vec<(usize, f64)> {
             if elastic {
@@ -320,6 +335,7 @@ impl<'a> Subproblem<'a> {
         let mut fso_rows = Vec::with_capacity(n);
         for k in 1..=n {
             let (a, b) = fso_coef(p, km[k].0, km[k].1);
+            let a = a - ts_of(k).1;
             let head = fso_head(k);
             let r0 = if p.planar {
                 rows.soc(&[(&head, a), (&[(v.x[k], -b)], 0.0), (&[], b * p.h_km)])
@@ -362,6 +378,7 @@ impl<'a> Subproblem<'a> {
         for &(k, r0) in &fso_rows {
             fso.push(FsoCone {
                 r0,
+                b0_shift: if k == 1 { p.q0 / p.dt } else { 0.0 },
                 r_h: r0 + dim - 1,
                 nz_x: find(r0 + 1, v.x[k])?,
                 nz_y: if p.planar {
@@ -429,7 +446,7 @@ impl<'a> Subproblem<'a> {
         for (i, c) in self.fso.iter().enumerate() {
             let k = i + 1;
             let (a, b) = fso_coef(p, pos[k].0 / 1e3, pos[k].1 / 1e3);
-            self.b[c.r0] = a;
+            self.b[c.r0] = a + c.b0_shift;
             self.b[c.r_h] = b * p.h_km;
             self.nz[c.nz_x] = -b;
             if let Some(j) = c.nz_y {
@@ -451,6 +468,12 @@ impl<'a> Subproblem<'a> {
         self.solver.update_A(&self.nz).map_err(err)?;
         self.solver.update_b(&self.b).map_err(err)?;
         Ok(())
+    }
+
+    /// Nonzeros of the KKT matrix and of its LDL factor.
+    pub fn kkt_nnz(&self) -> (usize, usize) {
+        let i = &self.solver.info.linsolver;
+        (i.nnzA, i.nnzL)
     }
 
     /// Solves the current subproblem; returns the trajectory (SI, integrated exactly from the
@@ -527,6 +550,7 @@ pub struct ScaState<'a> {
     max_iter: u32,
     tol: f64,
     setup_ms: f64,
+    converged: bool,
 }
 
 impl<'a> ScaState<'a> {
@@ -542,7 +566,19 @@ impl<'a> ScaState<'a> {
             max_iter,
             tol,
             setup_ms: 0.0,
+            converged: false,
         }
+    }
+
+    /// Whether the run stopped on the relative-improvement tolerance (not on the iteration
+    /// limit, a failure or [`Self::stop`]).
+    pub fn converged(&self) -> bool {
+        self.converged
+    }
+
+    /// The latest iterate.
+    pub fn trajectory(&self) -> Option<&Trajectory> {
+        self.best.as_ref()
     }
 
     /// Whether the run has stopped (converged, iteration limit, failure or [`Self::stop`]).
@@ -586,6 +622,7 @@ impl<'a> ScaState<'a> {
                     let prev = self.iterations[k - 2].objective_bps;
                     if obj - prev <= self.tol * obj.abs().max(1.0) {
                         self.done = true;
+                        self.converged = true;
                     }
                 }
             }
@@ -636,6 +673,7 @@ impl<'a> ScaState<'a> {
             trajectory,
             iterations: self.iterations,
             setup_ms: self.setup_ms,
+            kkt_nnz: self.sub.as_ref().map_or((0, 0), Subproblem::kkt_nnz),
         })
     }
 }
@@ -736,7 +774,12 @@ mod tests {
         let v = &s.vars;
         for k in 1..=p.n {
             let (px, py) = (x[v.x[k]] * 1e3, 0.0);
-            assert!(x[v.ts[k]] <= p.links.r_fso(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
+            // t_S[k] from the queue recursion (it has no column of its own).
+            let q_prev = if k == 1 { p.q0 } else { x[v.q[k - 1]] };
+            let td = if k >= 2 { x[v.td[k]] } else { 0.0 };
+            let ts = (x[v.q[k]] - q_prev) / p.dt + td;
+            assert!(ts >= -1e-7, "slot {k}: t_S = {ts}");
+            assert!(ts <= p.links.r_fso(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
             if k >= 2 {
                 assert!(x[v.td[k]] <= p.links.r_rf(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
             }
