@@ -6,6 +6,14 @@
 //! delay-feasible plan, the daemon keeps the old one) are listed and not timed as re-plans.
 //! Goal: median under 250 ms.
 //!
+//! Re-plan k happens at mission time τ_k = 5 + 9k s of a paper-default mission whose horizon
+//! is τ_k + 200 s, so 200 slots are left and the flying plan covers them (as in a flight:
+//! the daemon re-plans the rest of its own horizon). The triggers alternate as in a flight:
+//! even k a drift trigger (the vehicle 30 m off the plan across and 10 m along it, at 80 % of
+//! the planned velocity, links unchanged), odd k a fog estimate (FSO_VIS 0.8 → 0.5 km) with
+//! the vehicle 3 m off the plan (GPS and tracking noise). The flying plans are planned cold
+//! and uploaded before each timed re-plan (not timed).
+//!
 //! Run: `bash scripts/test.sh --lib` once (creates sitl/.venv), then
 //! `SKYRELAY_PYTHON=sitl/.venv/bin/python cargo bench --bench replan`.
 
@@ -79,39 +87,45 @@ fn main() {
             .await
             .expect("mock heartbeat");
         let fw = Firmware::from_autopilot(target.autopilot).unwrap();
-        let base = skyrelay::plan::make_plan(&mission).expect("initial plan");
-        let base = ActivePlan::new(base, 0.0, 0);
-        let items = wiring::build_items(&base, &mission, fw, home, true, 0.0).unwrap();
-        wiring::upload(&link, &items, true)
-            .await
-            .expect("first upload");
 
         let (mut total, mut solve, mut build, mut upload, mut current) =
             (vec![], vec![], vec![], vec![], vec![]);
         let mut n_items = vec![];
         let mut refused = vec![];
         let mut cold = vec![];
+        // (drift?, total ms, warm exact / cold exact) per planned re-plan.
+        let mut per_trigger: Vec<(bool, f64, f64)> = vec![];
         for k in 0..RUNS {
-            // A measured state off the plan (as after a gust) at plan time tau, with the plan's
-            // own queue there and a fog estimate, re-planned over a full 200 slots (the new
-            // plan's clock starts at 0); warm started from the flying plan at tau (the daemon's
-            // planner hook), which holds its last state past its end at 200 s.
             let tau = 5.0 + 9.0 * k as f64;
+            let mut flying = mission.clone();
+            flying.horizon.duration_s = tau + 200.0;
+            let base = skyrelay::plan::make_plan(&flying).expect("flying plan");
+            let base = ActivePlan::new(base, 0.0, 0);
+            let items = wiring::build_items(&base, &flying, fw, home, true, 0.0).unwrap();
+            wiring::upload(&link, &items, true)
+                .await
+                .expect("upload of the flying plan");
             let at = base.sample(tau);
+            let drift = k % 2 == 0;
+            let (dx, dy, vk, vis) = if drift {
+                (10.0, 30.0, 0.8, mission.fso.visibility_km)
+            } else {
+                (3.0, 0.0, 1.0, 0.5)
+            };
             let start = ReplanStart {
-                tau_s: 0.0,
+                tau_s: tau,
                 state: PlanarState {
-                    x_m: at.pos[0] + 20.0,
-                    y_m: at.pos[1] + 15.0,
-                    vx_mps: at.vel[0] * 0.8,
-                    vy_mps: at.vel[1] * 0.8,
+                    x_m: at.pos[0] + dx,
+                    y_m: at.pos[1] + dy,
+                    vx_mps: at.vel[0] * vk,
+                    vy_mps: at.vel[1] * vk,
                 },
                 queue_bits: base.queue_bits_at(tau),
-                visibility_km: if k % 2 == 0 { 0.5 } else { 0.8 },
+                visibility_km: vis,
                 reference_snr_db: mission.rf.reference_snr_db,
             };
             let t0 = Instant::now();
-            let m = replan_mission(&mission, &start).expect("re-plan mission");
+            let m = replan_mission(&flying, &start).expect("re-plan mission");
             assert_eq!(m.slots(), 200);
             let plan = match skyrelay::plan::make_plan_warm(&m, &base.plan, tau) {
                 Ok(p) => p,
@@ -119,17 +133,19 @@ fn main() {
                     // The daemon keeps flying the last plan; counted, not timed as a re-plan.
                     let ms = t0.elapsed().as_secs_f64() * 1e3;
                     println!(
-                        "re-plan {k} (tau {tau} s, queue {:.3e} bit, FSO_VIS {} km) refused \
+                        "re-plan {k} ({}, tau {tau} s, queue {:.3e} bit, FSO_VIS {} km) refused \
                          after {ms:.0} ms: {e}",
-                        start.queue_bits, start.visibility_km
+                        if drift { "drift" } else { "fog" },
+                        start.queue_bits,
+                        start.visibility_km
                     );
                     refused.push(ms);
                     continue;
                 }
             };
             let t1 = Instant::now();
-            let ap = ActivePlan::new(plan, 0.0, 1);
-            let items = wiring::build_items(&ap, &mission, fw, home, false, 0.0).unwrap();
+            let ap = ActivePlan::new(plan, tau, 1);
+            let items = wiring::build_items(&ap, &flying, fw, home, false, tau).unwrap();
             let t2 = Instant::now();
             wiring::upload(&link, &items, false).await.expect("upload");
             let t3 = Instant::now();
@@ -145,9 +161,28 @@ fn main() {
             n_items.push(items.len() as f64);
             // For comparison (not part of the latency): the cold multi-start solve.
             let tc = Instant::now();
-            if skyrelay::plan::make_plan(&m).is_ok() {
-                cold.push(tc.elapsed().as_secs_f64() * 1e3);
-            }
+            let cold_bps = match skyrelay::plan::make_plan(&m) {
+                Ok(c) => {
+                    cold.push(tc.elapsed().as_secs_f64() * 1e3);
+                    c.summary.avg_throughput_bps
+                }
+                Err(_) => f64::NAN,
+            };
+            per_trigger.push((
+                drift,
+                ms(t0, t4),
+                ap.plan.summary.avg_throughput_bps / cold_bps,
+            ));
+            println!(
+                "re-plan {k:>2} {:<5} tau {tau:>5.1} s: solve {:>6.1} ms, {:>2} SCA its, \
+                 {:.5e} bit/s ({:.2} % of cold), total {:>6.1} ms",
+                if drift { "drift" } else { "fog" },
+                ms(t0, t1),
+                ap.plan.summary.iterations,
+                ap.plan.summary.avg_throughput_bps,
+                100.0 * ap.plan.summary.avg_throughput_bps / cold_bps,
+                ms(t0, t4)
+            );
         }
         if total.is_empty() {
             println!("every re-plan was refused: no latency figures");
@@ -174,6 +209,29 @@ fn main() {
             println!("{:<28}{:>10.1}{:>10.1}{:>10.1}", name, median(v), lo, hi);
         }
         println!("items per mission: median {:.0}", median(&mut n_items));
+        for (label, d) in [("drift", true), ("fog", false)] {
+            let mut t: Vec<f64> = per_trigger
+                .iter()
+                .filter(|r| r.0 == d)
+                .map(|r| r.1)
+                .collect();
+            let mut q: Vec<f64> = per_trigger
+                .iter()
+                .filter(|r| r.0 == d)
+                .map(|r| r.2)
+                .collect();
+            if !t.is_empty() {
+                println!(
+                    "{label} re-plans ({}): total median {:.1} ms, max {:.1} ms; warm / cold \
+                     exact throughput median {:.2} %, min {:.2} %",
+                    t.len(),
+                    median(&mut t),
+                    max(&t),
+                    100.0 * median(&mut q),
+                    100.0 * min(&q)
+                );
+            }
+        }
         if !cold.is_empty() {
             let (lo, hi) = (min(&cold), max(&cold));
             println!(

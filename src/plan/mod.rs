@@ -140,15 +140,19 @@ pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanErr
 /// shifted in its first [`WARM_BLEND_SLOTS`] slots by a linearly fading offset so that it starts
 /// at the measured position. It is only a linearisation point: the subproblem imposes the start
 /// state and V/A limits itself (with its elastic rate slacks), so the start need not be
-/// kinematically feasible. A hover at the balance point runs beside it (two SCA runs in
-/// lock-step, one thread each, the dominated one pruned after a few iterations) as a guard
-/// against a stale previous plan (e.g. after a large change of the link estimates).
+/// kinematically feasible.
 ///
-/// Falls back to the cold multi-start [`make_plan`] when the warm run fails; when the hover run
-/// scores better (the previous plan is then no longer a good start) it runs the rest of the
-/// cold set and keeps the best of it and the hover run (the cold result, without re-running
-/// the hover start). Only delay-limited and delay-tolerant plans use a warm start; the
-/// baselines are planned as by [`make_plan`].
+/// When the link estimates have moved since `previous` was planned (visibility by more than
+/// [`GUARD_VISIBILITY_REL`] or the reference SNR by more than [`GUARD_SNR_DB`]), a hover at the
+/// balance point runs beside the warm start (lock-step, the dominated or coinciding run
+/// stopped early) as a guard against a stale previous plan; when it scores better than the warm
+/// run by more than [`GUARD_MARGIN`] (the previous plan is then no longer a good start) the rest
+/// of the cold set runs and the best of it and the hover run is kept. A drift re-plan (links
+/// unchanged) runs the warm start alone: the plan it starts from was the best for these links.
+///
+/// Falls back to the cold multi-start [`make_plan`] when the warm run fails. Only
+/// delay-limited and delay-tolerant plans use a warm start; the baselines are planned as by
+/// [`make_plan`].
 pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Result<Plan, PlanError> {
     let scheme = mission.planner.scheme;
     if !matches!(scheme, Scheme::DelayLimited | Scheme::DelayTolerant)
@@ -159,11 +163,13 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
     }
     let t0 = Instant::now();
     let p = Problem::new(mission, scheme)?;
-    let init = warm_start(&p, previous, t_now_s, mission);
-    let hover = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
-    let (traj, score, best) = match best_of(&p, mission, vec![("warm", init), ("hover", hover)]) {
-        Ok((t, s, b)) if b.name == "warm" => (t, s, b),
-        Ok((t, s, b)) => {
+    let mut set = vec![("warm", warm_start(&p, previous, t_now_s, mission))];
+    let guard = links_moved(mission, &previous.parameters);
+    if guard {
+        set.push(("hover", vec![(p.links.balance_point_m(), 0.0); p.n + 2]));
+    }
+    let (traj, score, best) = match best_of(&p, mission, set) {
+        Ok((t, s, b)) if b.name == "hover" && hover_beats_warm(&s, &b) => {
             // The previous plan is no longer a good start: the rest of the cold set, against
             // the hover run already in hand.
             tracing::info!("warm start scored below a hover start; re-planning cold");
@@ -176,6 +182,7 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
                 _ => (t, s, b),
             }
         }
+        Ok(r) => r,
         Err(e) => {
             tracing::info!("warm start failed ({e}); re-planning cold");
             return make_plan(mission);
@@ -196,6 +203,31 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
 
 /// Slots over which the warm start blends from the measured position onto the previous plan.
 pub const WARM_BLEND_SLOTS: usize = 10;
+
+/// A relative change of the visibility beyond this since the previous plan adds the hover guard.
+pub const GUARD_VISIBILITY_REL: f64 = 0.05;
+/// A change of the reference SNR beyond this (dB) since the previous plan adds the hover guard.
+pub const GUARD_SNR_DB: f64 = 0.5;
+/// The hover guard re-plans cold only when it beats the warm run by more than this (relative):
+/// a smaller lead means both runs reached the same optimum.
+pub const GUARD_MARGIN: f64 = 1e-3;
+
+/// Whether the link estimates of `m` differ from those `previous` was planned with by more than
+/// the guard thresholds.
+fn links_moved(m: &Mission, previous: &Mission) -> bool {
+    let (v, v0) = (m.fso.visibility_km, previous.fso.visibility_km);
+    (v - v0).abs() > GUARD_VISIBILITY_REL * v0
+        || (m.rf.reference_snr_db - previous.rf.reference_snr_db).abs() > GUARD_SNR_DB
+}
+
+/// Whether the hover run (`s`, the best of the two) beat the warm run by more than
+/// [`GUARD_MARGIN`]: against the warm run's exact score, or its last SCA objective (a lower
+/// bound of it) when it was stopped early.
+fn hover_beats_warm(s: &Score, b: &Best) -> bool {
+    let warm = b.all.iter().find(|r| r.name == "warm");
+    let warm_bps = warm.and_then(|r| r.exact_bps.or(r.convergence.last().copied()));
+    warm_bps.is_none_or(|w| s.avg_throughput_bps > w * (1.0 + GUARD_MARGIN))
+}
 
 /// The warm start's positions (metres, slots 0..N+1): `previous` re-timed to the new slots,
 /// offset to the measured start position with a linear fade over [`WARM_BLEND_SLOTS`] slots.
@@ -324,24 +356,43 @@ fn best_of(
                 pruned[i] = true;
             }
         }
-        // A start whose iterate has come within COINCIDE_M of a converged start's final
-        // trajectory, below it in objective, is converging to the same fixed point: stop it.
-        let finals: Vec<(f64, Trajectory)> = states
+        // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
+        // converging to the same fixed point: the one behind in objective (the later one on a
+        // tie) stops, once it has run PRUNE_AFTER iterations. Its partner is either converged
+        // or still running, so one run always carries on to the common point.
+        let snapshot: Vec<Option<(f64, Trajectory)>> = states
             .iter()
-            .filter(|s| s.converged())
-            .filter_map(|s| Some((s.objective()?, s.trajectory()?.clone())))
+            .enumerate()
+            .map(|(i, s)| {
+                let keep = s.converged() || !s.done();
+                (keep && !pruned[i])
+                    .then(|| Some((s.objective()?, s.trajectory()?.clone())))
+                    .flatten()
+            })
             .collect();
-        for (i, st) in states.iter_mut().enumerate() {
-            if st.done() {
+        let mut stopped = vec![false; states.len()];
+        for i in 0..states.len() {
+            let st = &states[i];
+            if st.done() || st.iterations.len() < PRUNE_AFTER {
                 continue;
             }
-            let (Some(obj), Some(t)) = (st.objective(), st.trajectory()) else {
+            let Some((obj, t)) = &snapshot[i] else {
                 continue;
             };
-            if finals
-                .iter()
-                .any(|(o, f)| obj <= *o && max_deviation_m(t, f) < COINCIDE_M)
-            {
+            let ahead = |j: usize| {
+                snapshot[j].as_ref().is_some_and(|(o, f)| {
+                    j != i
+                        && !stopped[j]
+                        && (*o > *obj || (*o == *obj && j < i))
+                        && max_deviation_m(t, f) < COINCIDE_M
+                })
+            };
+            if (0..states.len()).any(ahead) {
+                stopped[i] = true;
+            }
+        }
+        for (i, st) in states.iter_mut().enumerate() {
+            if stopped[i] {
                 st.stop();
                 pruned[i] = true;
             }
@@ -349,13 +400,21 @@ fn best_of(
     }
     let mut all = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>)> = None;
+    // The error reported when no start succeeds: the first infeasibility if any start proved
+    // one (a numerical failure of another start says less), else the first error.
     let mut first_err: Option<PlanError> = None;
+    let note = |e: PlanError, first: &mut Option<PlanError>| {
+        let infeasible = matches!(e, PlanError::Infeasible { .. });
+        if first.is_none() || (infeasible && !matches!(first, Some(PlanError::Infeasible { .. }))) {
+            *first = Some(e);
+        }
+    };
     for ((st, name), was_pruned) in states.into_iter().zip(names).zip(pruned) {
         let run = match st.finish() {
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("SCA start {name} failed: {e}");
-                first_err.get_or_insert(e);
+                note(e, &mut first_err);
                 continue;
             }
         };
@@ -380,9 +439,7 @@ fn best_of(
                         best = Some((run.trajectory, sc, name, conv));
                     }
                 }
-                Err(e) => {
-                    first_err.get_or_insert(e);
-                }
+                Err(e) => note(e, &mut first_err),
             }
         }
         all.push(rep);
@@ -524,6 +581,70 @@ mod tests {
             assert!(p.summary.avg_delay_slots <= l * (1.0 + 1e-6));
         }
         assert!(p.summary.avg_throughput_bps > 0.0);
+    }
+
+    /// Two runs from the same start coincide from their first iterate: the later one stops
+    /// after PRUNE_AFTER iterations and the earlier one reaches exactly what it reaches alone.
+    #[test]
+    fn coinciding_starts_stop_early() {
+        let mut m = paper_default();
+        m.horizon.duration_s = 60.0;
+        let p = Problem::new(&m, Scheme::DelayLimited).unwrap();
+        let init = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
+        let (_, alone, a) = best_of(&p, &m, vec![("a", init.clone())]).unwrap();
+        let (_, both, b) = best_of(&p, &m, vec![("a", init.clone()), ("b", init)]).unwrap();
+        assert_eq!(b.name, "a");
+        assert_eq!(both.avg_throughput_bps, alone.avg_throughput_bps);
+        assert_eq!(b.convergence, a.convergence);
+        let second = &b.all[1];
+        assert!(second.pruned && second.exact_bps.is_none());
+        assert!(a.convergence.len() > PRUNE_AFTER, "{}", a.convergence.len());
+        assert_eq!(second.convergence.len(), PRUNE_AFTER);
+    }
+
+    #[test]
+    fn hover_guard_only_when_links_moved() {
+        let m = paper_default();
+        let mut r = m.clone();
+        assert!(!links_moved(&r, &m));
+        r.fso.visibility_km = m.fso.visibility_km * (1.0 + 0.5 * GUARD_VISIBILITY_REL);
+        r.rf.reference_snr_db += 0.5 * GUARD_SNR_DB;
+        assert!(
+            !links_moved(&r, &m),
+            "small estimate noise is not a link change"
+        );
+        r.fso.visibility_km = m.fso.visibility_km * (1.0 - 2.0 * GUARD_VISIBILITY_REL);
+        assert!(links_moved(&r, &m));
+        let mut r = m.clone();
+        r.rf.reference_snr_db -= 2.0 * GUARD_SNR_DB;
+        assert!(links_moved(&r, &m));
+    }
+
+    /// A warm re-plan after the fog clears (0.8 → 2 km, the hover guard runs) at t = 20 s is
+    /// valid and within 1 % of the cold multi-start plan.
+    #[test]
+    fn warm_replan_after_a_link_change_matches_cold() {
+        let m = paper_default();
+        let base = make_plan(&m).expect("paper default plan");
+        let mut r = replan_at(&m, &base, 20);
+        r.fso.visibility_km = 2.0;
+        assert!(links_moved(&r, &base.parameters));
+        let cold = make_plan(&r).expect("cold re-plan");
+        let warm = make_plan_warm(&r, &base, 20.0).expect("warm re-plan");
+        println!(
+            "fog clears at t = 20 s: cold {} it {:.4e} bit/s; warm {} it {:.4e} bit/s",
+            cold.summary.iterations,
+            cold.summary.avg_throughput_bps,
+            warm.summary.iterations,
+            warm.summary.avg_throughput_bps
+        );
+        assert_valid(&r, &warm);
+        assert!(
+            warm.summary.avg_throughput_bps >= 0.99 * cold.summary.avg_throughput_bps,
+            "warm {} < 0.99 x cold {}",
+            warm.summary.avg_throughput_bps,
+            cold.summary.avg_throughput_bps
+        );
     }
 
     /// A delay-limited re-plan at t = 20 s that carries the relay's queue over (≈ 0.9 Gbit
