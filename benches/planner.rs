@@ -4,7 +4,10 @@
 //! 2. Per-SCA-iteration cost for N = 200 … 3200 (T = N·1 s, P1, hover start, a fixed number of
 //!    SCA iterations): SCA iterations, interior-point iterations per SCA iteration, ms.
 //!
-//! Run: `cargo bench --bench planner` (add `-- --quick` for fewer repetitions).
+//! Run: `cargo bench --bench planner` (add `-- --quick` for fewer repetitions). `-- --sizes=1600`
+//! runs only table 2 at the given N (comma-separated), e.g. under
+//! `valgrind --tool=cachegrind` to count instructions, which, unlike wall time on a shared VM,
+//! are exactly reproducible.
 
 use skyrelay::config::{Mission, Scheme};
 use skyrelay::plan::problem::Problem;
@@ -32,9 +35,24 @@ fn median(v: &mut [f64]) -> f64 {
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
+    let only: Option<Vec<usize>> = std::env::args()
+        .find_map(|a| a.strip_prefix("--sizes=").map(String::from))
+        .map(|v| v.split(',').filter_map(|n| n.trim().parse().ok()).collect());
     let reps = if quick { 3 } else { 7 };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!("skyrelay planner benchmark ({cores} cores available, release build)\n");
+    if only.is_none() {
+        whole_plans(reps);
+    }
+    let default_sizes: &[usize] = if quick {
+        &[200, 400, 800, 1600]
+    } else {
+        &[200, 400, 800, 1600, 3200]
+    };
+    scaling(only.as_deref().unwrap_or(default_sizes));
+}
+
+fn whole_plans(reps: usize) {
     println!("Whole plan, paper default N = 200, all starts ({reps} runs; goal < 300 ms each)");
     println!(
         "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8}  starts (SCA its, x = pruned)",
@@ -101,7 +119,9 @@ fn main() {
             starts.join(" ")
         );
     }
+}
 
+fn scaling(sizes: &[usize]) {
     println!(
         "\nPer SCA iteration, P1 (L_Q = 2.5e9, L_req = 5), T = N s, hover start, single thread"
     );
@@ -118,11 +138,6 @@ fn main() {
         "nnz(L)",
         "ns/nnz(L)"
     );
-    let sizes: &[usize] = if quick {
-        &[200, 400, 800, 1600]
-    } else {
-        &[200, 400, 800, 1600, 3200]
-    };
     for &n in sizes {
         let mut m = mission();
         m.horizon.duration_s = n as f64;

@@ -296,7 +296,7 @@ fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
 /// iterations at its current rate of improvement would not lift it above the leading start by
 /// [`PRUNE_MARGIN`] (relative). The starts advance in lock-step, so this is deterministic.
 const PRUNE_AFTER: usize = 3;
-const PRUNE_HORIZON: f64 = 10.0;
+const PRUNE_HORIZON: f64 = 5.0;
 const PRUNE_MARGIN: f64 = 1e-4;
 
 /// Two iterates closer than this everywhere (metres) are taken to converge to the same point.
