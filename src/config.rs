@@ -280,6 +280,14 @@ pub struct Replan {
     /// Reference-SNR change that triggers a re-plan, dB.
     #[serde(default = "d_snr_db")]
     pub snr_db: f64,
+    /// After each warm re-plan, re-plan once more from the cold multi-start set
+    /// `min_interval_s` later and keep that plan only when it beats the flying one by
+    /// `refine_gain` (a warm start can settle on a poorer local optimum).
+    #[serde(default = "d_refine")]
+    pub refine: bool,
+    /// Relative throughput gain a refinement must bring to replace the flying plan.
+    #[serde(default = "d_refine_gain")]
+    pub refine_gain: f64,
 }
 
 /// A whole mission file.
@@ -399,6 +407,12 @@ fn d_vis_rel() -> f64 {
 fn d_snr_db() -> f64 {
     1.0
 }
+fn d_refine() -> bool {
+    true
+}
+fn d_refine_gain() -> f64 {
+    0.005
+}
 
 macro_rules! default_from_fns {
     ($t:ty { $($f:ident : $e:expr),* $(,)? }) => {
@@ -462,6 +476,8 @@ default_from_fns!(Replan {
     min_interval_s: d_min_interval(),
     visibility_rel: d_vis_rel(),
     snr_db: d_snr_db(),
+    refine: d_refine(),
+    refine_gain: d_refine_gain(),
 });
 
 /// Checks `lo <= value <= hi` (bounds inclusive unless `open_lo`/`open_hi`), and finiteness
@@ -729,6 +745,7 @@ impl Mission {
         closed("replan.min_interval_s", q.min_interval_s, 0.0, 3600.0)?;
         positive("replan.visibility_rel", q.visibility_rel, 100.0)?;
         positive("replan.snr_db", q.snr_db, 100.0)?;
+        closed("replan.refine_gain", q.refine_gain, 0.0, 1.0)?;
         Ok(())
     }
 

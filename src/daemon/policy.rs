@@ -16,11 +16,17 @@ pub struct Reasons {
     pub snr: bool,
     /// Heartbeat came back after a hold: the plan must restart from where the vehicle is.
     pub resume: bool,
+    /// A cold multi-start re-plan after a warm one (`replan.refine`): kept only if better.
+    pub refine: bool,
 }
 
 impl Reasons {
     pub fn any(&self) -> bool {
-        self.drift || self.visibility || self.snr || self.resume
+        self.drift || self.visibility || self.snr || self.resume || self.refine
+    }
+    /// Only a refinement: no condition of the flight asks for a new plan.
+    pub fn refine_only(&self) -> bool {
+        self.refine && !(self.drift || self.visibility || self.snr || self.resume)
     }
 }
 
@@ -38,6 +44,9 @@ impl std::fmt::Display for Reasons {
         }
         if self.resume {
             parts.push("resume");
+        }
+        if self.refine {
+            parts.push("refine");
         }
         if parts.is_empty() {
             parts.push("none");
@@ -109,6 +118,8 @@ pub struct Policy {
     vis_km: f64,
     snr_db: f64,
     resume: bool,
+    /// A refinement is due (set by a successful warm re-plan).
+    refine: bool,
     pub backoff: Backoff,
 }
 
@@ -124,6 +135,7 @@ impl Policy {
             vis_km,
             snr_db,
             resume: false,
+            refine: false,
             backoff: Backoff::new(1.0, 16.0, 6),
         }
     }
@@ -178,6 +190,7 @@ impl Policy {
             visibility,
             snr,
             resume: self.resume,
+            refine: self.refine,
         }
     }
 
@@ -200,6 +213,8 @@ impl Policy {
 
     /// The re-plan started at `t` for `reasons` succeeded with these link parameters.
     pub fn replanned(&mut self, t: f64, reasons: Reasons, vis_km: f64, snr_db: f64) {
+        // Every re-plan but a refinement is warm-started: refine it once, later.
+        self.refine = self.cfg.refine && !reasons.refine;
         self.last_replan = Some(t);
         self.basis_vis_km = vis_km;
         self.basis_snr_db = snr_db;
@@ -211,9 +226,20 @@ impl Policy {
         self.backoff.succeed();
     }
 
+    /// The refinement started at `t` found no plan better than the flying one by
+    /// `refine_gain`: the flying plan stays, and nothing is retried.
+    pub fn refine_rejected(&mut self) {
+        self.refine = false;
+    }
+
     /// The re-plan started at `t` failed (solve or upload). Returns the retry delay, or `None`
     /// when the budget is spent and the trigger is dropped until its condition arises anew.
     pub fn failed(&mut self, t: f64, reasons: Reasons) -> Option<f64> {
+        if reasons.refine_only() {
+            // The flying plan is valid: a refinement is not retried.
+            self.refine = false;
+            return None;
+        }
         let d = self.backoff.fail(t);
         if d.is_none() {
             // Drop the trigger: drift must be held again, estimates must move again.
@@ -243,7 +269,54 @@ mod tests {
             min_interval_s: 5.0,
             visibility_rel: 0.2,
             snr_db: 1.0,
+            refine: false,
+            refine_gain: 0.005,
         }
+    }
+
+    /// A warm re-plan schedules one refinement `min_interval_s` later; the refinement itself,
+    /// kept, rejected or failed, schedules none and leaves the backoff alone.
+    #[test]
+    fn refinement_follows_a_warm_replan_once() {
+        let mut p = Policy::new(
+            Replan {
+                refine: true,
+                ..cfg()
+            },
+            0.8,
+            6.0,
+        );
+        assert_eq!(p.poll(1.0), None);
+        let drift = Reasons {
+            drift: true,
+            ..Reasons::default()
+        };
+        p.replanned(10.0, drift, 0.8, 6.0);
+        assert!(p.conditions(12.0).refine);
+        assert_eq!(
+            p.poll(12.0),
+            None,
+            "the minimum interval holds a refinement too"
+        );
+        let r = p.poll(15.5).expect("refinement due");
+        assert!(r.refine_only(), "{r}");
+        assert_eq!(r.to_string(), "refine");
+        p.replanned(15.5, r, 0.8, 6.0);
+        assert_eq!(p.poll(40.0), None, "a refinement is not refined again");
+        // Rejected: nothing pending.
+        p.replanned(50.0, drift, 0.8, 6.0);
+        p.refine_rejected();
+        assert_eq!(p.poll(60.0), None);
+        // Failed: dropped, not retried, no backoff for the other triggers.
+        p.replanned(70.0, drift, 0.8, 6.0);
+        let r = p.poll(75.5).expect("refinement due");
+        assert_eq!(p.failed(75.5, r), None);
+        assert_eq!(p.backoff.failures(), 0);
+        assert_eq!(p.poll(80.0), None);
+        // Switched off: no refinement at all.
+        let mut q = Policy::new(cfg(), 0.8, 6.0);
+        q.replanned(10.0, drift, 0.8, 6.0);
+        assert_eq!(q.poll(30.0), None);
     }
 
     #[test]

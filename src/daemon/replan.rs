@@ -50,6 +50,26 @@ impl ActivePlan {
             .get(k.min(self.plan.slots.len().saturating_sub(1)))
             .map_or(0.0, |s| s.queue_bits)
     }
+    /// The plan's own planned delivery rate (mean C_RD) over its communication slots from
+    /// mission time `tau` + 1.5 slots on, bit/s: what it delivers over the slots a plan made
+    /// at `tau` averages (its n = 2..N'). NaN when no such slot is left.
+    pub fn planned_throughput_after(&self, tau: f64) -> f64 {
+        let dt = self.plan.slot_s();
+        let from = tau - self.t0_s + 1.5 * dt;
+        let last = self.plan.slots.len().saturating_sub(2); // slot N (N+1 carries no traffic)
+        let (sum, n) = self
+            .plan
+            .slots
+            .iter()
+            .filter(|s| s.n >= 2 && s.n <= last && s.t_s >= from)
+            .fold((0.0, 0usize), |(a, n), s| (a + s.c_rd_bps, n + 1));
+        if n == 0 {
+            f64::NAN
+        } else {
+            sum / n as f64
+        }
+    }
+
     /// Mean ground distance from S of the plan's slots at or after mission time `tau`, metres.
     pub fn mean_distance_from_source_after(&self, tau: f64) -> f64 {
         let rel = tau - self.t0_s - 1e-9;
@@ -223,6 +243,27 @@ size_bits = 1e9
         assert_eq!(p.queue_bits_at(1e9), 30_000.0);
         // Slots at t >= 5 s: x = 50..300 -> mean 175.
         assert!((p.mean_distance_from_source_after(15.0) - 175.0).abs() < 1e-9);
+    }
+
+    /// The flying plan's delivery over the slots a plan made at τ averages: its own slots
+    /// n = 2..N from τ + 2 slots on (the last slot, N + 1, carries no traffic).
+    #[test]
+    fn planned_throughput_counts_the_slots_a_replan_averages() {
+        let m = mission();
+        let mut plan = line_plan(&m, 30, 10.0);
+        for s in &mut plan.slots {
+            s.c_rd_bps = if s.n >= 2 && s.n <= 29 {
+                1e6 * s.n as f64
+            } else {
+                0.0
+            };
+        }
+        let p = ActivePlan::new(plan, 10.0, 1);
+        // τ = 20 s is plan time 10: slots 12..=29 -> mean (12 + 29) / 2 = 20.5 Mbit/s.
+        assert!((p.planned_throughput_after(20.0) - 20.5e6).abs() < 1e-6);
+        // Before the plan: all its slots 2..=29.
+        assert!((p.planned_throughput_after(0.0) - 15.5e6).abs() < 1e-6);
+        assert!(p.planned_throughput_after(45.0).is_nan());
     }
 
     #[test]

@@ -163,7 +163,34 @@ struct ReplanDone {
     drift_since_s: Option<f64>,
     started: Instant,
     start: ReplanStart,
-    result: Result<(ActivePlan, Option<MissionItems>, f64, usize), String>,
+    result: Result<ReplanOutcome, String>,
+}
+
+/// Whether a refinement delivering `new_bps` replaces a flying plan delivering `flying_bps`
+/// over the same slots: only by more than the relative `gain` (never when either is unknown).
+fn refinement_wins(new_bps: f64, flying_bps: f64, gain: f64) -> bool {
+    new_bps.is_finite() && flying_bps.is_finite() && new_bps > flying_bps * (1.0 + gain)
+}
+
+/// A re-plan's new plan.
+struct Planned {
+    ap: ActivePlan,
+    items: Option<MissionItems>,
+    solve_ms: f64,
+    n_items: usize,
+}
+
+/// What a re-plan task that did not fail produced.
+enum ReplanOutcome {
+    /// A new plan, on the vehicle (mission mode, with its items) or ready to stream.
+    Planned(Box<Planned>),
+    /// A refinement that did not beat the flying plan by `replan.refine_gain` over the same
+    /// slots: nothing was uploaded.
+    NotBetter {
+        new_bps: f64,
+        flying_bps: f64,
+        solve_ms: f64,
+    },
 }
 
 /// Everything the loop owns.
@@ -204,6 +231,10 @@ struct Flight {
     estimates_rejected: u32,
     /// Expected trigger-to-switch latency, s (the lead a re-plan plans ahead by).
     lead_s: f64,
+    /// The lead of a refinement (a cold multi-start solve, like the first plan's).
+    cold_lead_s: f64,
+    /// Refinements that found nothing better than the flying plan.
+    refines_rejected: u32,
     stream: Option<watch::Sender<SetpointSource>>,
     stream_stats: Arc<StreamStats>,
     holding: bool,
@@ -319,6 +350,8 @@ pub async fn run(
         // First guess of a re-plan's latency: the initial solve (a re-plan solves a shorter
         // horizon) plus room for the upload; then learnt from each re-plan.
         lead_s: (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S),
+        cold_lead_s: (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S),
+        refines_rejected: 0,
         stream: None,
         stream_stats: Arc::new(StreamStats::default()),
         holding: false,
@@ -1021,7 +1054,11 @@ impl Flight {
         reasons: Reasons,
     ) -> Option<oneshot::Receiver<ReplanDone>> {
         let guided = self.cfg.mode == RunMode::Guided;
-        let lead = self.lead_s;
+        let lead = if reasons.refine_only() {
+            self.lead_s.max(self.cold_lead_s)
+        } else {
+            self.lead_s
+        };
         let tau_s = tau + lead;
         let v_max = self.cfg.mission.vehicle.v_max_mps;
         let state = if guided {
@@ -1091,6 +1128,12 @@ impl Flight {
     ) -> Option<oneshot::Receiver<ReplanDone>> {
         let mission = match replan::replan_mission(&self.cfg.mission, &start) {
             Ok(m) => m,
+            Err(e) if reasons.refine_only() => {
+                // Too late to refine (or nothing to refine): the flying plan is valid.
+                tracing::info!(error = %e, "refinement skipped");
+                self.policy.refine_rejected();
+                return None;
+            }
             Err(e) => {
                 tracing::warn!(reason = %reasons, error = %e, "no re-plan");
                 self.replan_failures += 1;
@@ -1118,18 +1161,37 @@ impl Flight {
         // The new plan's slot 0 on the flying plan's clock.
         let t_prev_s = start.tau_s - self.active.t0_s;
         let planner = self.cfg.planner.clone();
+        // A refinement solves cold (the multi-start set) and must beat what the flying plan
+        // delivers over the same slots.
+        let refine = reasons.refine_only();
+        let flying_bps = self.active.planned_throughput_after(start.tau_s);
+        let gain = self.cfg.mission.replan.refine_gain;
         tokio::spawn(async move {
             let result = async {
                 let t = std::time::Instant::now();
-                let plan: Plan =
-                    tokio::task::spawn_blocking(move || planner(&mission, Some((&prev, t_prev_s))))
-                        .await
-                        .map_err(|e| format!("planner task: {e}"))?
-                        .map_err(|e| format!("solve: {e}"))?;
+                let plan: Plan = tokio::task::spawn_blocking(move || {
+                    planner(&mission, (!refine).then_some((&prev, t_prev_s)))
+                })
+                .await
+                .map_err(|e| format!("planner task: {e}"))?
+                .map_err(|e| format!("solve: {e}"))?;
                 let solve_ms = t.elapsed().as_secs_f64() * 1e3;
+                let new_bps = plan.summary.avg_throughput_bps;
+                if refine && !refinement_wins(new_bps, flying_bps, gain) {
+                    return Ok(ReplanOutcome::NotBetter {
+                        new_bps,
+                        flying_bps,
+                        solve_ms,
+                    });
+                }
                 let ap = ActivePlan::new(plan, start.tau_s, generation);
                 if !mission_mode {
-                    return Ok((ap, None, solve_ms, 0));
+                    return Ok(ReplanOutcome::Planned(Box::new(Planned {
+                        ap,
+                        items: None,
+                        solve_ms,
+                        n_items: 0,
+                    })));
                 }
                 let items = wiring::build_items(&ap, &original, fw, home, false, start.tau_s)
                     .map_err(|e| format!("mission: {e}"))?;
@@ -1141,7 +1203,12 @@ impl Flight {
                 wiring::set_current(&link, seq)
                     .await
                     .map_err(|e| format!("set current {seq}: {e}"))?;
-                Ok((ap, Some(items), solve_ms, up.items))
+                Ok(ReplanOutcome::Planned(Box::new(Planned {
+                    ap,
+                    items: Some(items),
+                    solve_ms,
+                    n_items: up.items,
+                })))
             }
             .await;
             let _ = tx.send(ReplanDone {
@@ -1160,7 +1227,28 @@ impl Flight {
         let tau = self.tau().unwrap_or(0.0);
         let latency = d.started.elapsed().as_secs_f64();
         match d.result {
-            Ok((ap, items, solve_ms, n_items)) => {
+            Ok(ReplanOutcome::NotBetter {
+                new_bps,
+                flying_bps,
+                solve_ms,
+            }) => {
+                self.refines_rejected += 1;
+                self.policy.refine_rejected();
+                tracing::info!(
+                    solve_ms,
+                    refined_bps = new_bps,
+                    flying_bps,
+                    gain = self.cfg.mission.replan.refine_gain,
+                    "refinement found no better plan; the flying plan stays"
+                );
+            }
+            Ok(ReplanOutcome::Planned(planned)) => {
+                let Planned {
+                    ap,
+                    items,
+                    solve_ms,
+                    n_items,
+                } = *planned;
                 let guided = self.cfg.mode == RunMode::Guided;
                 if guided && tau > d.start.tau_s - 0.5 / self.cfg.mission.mission.setpoint_hz {
                     // Too late to switch without a jump: retry with a longer lead.
@@ -1182,8 +1270,12 @@ impl Flight {
                     self.active = ap;
                     self.items = items;
                 }
-                // Keep the lead a bit above what re-plans take.
-                self.lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
+                // Keep the lead a bit above what (warm) re-plans take.
+                if d.reasons.refine_only() {
+                    self.cold_lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
+                } else {
+                    self.lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
+                }
                 self.policy.replanned(
                     tau,
                     d.reasons,
@@ -1240,6 +1332,7 @@ impl Flight {
             final_plan_avg_throughput_bps: self.active.plan.summary.avg_throughput_bps,
             estimates_received: self.estimates_received,
             estimates_rejected: self.estimates_rejected,
+            refinements_rejected: self.refines_rejected,
             setpoints_sent: self
                 .stream_stats
                 .sent
@@ -1258,6 +1351,17 @@ pub enum StatusLine<'a> {
 
 #[cfg(test)]
 mod tests {
+    use super::refinement_wins;
+
+    #[test]
+    fn a_refinement_must_win_by_the_gain() {
+        assert!(refinement_wins(2.02e7, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.009e7, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.0e7, 2.0e7, 0.0));
+        assert!(!refinement_wins(f64::NAN, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.0e7, f64::NAN, 0.005));
+    }
+
     use super::*;
     use crate::daemon::replan::tests::{line_plan, mission};
 

@@ -124,6 +124,8 @@ pub struct RunSummary {
     pub final_plan_avg_throughput_bps: f64,
     pub estimates_received: u32,
     pub estimates_rejected: u32,
+    /// Refinements (cold re-plans after a warm one) that did not beat the flying plan.
+    pub refinements_rejected: u32,
     /// Guided mode: setpoints sent.
     pub setpoints_sent: u64,
 }
