@@ -127,6 +127,45 @@ fn mission_mode_without_disturbance_tracks_the_plan_and_ends_at_the_horizon() {
         .all(|c| c["count"].as_u64() == Some(items.len() as u64)));
 }
 
+/// A signed link (MAVLink 2 signing, the mock drops anything unsigned) to a vehicle at system
+/// id 7 named with `--target`: the flight runs to the horizon's end on the uploaded mission,
+/// every mission message addressed to 7:1.
+#[test]
+fn signed_flight_to_an_explicit_target_flies_the_mission() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let key = write_signing_key(dir.path(), "link.key", &[0x3cu8; 32]);
+    let key_arg = key.display().to_string();
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--sysid",
+        "7",
+        "--signing-key",
+        &key_arg,
+    ]);
+    let fl = fly(
+        &mock,
+        &mission("daemon-short.toml"),
+        &["--target", "7:1", "--signing-key", &key_arg],
+    );
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    assert_eq!(
+        fl.summary["outcome"],
+        "horizon_end",
+        "{}",
+        fl.explain(&mock)
+    );
+    let state = mock.state().expect("mock state");
+    assert!(state["uploads_accepted"].as_u64().unwrap() >= 1, "{state}");
+    assert!(state["armed"].as_bool().unwrap(), "{state}");
+    let counts = logged(&mock, "MISSION_COUNT");
+    assert!(!counts.is_empty());
+    for c in &counts {
+        assert_eq!(c["target_system"], 7, "{c}");
+        assert_eq!(c["target_component"], 1, "{c}");
+    }
+}
+
 #[test]
 fn wind_drift_replans_within_hold_plus_two_seconds_and_the_error_falls_back() {
     // 5 m/s from the south (drift north = the plan's +y, across the S->D line), starting
@@ -191,6 +230,26 @@ fn wind_drift_replans_within_hold_plus_two_seconds_and_the_error_falls_back() {
         f(&first["items_uploaded"]) >= 3.0,
         "items uploaded: {first}"
     );
+    // A refinement (a cold multi-start re-plan, min_interval_s after the warm drift re-plan)
+    // ran: kept only if it beat the flying plan by replan.refine_gain, else counted.
+    let refined: Vec<&Value> = replans
+        .iter()
+        .filter(|r| r["reason"].as_str().unwrap_or("").contains("refine"))
+        .collect();
+    let rejected = s["refinements_rejected"]
+        .as_u64()
+        .expect("refinements_rejected");
+    assert!(
+        !refined.is_empty() || rejected >= 1,
+        "no refinement after the drift re-plan: {s}\n{}",
+        fl.explain(&mock)
+    );
+    for r in refined {
+        assert!(
+            f(&r["at_s"]) >= at + 5.0 - 0.2,
+            "refinement before min_interval_s: {r}"
+        );
+    }
 }
 
 #[test]
