@@ -324,6 +324,15 @@ fn bad_input_names_its_field() {
             Box::new(|m| m.horizon.duration_s = 2.0),
         ),
         (
+            "replan.refine_gain",
+            Box::new(|m| m.replan.refine_gain = 1.5),
+        ),
+        ("replan.drift_m", Box::new(|m| m.replan.drift_m = 0.0)),
+        (
+            "replan.min_interval_s",
+            Box::new(|m| m.replan.min_interval_s = -1.0),
+        ),
+        (
             "vehicle.start.|(vx_mps, vy_mps)|",
             Box::new(|m| {
                 m.vehicle.start = Some(PlanarState {
