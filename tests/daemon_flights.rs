@@ -127,6 +127,29 @@ fn mission_mode_without_disturbance_tracks_the_plan_and_ends_at_the_horizon() {
         .all(|c| c["count"].as_u64() == Some(items.len() as u64)));
 }
 
+/// A mission file without `vehicle.start` (the planner would start the plan 395 m out, moving
+/// at 9 m/s) is planned again from the vehicle's home at rest, so the plan covers the
+/// transit: the flight tracks it within the no-disturbance bound and needs no re-plan.
+#[test]
+fn a_mission_without_a_start_state_is_planned_from_home() {
+    let mock = Mock::start(&["--duration", "150"]);
+    let fl = fly(&mock, &mission("daemon-free-start.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    assert_eq!(s["outcome"], "horizon_end", "{}", fl.explain(&mock));
+    assert!(
+        fl.out
+            .stderr
+            .contains("planned again from the vehicle's home at rest"),
+        "{}",
+        fl.explain(&mock)
+    );
+    assert_eq!(s["replans"].as_array().map(|a| a.len()), Some(0), "{s}");
+    let bound = 5.0 + 10.0 * 0.5; // as in the no-disturbance flight
+    let max = f(&s["tracking_error_max_m"]);
+    assert!(max < bound, "max tracking error {max} m >= {bound} m");
+}
+
 /// A signed link (MAVLink 2 signing, the mock drops anything unsigned) to a vehicle at system
 /// id 7 named with `--target`: the flight runs to the horizon's end on the uploaded mission,
 /// every mission message addressed to 7:1.

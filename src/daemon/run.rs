@@ -362,6 +362,7 @@ pub async fn run(
     // A position fix (and, in guided mode, the LOCAL_NED origin), and home.
     f.wait_for_position(&mut rx).await?;
     f.acquire_home(&mut rx).await;
+    f.plan_from_home().await?;
 
     // Mission mode: upload the whole mission first.
     if f.cfg.mode == RunMode::Mission {
@@ -881,13 +882,17 @@ impl Flight {
                     && (meas.pos[2] - h).abs() < 0.1 * h + 1.0
                     && (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol
             } else {
-                // In AUTO, armed, and past the takeoff item.
+                // In AUTO, armed, past the takeoff item, and at the plan's start point (the
+                // first waypoint after the takeoff: the vehicle flies there from home at the
+                // autopilot's own speed, and the plan's t = 0 is its arrival), or already past
+                // that waypoint by the autopilot's own acceptance.
+                let near = (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol;
                 let past = match (
                     self.items.as_ref().and_then(|i| i.takeoff_seq),
                     self.current_item,
                 ) {
-                    (Some(tk), Some(c)) => c > tk,
-                    (None, Some(_)) => true,
+                    (Some(tk), Some(c)) => c > tk && (near || c > tk + 1),
+                    (None, Some(_)) => near,
                     _ => false,
                 };
                 hb.armed && guided::in_mode(self.fw, &hb, FlightMode::Mission) && past
@@ -915,6 +920,52 @@ impl Flight {
     }
 
     /// The takeoff altitude relative to home for the plan's height above S.
+    /// A mission file without `vehicle.start` leaves the start to the planner (the paper's
+    /// free initial state), but a vehicle takes off from its home: plan again from home at
+    /// rest, so the plan covers the transit and its clock starts where the vehicle is.
+    async fn plan_from_home(&mut self) -> Result<(), DaemonError> {
+        if self.cfg.mission.vehicle.start.is_some() {
+            return Ok(());
+        }
+        let Some(home) = self.home else {
+            return Ok(());
+        };
+        let p = self.frame.geodetic_to_local(&home);
+        let mut m = self.cfg.mission.clone();
+        m.vehicle.start = Some(PlanarState {
+            x_m: p[0],
+            y_m: p[1],
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+        });
+        let planner = self.cfg.planner.clone();
+        let m2 = m.clone();
+        let plan = tokio::task::spawn_blocking(move || planner(&m2, None))
+            .await
+            .map_err(|e| DaemonError::Plan(e.to_string()))?;
+        match plan {
+            Ok(plan) => {
+                tracing::info!(
+                    x_m = p[0],
+                    y_m = p[1],
+                    avg_throughput_bps = plan.summary.avg_throughput_bps,
+                    "no vehicle.start in the mission file: planned again from the vehicle's \
+                     home at rest"
+                );
+                self.cfg.mission = m;
+                self.active = Arc::new(ActivePlan::new(plan, 0.0, 0));
+            }
+            Err(e) => tracing::warn!(
+                x_m = p[0],
+                y_m = p[1],
+                error = %e,
+                "no plan from the vehicle's home; flying the plan from the planner's own start \
+                 (the vehicle first flies there at the autopilot's speed)"
+            ),
+        }
+        Ok(())
+    }
+
     fn home_relative_alt(&self, h: f64) -> (f64, f64) {
         // origin_ned[2] is the down-offset of the LOCAL_NED origin (home) from S.
         let rel = h + self.origin_ned[2];
