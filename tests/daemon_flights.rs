@@ -1,6 +1,7 @@
 //! The daemon (`skyrelay run`) against sitl/mock_autopilot.py with the real planner: short
 //! flights (40 s horizons, 20 m flight height) in mission and guided mode, with wind, fog,
-//! a refused upload and a lost heartbeat. Each test is one flight of about a minute.
+//! a refused upload, a lost heartbeat, a signed link and a mission without a start state.
+//! Each test is one flight of about a minute.
 
 mod common;
 
