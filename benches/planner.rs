@@ -121,9 +121,14 @@ fn whole_plans(reps: usize) {
     }
 }
 
+/// Runs per size in table 2: the iterates are identical each time, so the median only takes
+/// out this shared VM's timing noise.
+const SCALING_RUNS: usize = 3;
+
 fn scaling(sizes: &[usize]) {
     println!(
-        "\nPer SCA iteration, P1 (L_Q = 2.5e9, L_req = 5), T = N s, hover start, single thread"
+        "\nPer SCA iteration, P1 (L_Q = 2.5e9, L_req = 5), T = N s, oscillation start, single \
+         thread; median of {SCALING_RUNS} runs of 6 SCA iterations (the same iterates each run)"
     );
     println!(
         "{:>6} {:>9} {:>10} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10} {:>10}",
@@ -154,11 +159,24 @@ fn scaling(sizes: &[usize]) {
             .collect();
         let its = 6;
         // tol = 0: run exactly `its` iterations.
-        match sca::run(&p, &init, its, 0.0) {
+        let runs: Vec<_> = (0..SCALING_RUNS)
+            .map(|_| sca::run(&p, &init, its, 0.0))
+            .collect();
+        let mut times: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.as_ref().ok())
+            .map(|r| r.iterations.iter().map(|i| i.ms).sum())
+            .collect();
+        let mut setups: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.as_ref().ok())
+            .map(|r| r.setup_ms)
+            .collect();
+        match runs.into_iter().next().expect("SCALING_RUNS > 0") {
             Ok(run) => {
                 let k = run.iterations.len();
                 let ipm: u32 = run.iterations.iter().map(|i| i.ipm_iterations).sum();
-                let ms: f64 = run.iterations.iter().map(|i| i.ms).sum();
+                let ms = median(&mut times);
                 let (nnz_a, nnz_l) = run.kkt_nnz;
                 println!(
                     "{:>6} {:>9} {:>10} {:>12.1} {:>12.2} {:>12.3} {:>12.2} {:>10} {:>10} {:>10.1}",
@@ -168,7 +186,7 @@ fn scaling(sizes: &[usize]) {
                     ipm as f64 / k as f64,
                     ms / k as f64,
                     ms / ipm as f64,
-                    run.setup_ms,
+                    median(&mut setups),
                     nnz_a,
                     nnz_l,
                     ms / ipm as f64 * 1e6 / nnz_l.max(1) as f64
