@@ -428,6 +428,26 @@ impl RunOutput {
     }
 }
 
+/// Waits for `child` to exit until `timeout` after `start`, then kills it: (exit status if it
+/// exited by itself, whether it was killed).
+fn wait_or_kill(
+    child: &mut Child,
+    start: Instant,
+    timeout: Duration,
+) -> (Option<ExitStatus>, bool) {
+    loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            return (Some(s), false);
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            return (None, true);
+        }
+        thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Run the skyrelay binary with `args`; killed after `timeout`.
 pub fn run_skyrelay(args: &[&str], timeout: Duration) -> RunOutput {
     run_skyrelay_env(args, &[], timeout)
@@ -447,19 +467,7 @@ pub fn run_skyrelay_env(args: &[&str], env: &[(&str, &str)], timeout: Duration) 
     let mut child = cmd.spawn().expect("start the skyrelay binary");
     let out = drain(child.stdout.take());
     let err = drain(child.stderr.take());
-    let mut timed_out = false;
-    let status = loop {
-        if let Ok(Some(s)) = child.try_wait() {
-            break Some(s);
-        }
-        if start.elapsed() > timeout {
-            timed_out = true;
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        thread::sleep(Duration::from_millis(20));
-    };
+    let (status, timed_out) = wait_or_kill(&mut child, start, timeout);
     RunOutput {
         code: status.and_then(|s| s.code()),
         timed_out,
@@ -511,19 +519,7 @@ impl Skyrelay {
     pub fn wait(mut self, timeout: Duration) -> RunOutput {
         let start = Instant::now();
         let mut child = self.child.take().expect("child");
-        let mut timed_out = false;
-        let status = loop {
-            if let Ok(Some(s)) = child.try_wait() {
-                break Some(s);
-            }
-            if start.elapsed() > timeout {
-                timed_out = true;
-                let _ = child.kill();
-                let _ = child.wait();
-                break None;
-            }
-            thread::sleep(Duration::from_millis(20));
-        };
+        let (status, timed_out) = wait_or_kill(&mut child, start, timeout);
         RunOutput {
             code: status.and_then(|s| s.code()),
             timed_out,
