@@ -1,0 +1,86 @@
+"""ArduCopter's personality: AP_Mission's upload rules and what it stores, and Copter's modes."""
+
+from .consts import (
+    AP_MODES, AUTO, CMD_DO_CHANGE_SPEED, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT,
+    MAV_MISSION_ACCEPTED, MAV_MISSION_DENIED, MAV_MISSION_ERROR,
+    MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_UNSUPPORTED, MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED, f32, now,
+)
+
+
+class ArduPilotPersonality:
+    def ap_item(self, m, src, addr, item):
+        up = self.up
+        if item["current"] == 2:
+            self.mission_ack(src[0], src[1], MAV_MISSION_UNSUPPORTED, addr)  # guided WP: not modelled
+            return
+        if up is None:
+            self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
+            return
+        if m.seq != up["next"]:
+            self.mission_ack(src[0], src[1], MAV_MISSION_INVALID_SEQUENCE, addr)
+            return
+        if src != up["src"]:
+            self.mission_ack(src[0], src[1], MAV_MISSION_DENIED, addr)
+            return
+        stored = self.ap_store(item)
+        if m.seq < len(self.mission):
+            self.mission[m.seq] = stored
+        elif m.seq == len(self.mission):
+            self.mission.append(stored)
+        else:
+            self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
+            self.up = None
+            return
+        up["t_recv"] = now()
+        up["next"] += 1
+        self.items_stored_total += 1
+        if self.maybe_reboot():
+            return
+        if up["next"] >= up["count"]:
+            self.up = None
+            self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr)
+            self.mission_changed()
+            return
+        self.send_request()
+
+    def ap_store(self, it):
+        """What ArduPilot's AP_Mission keeps of an item, as it reads back on download."""
+        s = dict(it)
+        s["current"] = 0
+        s["autocontinue"] = 1
+        # location is kept as int32 lat/lon, int32 cm altitude with frame flags, not the frame
+        if s["frame"] in (5, 6, 11, 0, 3, 10):
+            s["frame"] = {5: 0, 6: 3, 11: 10}.get(s["frame"], s["frame"])
+            s["z"] = f32(int(f32(f32(s["z"]) * 100.0)) / 100.0)
+        cmd = s["command"]
+        if cmd == CMD_NAV_WAYPOINT:
+            # Copter keeps only p1 (delay, uint16 seconds)
+            s["param1"] = float(max(0, min(65535, int(s["param1"]))))
+            s["param2"] = s["param3"] = s["param4"] = 0.0
+        elif cmd == CMD_NAV_TAKEOFF:
+            s["param1"] = float(max(0, min(65535, int(s["param1"]))))
+            s["param2"] = s["param3"] = s["param4"] = 0.0
+        elif cmd == CMD_DO_CHANGE_SPEED:
+            s["param1"] = float(max(0, min(255, int(s["param1"]))))
+            s["param4"] = 0.0
+            s["x"] = s["y"] = 0
+            s["z"] = 0.0
+        return s
+
+    def set_mode_ap(self, custom):
+        if custom not in AP_MODES:
+            return MAV_RESULT_FAILED
+        b = AP_MODES[custom]
+        if b == AUTO:
+            n = len(self.mission)
+            if n <= 1:
+                return MAV_RESULT_FAILED  # "Mode change to AUTO failed"
+            if self.armed and self.landed:
+                first = self.first_nav()
+                if first is None or self.mission[first]["command"] != CMD_NAV_TAKEOFF:
+                    self.statustext(3, "Auto: Missing Takeoff Cmd")
+                    return MAV_RESULT_FAILED
+        self.mode = custom
+        self.enter_behaviour(b)
+        return MAV_RESULT_ACCEPTED

@@ -1,0 +1,293 @@
+"""The mission protocol shared by both personalities: item decoding, the upload timers,
+downloads, clear, set-current and MISSION_CURRENT. The personality-specific rules are in
+ardupilot.py and px4.py."""
+
+import heapq
+import struct
+import sys
+import zlib
+
+from .consts import (
+    AUTO, MAV_MISSION_ACCEPTED, MAV_MISSION_DENIED, MAV_MISSION_ERROR,
+    MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_NO_SPACE, MAV_MISSION_OPERATION_CANCELLED,
+    MAV_MISSION_UNSUPPORTED, now,
+)
+
+
+class MissionProtocol:
+    def mission_type_ok(self, m, addr):
+        mt = getattr(m, "mission_type", 0)
+        if mt != 0:
+            self.mission_ack(m.get_srcSystem(), m.get_srcComponent(), MAV_MISSION_UNSUPPORTED,
+                             addr, mission_type=mt)
+            return False
+        return True
+
+    def on_MISSION_COUNT(self, m, addr):
+        if not self.mission_type_ok(m, addr):
+            return
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        count = m.count
+        n_after = self.a.nack_uploads_after
+        if n_after is not None and self.uploads_accepted >= n_after and self.up is None:
+            self.mission_ack(src[0], src[1], self.a.nack_result, addr)
+            return
+        if self.ap:
+            if self.up is not None:
+                if src != self.up["src"]:
+                    self.mission_ack(src[0], src[1], MAV_MISSION_DENIED, addr)
+                    return
+                self.up = None  # same GCS restarts
+            if count > self.a.capacity:
+                self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
+                self.statustext(4, f"Only {self.a.capacity} items are supported", addr)
+                return
+            # truncate(): the stored mission is cut to count now (uploads are not atomic)
+            if len(self.mission) > count:
+                del self.mission[max(count, 1):]
+            if count == 0:
+                self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr)
+                self.mission_changed()
+                return
+            self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
+                           items=None)
+            self.send_request()
+        else:
+            if self.up is not None:
+                if src == self.up["src"] and self.up["next"] == 0:
+                    self.up["t_recv"] = now()
+                    self.send_request()  # our request was lost, try again
+                    return
+                self.statustext(2, "WPM: REJ. CMD: Busy", addr)
+                self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
+                return
+            if count > self.a.capacity:
+                self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
+                return
+            if count == 0:
+                self.mission = []
+                self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr,
+                                 opaque_id=self.opaque_id())
+                self.mission_changed()
+                return
+            self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
+                           items=[])
+            self.send_request()
+        self.px4_done = None
+
+    def send_request(self):
+        up = self.up
+        if up is None:
+            return
+        s, c = up["src"]
+        if self.ap:
+            msg = self.tx.mission_request_encode(s, c, up["next"], 0)
+        else:
+            msg = self.tx.mission_request_int_encode(s, c, up["next"], 0)
+        up["t_req"] = now()
+        self.send(msg, up["addr"])
+
+    def on_MISSION_ITEM(self, m, addr):
+        if self.ap:
+            self.statustext(6, "got MISSION_ITEM; GCS should send MISSION_ITEM_INT", addr)
+        item = dict(frame=m.frame, command=m.command, current=m.current,
+                    autocontinue=m.autocontinue, param1=m.param1, param2=m.param2,
+                    param3=m.param3, param4=m.param4, z=m.z)
+        if m.frame in (0, 3, 5, 6, 10, 11):
+            item["x"], item["y"] = int(m.x * 1e7), int(m.y * 1e7)
+        else:
+            item["x"], item["y"] = int(m.x * 1e4), int(m.y * 1e4)
+        self.mission_item(m, addr, item)
+
+    def on_MISSION_ITEM_INT(self, m, addr):
+        item = dict(frame=m.frame, command=m.command, current=m.current,
+                    autocontinue=m.autocontinue, param1=m.param1, param2=m.param2,
+                    param3=m.param3, param4=m.param4, x=m.x, y=m.y, z=m.z)
+        self.mission_item(m, addr, item)
+
+    def mission_item(self, m, addr, item):
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        mt = getattr(m, "mission_type", 0)
+        if mt != 0:
+            self.mission_ack(src[0], src[1], MAV_MISSION_UNSUPPORTED, addr, mission_type=mt)
+            return
+        if self.ap:
+            self.ap_item(m, src, addr, item)
+        else:
+            self.px4_item(m, src, addr, item)
+
+    def upload_update(self):
+        up = self.up
+        if up is None:
+            return
+        t = now()
+        s, c = up["src"]
+        if self.ap:
+            if t - up["t_recv"] > 8.0:
+                self.up = None
+                self.mission_ack(s, c, MAV_MISSION_OPERATION_CANCELLED, up["addr"])
+                self.mission_changed(accepted=False)  # the items stored so far stay (non-atomic)
+                return
+            if t - up["t_req"] > 1.0:
+                self.send_request()
+        else:
+            if t - up["t_recv"] > 5.0:
+                self.up = None
+                self.statustext(2, "Operation timeout, aborting transfer", up["addr"])
+                return
+            if t - up["t_req"] > 0.25:
+                self.send_request()
+
+    def maybe_reboot(self):
+        k = self.a.reboot_after_items
+        if k is None or self.reboot_done or self.items_stored_total < k:
+            return False
+        self.reboot_done = True
+        sys.stderr.write(f"mock: rebooting after {self.items_stored_total} stored items\n")
+        self.rebooting_until = now() + 1.0
+        self.boot_t = self.rebooting_until
+        keep = self.mission if self.ap else self.mission  # AP wrote in place; PX4 kept the old one
+        self.reset_state()
+        self.mission = keep
+        self.events = [e for e in self.events if e[2] != self._sendto]
+        heapq.heapify(self.events)
+        return True
+
+    def mission_changed(self, accepted=True):
+        if accepted:
+            self.uploads_accepted += 1
+        n = len(self.mission)
+        if self.ap:
+            if self.current >= n:
+                self.current = max(1, n - 1) if n > 1 else 1
+        else:
+            self.current = 0
+            if self.behaviour == AUTO:
+                self.nav = None
+        if self.mission_state == "complete":
+            self.mission_state = "not_started"
+        self.send_mission_current()
+
+    def on_MISSION_REQUEST_LIST(self, m, addr):
+        if not self.mission_type_ok(m, addr):
+            return
+        if self.up is not None and self.ap:
+            self.mission_ack(m.get_srcSystem(), m.get_srcComponent(), MAV_MISSION_DENIED, addr)
+            return
+        self.mission_count(m.get_srcSystem(), m.get_srcComponent(), len(self.mission), addr,
+                           opaque_id=self.opaque_id())
+
+    def download_item(self, m, addr):
+        if not self.mission_type_ok(m, addr):
+            return None
+        if self.up is not None and self.ap:
+            self.mission_ack(m.get_srcSystem(), m.get_srcComponent(), MAV_MISSION_DENIED, addr)
+            return None
+        if m.seq >= len(self.mission):
+            self.mission_ack(m.get_srcSystem(), m.get_srcComponent(),
+                             MAV_MISSION_INVALID_SEQUENCE if self.ap else MAV_MISSION_ERROR, addr)
+            return None
+        if self.ap and m.seq == 0:
+            it = self.home_item()  # ArduPilot reads seq 0 back as the current home
+        else:
+            it = dict(self.mission[m.seq])
+        it["current"] = 1 if m.seq == self.current else 0
+        return it
+
+    def on_MISSION_REQUEST_INT(self, m, addr):
+        it = self.download_item(m, addr)
+        if it is None:
+            return
+        self.send(self.tx.mission_item_int_encode(
+            m.get_srcSystem(), m.get_srcComponent(), m.seq, it["frame"], it["command"],
+            it["current"], it["autocontinue"], it["param1"], it["param2"], it["param3"],
+            it["param4"], it["x"], it["y"], it["z"], 0), addr)
+
+    def on_MISSION_REQUEST(self, m, addr):
+        it = self.download_item(m, addr)
+        if it is None:
+            return
+        if it["frame"] in (0, 3, 5, 6, 10, 11):
+            x, y = it["x"] / 1e7, it["y"] / 1e7
+        else:
+            x, y = it["x"] / 1e4, it["y"] / 1e4
+        self.send(self.tx.mission_item_encode(
+            m.get_srcSystem(), m.get_srcComponent(), m.seq, it["frame"], it["command"],
+            it["current"], it["autocontinue"], it["param1"], it["param2"], it["param3"],
+            it["param4"], x, y, it["z"], 0), addr)
+
+    def on_MISSION_ACK(self, m, addr):
+        pass  # end of a download, or a GCS cancelling: ArduPilot ignores both
+
+    def on_MISSION_CLEAR_ALL(self, m, addr):
+        if not self.mission_type_ok(m, addr):
+            return
+        s, c = m.get_srcSystem(), m.get_srcComponent()
+        if self.ap:
+            if self.up is not None or (self.behaviour == AUTO and self.armed):
+                self.mission_ack(s, c, MAV_MISSION_ERROR, addr)
+                return
+            self.mission = [self.home_item()]
+            self.current = 1
+        else:
+            if self.up is not None:
+                self.mission_ack(s, c, MAV_MISSION_ERROR, addr)
+                return
+            self.mission = []
+            self.current = 0
+        self.mission_state = "not_started"
+        self.mission_ack(s, c, MAV_MISSION_ACCEPTED, addr, opaque_id=self.opaque_id())
+        self.send_mission_current()
+
+    def set_current(self, seq):
+        n = len(self.mission)
+        if seq < 0 or seq >= n or (self.ap and n <= 1):
+            return False
+        if self.ap and seq == 0:
+            seq = 1  # ArduPilot never makes home current
+        self.current = seq
+        if self.mission_state == "complete":
+            self.mission_state = "not_started"
+        if self.behaviour == AUTO:
+            self.nav = None  # abandon the active command, go to the new one now
+        return True
+
+    def on_MISSION_SET_CURRENT(self, m, addr):
+        if self.set_current(m.seq):
+            self.send_mission_current()
+        elif not self.ap:
+            self.mission_ack(m.get_srcSystem(), m.get_srcComponent(), MAV_MISSION_ERROR, addr)
+
+    def mission_current_msg(self):
+        n = len(self.mission)
+        real = n - 1 if self.ap else n
+        total = real if real > 0 else 0xFFFF
+        if real <= 0:
+            state = 1
+        elif self.mission_state == "complete":
+            state = 5
+        elif self.behaviour == AUTO and self.armed:
+            state = 3
+        elif self.mission_state == "started":
+            state = 4
+        else:
+            state = 2
+        mode = 1 if self.behaviour == AUTO else 2
+        msg = self.tx.mission_current_encode(self.current, total, state, mode)
+        payload = struct.pack("<HHBBIII", self.current, total, state, mode, self.opaque_id(), 0, 0)
+        return msg, payload
+
+    def send_mission_current(self, addr=None):
+        msg, payload = self.mission_current_msg()
+        self.send(msg, addr, payload=payload)
+
+    def opaque_id(self):
+        if self.ap:
+            return 0  # ArduPilot sends no opaque_id
+        crc = 0
+        for it in self.mission:
+            raw = struct.pack("<BHBffffiif", it["frame"], it["command"], it["autocontinue"],
+                              it["param1"], it["param2"], it["param3"], it["param4"],
+                              it["x"], it["y"], it["z"])
+            crc = zlib.crc32(raw, crc)
+        return crc & 0xFFFFFFFF
