@@ -10,6 +10,8 @@
 //! (created by `bash scripts/test.sh`).
 #![allow(dead_code)]
 
+pub mod sitl;
+
 use std::io::{BufRead, BufReader, Read};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};

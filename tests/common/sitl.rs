@@ -1,0 +1,1838 @@
+//! The real autopilots for the flight tests: ArduCopter 4.5 and PX4 1.14 (SIH) SITL from
+//! `../shared/sitl` (or env `SKYRELAY_SITL_DIR`), each start on its own instance with a fresh
+//! TMPDIR, killed and reaped when dropped.
+//!
+//! - [`Sitl::start`] finds the SITL (missing: a failure under `CI=true`, else one "skipped"
+//!   line and `None`), takes a CPU slot and an instance by `flock` on lock files in
+//!   `/tmp/skyrelay-sitl-locks/` (instances named in env `SKYRELAY_SITL_SKIP`, a comma list, are
+//!   never used; an instance whose ports are taken is passed over), and starts it with its home
+//!   at the mission's S.
+//! - [`Link`]: the test's own second telemetry link (ArduCopter: its TCP port 5760+10·I;
+//!   PX4: its GCS link, UDP 18570+I, which answers whoever sends to it). It records what the
+//!   vehicle says (position, mode, armed, STATUSTEXT, acks) with timestamps, and flies as a pilot
+//!   (arm, takeoff, modes, mission start, PARAM_SET).
+//! - [`Relay`]: a recording UDP relay between the daemon and the vehicle's daemon port
+//!   (ArduCopter 14550+10·I, PX4 14540+I), so a test can say what the daemon sent and when.
+//! - [`Daemon`]: `skyrelay run` with its stdout lines timestamped (the status lines give the
+//!   plan's clock), and [`PlannedPath`] + [`tracking`]: the distance vehicle ↔ plan from the
+//!   test's own telemetry.
+//!
+//! Readiness is never a fixed sleep: [`Link::wait_ready`] retries arming (and disarms at once)
+//! until the vehicle accepts, reading the STATUSTEXT reasons, bounded.
+#![allow(dead_code)]
+
+use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavResult, MavState, MavType,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
+};
+use mavlink::{MavHeader, MavlinkReader};
+use serde_json::Value;
+use skyrelay::config::{Geodetic, Mission};
+use skyrelay::mission::geo::LocalFrame;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::os::unix::io::AsRawFd;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::{Duration, Instant};
+
+extern "C" {
+    fn flock(fd: i32, operation: i32) -> i32;
+    fn kill(pid: i32, sig: i32) -> i32;
+}
+const LOCK_EX: i32 = 2;
+const LOCK_NB: i32 = 4;
+pub const SIGINT: i32 = 2;
+pub const SIGKILL: i32 = 9;
+pub const SIGTERM: i32 = 15;
+
+/// Our pilot / observer: a ground station, system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER).
+pub const PILOT_SYSTEM: u8 = 255;
+pub const PILOT_COMPONENT: u8 = 190;
+
+/// ArduCopter's readiness bound: EKF3 takes 20–45 s to use GPS (more on a loaded machine).
+pub const ARDUCOPTER_READY_TIMEOUT: Duration = Duration::from_secs(120);
+/// PX4 is ready to arm after about 8 s.
+pub const PX4_READY_TIMEOUT: Duration = Duration::from_secs(60);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stack {
+    ArduCopter,
+    Px4,
+}
+
+impl Stack {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stack::ArduCopter => "arducopter",
+            Stack::Px4 => "px4",
+        }
+    }
+
+    /// Instances this stack may use. ArduCopter: not 0 (its UDP 14550 is where every PX4
+    /// instance's GCS link sends until it has a partner) and not 3 (its UDP 14580 is PX4
+    /// instance 0's API port).
+    fn candidates(self) -> Vec<u8> {
+        match self {
+            Stack::ArduCopter => vec![1, 2, 4, 5, 6, 7, 8, 9],
+            Stack::Px4 => (0..=9).collect(),
+        }
+    }
+
+    /// (UDP ports, TCP ports) instance `i` binds or listens on; all must be free to use it.
+    fn ports(self, i: u8) -> (Vec<u16>, Vec<u16>) {
+        let i = i as u16;
+        match self {
+            Stack::ArduCopter => (
+                vec![14550 + 10 * i, 5501 + 10 * i],
+                vec![5760 + 10 * i, 5763 + 10 * i],
+            ),
+            Stack::Px4 => (
+                vec![
+                    14540 + i,
+                    14580 + i,
+                    18570 + i,
+                    14280 + i,
+                    13030 + i,
+                    19450 + i,
+                ],
+                vec![],
+            ),
+        }
+    }
+
+    /// Custom mode numbers. ArduCopter: the mode number. PX4: main mode << 16 | sub mode << 24.
+    pub fn custom_mode(self, m: Mode) -> u32 {
+        let px4 = |main: u32, sub: u32| (main << 16) | (sub << 24);
+        match (self, m) {
+            (Stack::ArduCopter, Mode::Guided) => 4,
+            (Stack::ArduCopter, Mode::Auto) => 3,
+            (Stack::ArduCopter, Mode::Loiter) => 5,
+            (Stack::ArduCopter, Mode::Brake) => 17,
+            (Stack::ArduCopter, Mode::Land) => 9,
+            (Stack::ArduCopter, Mode::Takeoff) => 4,
+            (Stack::Px4, Mode::Guided) => px4(6, 0),
+            (Stack::Px4, Mode::Auto) => px4(4, 4),
+            (Stack::Px4, Mode::Loiter) | (Stack::Px4, Mode::Brake) => px4(4, 3),
+            (Stack::Px4, Mode::Land) => px4(4, 6),
+            (Stack::Px4, Mode::Takeoff) => px4(4, 2),
+        }
+    }
+
+    /// DO_SET_MODE parameters 1–3 for mode `m`.
+    fn set_mode_params(self, m: Mode) -> [f32; 3] {
+        let c = self.custom_mode(m);
+        match self {
+            Stack::ArduCopter => [1.0, c as f32, 0.0],
+            Stack::Px4 => [1.0, ((c >> 16) & 0xff) as f32, (c >> 24) as f32],
+        }
+    }
+
+    /// A readable name of a custom mode (for messages).
+    pub fn mode_name(self, custom_mode: u32) -> String {
+        for m in [
+            Mode::Guided,
+            Mode::Auto,
+            Mode::Loiter,
+            Mode::Brake,
+            Mode::Land,
+            Mode::Takeoff,
+        ] {
+            if self.custom_mode(m) == custom_mode {
+                return format!("{m:?}");
+            }
+        }
+        format!("custom_mode {custom_mode}")
+    }
+}
+
+/// Flight modes by what they do; [`Stack::custom_mode`] maps them (Guided = GUIDED / OFFBOARD,
+/// Auto = AUTO / AUTO.MISSION, Loiter = LOITER / AUTO.LOITER, Brake = BRAKE / AUTO.LOITER,
+/// Takeoff = GUIDED / AUTO.TAKEOFF).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Guided,
+    Auto,
+    Loiter,
+    Brake,
+    Land,
+    Takeoff,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Finding the SITL, locks
+
+/// The SITL folder, or None (after printing the one "skipped" line) when it is missing and
+/// CI is not set. Panics under `CI=true` when it is missing.
+pub fn sitl_dir(test: &str) -> Option<PathBuf> {
+    let dir = match std::env::var_os("SKYRELAY_SITL_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/sitl"),
+    };
+    let ok = dir.join("start-arducopter").exists() && dir.join("start-px4").exists();
+    if ok {
+        return Some(dir);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!(
+            "{test}: no SITL at {} (start-arducopter and start-px4 expected); CI=true needs the \
+             real autopilots: set SKYRELAY_SITL_DIR",
+            dir.display()
+        );
+    }
+    println!(
+        "{test}: skipped: no SITL at {} (set SKYRELAY_SITL_DIR)",
+        dir.display()
+    );
+    None
+}
+
+fn lock_dir() -> PathBuf {
+    let d = std::env::temp_dir().join("skyrelay-sitl-locks");
+    let _ = std::fs::create_dir_all(&d);
+    d
+}
+
+/// An exclusive `flock` held as long as the file is open.
+pub struct LockFile(File);
+
+fn try_lock(path: &Path) -> Option<LockFile> {
+    let f = File::options()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)
+        .ok()?;
+    // SAFETY: flock on a file descriptor we own; no memory is shared.
+    let r = unsafe { flock(f.as_raw_fd(), LOCK_EX | LOCK_NB) };
+    (r == 0).then_some(LockFile(f))
+}
+
+fn skipped_instances() -> Vec<u8> {
+    std::env::var("SKYRELAY_SITL_SKIP")
+        .unwrap_or_default()
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect()
+}
+
+fn ports_free(udp: &[u16], tcp: &[u16]) -> bool {
+    udp.iter().all(|p| UdpSocket::bind(("0.0.0.0", *p)).is_ok())
+        && tcp
+            .iter()
+            .all(|p| TcpListener::bind(("0.0.0.0", *p)).is_ok())
+}
+
+/// How many SITLs may run at once on this machine (env `SKYRELAY_SITL_PARALLEL`, default 2):
+/// each takes ~12 % of a core, and the daemon and the test beside it more.
+fn parallel_slots() -> usize {
+    std::env::var("SKYRELAY_SITL_PARALLEL")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|n: &usize| *n >= 1)
+        .unwrap_or(2)
+}
+
+/// Wait (bounded) for a CPU slot, then for a free instance of `stack`.
+fn allocate(stack: Stack) -> (LockFile, u8, LockFile) {
+    let deadline = Instant::now() + Duration::from_secs(25 * 60);
+    let slot = loop {
+        if let Some(l) =
+            (0..parallel_slots()).find_map(|k| try_lock(&lock_dir().join(format!("slot-{k}.lock"))))
+        {
+            break l;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no SITL slot free in 25 min ({} slots in {})",
+            parallel_slots(),
+            lock_dir().display()
+        );
+        thread::sleep(Duration::from_millis(500));
+    };
+    let skip = skipped_instances();
+    loop {
+        for i in stack.candidates() {
+            if skip.contains(&i) {
+                continue;
+            }
+            let Some(l) = try_lock(&lock_dir().join(format!("{}-{i}.lock", stack.name()))) else {
+                continue;
+            };
+            let (udp, tcp) = stack.ports(i);
+            if ports_free(&udp, &tcp) {
+                return (slot, i, l);
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no free {} instance (SKYRELAY_SITL_SKIP={skip:?})",
+            stack.name()
+        );
+        thread::sleep(Duration::from_millis(500));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The SITL process
+
+/// A running SITL instance; SIGTERM then SIGKILL (bounded) to its process group on drop.
+pub struct Sitl {
+    pub stack: Stack,
+    pub instance: u8,
+    pub home: Geodetic,
+    child: Option<Child>,
+    dir: tempfile::TempDir,
+    _instance_lock: LockFile,
+    _slot: LockFile,
+    pub started: Instant,
+}
+
+impl Sitl {
+    /// Starts `stack` with its home at `home` (the mission's S). None: skipped (no SITL).
+    pub fn start(stack: Stack, home: Geodetic, test: &str) -> Option<Sitl> {
+        let root = sitl_dir(test)?;
+        let (slot, instance, lock) = allocate(stack);
+        let dir = tempfile::tempdir().expect("temp dir");
+        let log = File::create(dir.path().join("sitl.log")).expect("sitl log");
+        let mut cmd = Command::new(root.join(format!("start-{}", stack.name())));
+        cmd.arg(instance.to_string())
+            .env("TMPDIR", dir.path())
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(log.try_clone().expect("dup")))
+            .stderr(Stdio::from(log))
+            .process_group(0);
+        match stack {
+            Stack::ArduCopter => {
+                cmd.env(
+                    "SITL_HOME",
+                    format!("{},{},{},0", home.lat_deg, home.lon_deg, home.alt_m),
+                );
+            }
+            Stack::Px4 => {
+                cmd.env("PX4_HOME_LAT", home.lat_deg.to_string())
+                    .env("PX4_HOME_LON", home.lon_deg.to_string())
+                    .env("PX4_HOME_ALT", home.alt_m.to_string());
+            }
+        }
+        let child = cmd.spawn().expect("start the SITL script");
+        println!(
+            "{test}: {} instance {instance} started (pid {}, folder {})",
+            stack.name(),
+            child.id(),
+            dir.path().display()
+        );
+        Some(Sitl {
+            stack,
+            instance,
+            home,
+            child: Some(child),
+            dir,
+            _instance_lock: lock,
+            _slot: slot,
+            started: Instant::now(),
+        })
+    }
+
+    /// The vehicle's system id (ArduCopter 1, PX4 1+I).
+    pub fn sysid(&self) -> u8 {
+        match self.stack {
+            Stack::ArduCopter => 1,
+            Stack::Px4 => 1 + self.instance,
+        }
+    }
+
+    /// The UDP port the vehicle sends its daemon link to (where the daemon or a relay listens).
+    pub fn daemon_port(&self) -> u16 {
+        let i = self.instance as u16;
+        match self.stack {
+            Stack::ArduCopter => 14550 + 10 * i,
+            Stack::Px4 => 14540 + i,
+        }
+    }
+
+    /// The connection string a daemon uses without a relay.
+    pub fn daemon_url(&self) -> String {
+        format!("udpin:127.0.0.1:{}", self.daemon_port())
+    }
+
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// The SITL's console output so far (tail).
+    pub fn log_tail(&self, n: usize) -> String {
+        let s = std::fs::read_to_string(self.dir.path().join("sitl.log")).unwrap_or_default();
+        tail(&s, n)
+    }
+
+    /// Opens the test's own telemetry link (see [`Link`]).
+    pub fn link(&self, frame: LocalFrame) -> Link {
+        Link::open(self, frame)
+    }
+
+    /// Whether the SITL process still runs.
+    pub fn running(&mut self) -> bool {
+        self.child
+            .as_mut()
+            .is_some_and(|c| c.try_wait().ok().flatten().is_none())
+    }
+
+    pub fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let pg = c.id() as i32;
+            // SAFETY: signals to the process group we created (process_group(0)).
+            unsafe { kill(-pg, SIGTERM) };
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(5) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                thread::sleep(Duration::from_millis(50));
+            }
+            // SAFETY: as above; the group may already be gone.
+            unsafe { kill(-pg, SIGKILL) };
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Sitl {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+pub fn tail(s: &str, n: usize) -> String {
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+// ---------------------------------------------------------------------------------------------
+// MAVLink framing helpers
+
+fn frame(sys: u8, comp: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(300);
+    let h = MavHeader {
+        system_id: sys.into(),
+        component_id: comp,
+        sequence: seq,
+    };
+    mavlink::write_v2_msg(&mut buf, h, msg).expect("serialize MAVLink");
+    buf
+}
+
+/// Every frame in one datagram.
+fn parse_datagram(d: &[u8]) -> Vec<(MavHeader, MavMessage)> {
+    let mut r = MavlinkReader::new(d);
+    let mut out = vec![];
+    while let Ok(x) = r.read_any_message::<MavMessage>() {
+        out.push(x);
+    }
+    out
+}
+
+/// One recorded message.
+#[derive(Clone, Debug)]
+pub struct Rec {
+    pub t: Instant,
+    pub sys: u8,
+    pub comp: u8,
+    pub msg: MavMessage,
+}
+
+impl Rec {
+    pub fn name(&self) -> &'static str {
+        use mavlink::Message;
+        self.msg.message_name()
+    }
+}
+
+pub fn cmd_long(target: (u8, u8), command: MavCmd, p: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: target.0,
+        target_component: target.1,
+        confirmation: 0,
+    })
+}
+
+pub fn text_of(msg: &MavMessage) -> Option<String> {
+    match msg {
+        MavMessage::STATUSTEXT(s) => {
+            let b: &[u8] = &s.text[..];
+            let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+            Some(String::from_utf8_lossy(&b[..end]).into_owned())
+        }
+        _ => None,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The test's own link: observer and pilot
+
+enum Tx {
+    Udp(UdpSocket, SocketAddr),
+    Tcp(TcpStream),
+}
+
+struct LinkInner {
+    tx: Mutex<Tx>,
+    seq: AtomicU8,
+    log: Mutex<Vec<Rec>>,
+    stop: AtomicBool,
+}
+
+impl LinkInner {
+    fn send(&self, msg: &MavMessage) {
+        let seq = self.seq.fetch_add(1, Ordering::Relaxed);
+        let b = frame(PILOT_SYSTEM, PILOT_COMPONENT, seq, msg);
+        let mut tx = self.tx.lock().unwrap();
+        let _ = match &mut *tx {
+            Tx::Udp(s, to) => s.send_to(&b, *to).map(|_| ()),
+            Tx::Tcp(s) => s.write_all(&b),
+        };
+    }
+}
+
+/// Messages worth recording (the rest of the telemetry is dropped).
+fn keep(msg: &MavMessage) -> bool {
+    matches!(
+        msg,
+        MavMessage::HEARTBEAT(_)
+            | MavMessage::GLOBAL_POSITION_INT(_)
+            | MavMessage::LOCAL_POSITION_NED(_)
+            | MavMessage::STATUSTEXT(_)
+            | MavMessage::COMMAND_ACK(_)
+            | MavMessage::MISSION_CURRENT(_)
+            | MavMessage::MISSION_ITEM_REACHED(_)
+            | MavMessage::PARAM_VALUE(_)
+            | MavMessage::EXTENDED_SYS_STATE(_)
+            | MavMessage::HOME_POSITION(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_COUNT(_)
+    )
+}
+
+/// The test's own telemetry link to the vehicle (see the module doc). Readers stop on drop.
+pub struct Link {
+    inner: Arc<LinkInner>,
+    threads: Vec<thread::JoinHandle<()>>,
+    pub stack: Stack,
+    pub target: (u8, u8),
+    pub frame: LocalFrame,
+    tcp: Option<TcpStream>,
+}
+
+impl Link {
+    fn open(sitl: &Sitl, frame: LocalFrame) -> Link {
+        let i = sitl.instance as u16;
+        let target = (sitl.sysid(), 1u8);
+        let deadline = Instant::now() + Duration::from_secs(40);
+        let (tx, rx_udp, tcp) = match sitl.stack {
+            Stack::ArduCopter => {
+                let port = 5760 + 10 * i;
+                let s = loop {
+                    match TcpStream::connect(("127.0.0.1", port)) {
+                        Ok(s) => break s,
+                        Err(e) => {
+                            assert!(
+                                Instant::now() < deadline,
+                                "ArduCopter TCP {port}: {e}\n{}",
+                                sitl.log_tail(20)
+                            );
+                            thread::sleep(Duration::from_millis(200));
+                        }
+                    }
+                };
+                s.set_nodelay(true).ok();
+                (Tx::Tcp(s.try_clone().expect("dup")), None, Some(s))
+            }
+            Stack::Px4 => {
+                let s = UdpSocket::bind("127.0.0.1:0").expect("bind");
+                s.set_read_timeout(Some(Duration::from_millis(200))).ok();
+                let to: SocketAddr = format!("127.0.0.1:{}", 18570 + i).parse().unwrap();
+                (Tx::Udp(s.try_clone().expect("dup"), to), Some(s), None)
+            }
+        };
+        let inner = Arc::new(LinkInner {
+            tx: Mutex::new(tx),
+            seq: AtomicU8::new(0),
+            log: Mutex::new(Vec::new()),
+            stop: AtomicBool::new(false),
+        });
+        let mut threads = vec![];
+        // Reader.
+        {
+            let inner = inner.clone();
+            let tcp_r = tcp.as_ref().map(|s| s.try_clone().expect("dup"));
+            threads.push(thread::spawn(move || {
+                let push = |h: MavHeader, m: MavMessage| {
+                    if keep(&m) {
+                        inner.log.lock().unwrap().push(Rec {
+                            t: Instant::now(),
+                            sys: h.system_id as u8,
+                            comp: h.component_id,
+                            msg: m,
+                        });
+                    }
+                };
+                if let Some(s) = rx_udp {
+                    let mut buf = vec![0u8; 65536];
+                    while !inner.stop.load(Ordering::Relaxed) {
+                        if let Ok((n, _)) = s.recv_from(&mut buf) {
+                            for (h, m) in parse_datagram(&buf[..n]) {
+                                push(h, m);
+                            }
+                        }
+                    }
+                } else if let Some(s) = tcp_r {
+                    let mut r = MavlinkReader::new(BufReader::new(s));
+                    loop {
+                        match r.read_any_message::<MavMessage>() {
+                            Ok((h, m)) => push(h, m),
+                            Err(mavlink::error::MessageReadError::Io(_)) => break,
+                            Err(_) => {}
+                        }
+                        if inner.stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                    }
+                }
+            }));
+        }
+        // Heartbeat at 1 Hz, and the streams we need (ArduCopter's TCP port streams nothing
+        // until asked; PX4's GCS link streams by default).
+        {
+            let inner = inner.clone();
+            let stack = sitl.stack;
+            threads.push(thread::spawn(move || {
+                let mut k = 0u32;
+                while !inner.stop.load(Ordering::Relaxed) {
+                    if k.is_multiple_of(10) {
+                        inner.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                            custom_mode: 0,
+                            mavtype: MavType::MAV_TYPE_GCS,
+                            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                            base_mode: MavModeFlag::empty(),
+                            system_status: MavState::MAV_STATE_ACTIVE,
+                            mavlink_version: 3,
+                        }));
+                    }
+                    if stack == Stack::ArduCopter && k.is_multiple_of(50) {
+                        // SET_MESSAGE_INTERVAL on this channel: GLOBAL_POSITION_INT 10 Hz,
+                        // MISSION_CURRENT 2 Hz, EXTENDED_SYS_STATE 2 Hz.
+                        for (id, us) in [(33.0, 100_000.0), (42.0, 500_000.0), (245.0, 500_000.0)] {
+                            inner.send(&cmd_long(
+                                target,
+                                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                                [id, us, 0.0, 0.0, 0.0, 0.0, 0.0],
+                            ));
+                        }
+                    }
+                    k += 1;
+                    thread::sleep(Duration::from_millis(100));
+                }
+            }));
+        }
+        let link = Link {
+            inner,
+            threads,
+            stack: sitl.stack,
+            target,
+            frame,
+            tcp,
+        };
+        let hb = wait_for(Duration::from_secs(40), || {
+            link.last_heartbeat().map(|_| ())
+        });
+        assert!(
+            hb.is_some(),
+            "no HEARTBEAT from {} instance {} on the test's link\n{}",
+            sitl.stack.name(),
+            sitl.instance,
+            sitl.log_tail(30)
+        );
+        link
+    }
+
+    pub fn send(&self, msg: &MavMessage) {
+        self.inner.send(msg);
+    }
+
+    /// Everything recorded so far.
+    pub fn log(&self) -> Vec<Rec> {
+        self.inner.log.lock().unwrap().clone()
+    }
+
+    fn is_autopilot(&self, r: &Rec) -> bool {
+        r.sys == self.target.0 && r.comp == self.target.1
+    }
+
+    /// The vehicle's last HEARTBEAT and when it came.
+    pub fn last_heartbeat(&self) -> Option<(Instant, HEARTBEAT_DATA)> {
+        let log = self.inner.log.lock().unwrap();
+        log.iter().rev().find_map(|r| match &r.msg {
+            MavMessage::HEARTBEAT(h) if r.sys == self.target.0 && r.comp == self.target.1 => {
+                Some((r.t, h.clone()))
+            }
+            _ => None,
+        })
+    }
+
+    pub fn armed(&self) -> bool {
+        self.last_heartbeat().is_some_and(|(_, h)| {
+            h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+        })
+    }
+
+    pub fn custom_mode(&self) -> Option<u32> {
+        self.last_heartbeat().map(|(_, h)| h.custom_mode)
+    }
+
+    pub fn in_mode(&self, m: Mode) -> bool {
+        self.custom_mode() == Some(self.stack.custom_mode(m))
+    }
+
+    /// (time, armed, custom_mode) for every vehicle HEARTBEAT.
+    pub fn heartbeats(&self) -> Vec<(Instant, bool, u32)> {
+        self.log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::HEARTBEAT(h) => Some((
+                    r.t,
+                    h.base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                    h.custom_mode,
+                )),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The vehicle's positions, NED relative to S (from GLOBAL_POSITION_INT: lat/lon in S's
+    /// tangent plane, down = -height above home, home being S), with their arrival times.
+    pub fn positions(&self) -> Vec<(Instant, [f64; 3])> {
+        self.log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) => {
+                    let g = Geodetic {
+                        lat_deg: p.lat as f64 * 1e-7,
+                        lon_deg: p.lon as f64 * 1e-7,
+                        alt_m: self.frame.origin.alt_m + p.relative_alt as f64 * 1e-3,
+                    };
+                    let local = self.frame.geodetic_to_local(&g);
+                    Some((r.t, self.frame.local_to_ned(local)))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The vehicle's clock rate against the wall clock over the link's recording
+    /// (GLOBAL_POSITION_INT time_boot_ms vs arrival): PX4's lockstep SIH slows under load.
+    pub fn clock_factor(&self) -> Option<f64> {
+        let v: Vec<(Instant, u32)> = self
+            .log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
+                _ => None,
+            })
+            .collect();
+        let (a, b) = (v.first()?, v.last()?);
+        let wall = b.0.duration_since(a.0).as_secs_f64();
+        (wall > 10.0).then(|| (b.1 as f64 - a.1 as f64) * 1e-3 / wall)
+    }
+
+    /// The last position (NED relative to S).
+    pub fn position(&self) -> Option<[f64; 3]> {
+        self.positions().last().map(|p| p.1)
+    }
+
+    /// Height above home of the last position, metres.
+    pub fn height(&self) -> Option<f64> {
+        self.position().map(|p| -p[2])
+    }
+
+    /// Horizontal speed from the last two positions at least 0.5 s apart, m/s.
+    pub fn ground_speed(&self) -> Option<f64> {
+        let p = self.positions();
+        let last = p.last()?;
+        let prev = p
+            .iter()
+            .rev()
+            .find(|q| last.0.duration_since(q.0) >= Duration::from_millis(500))?;
+        let dt = last.0.duration_since(prev.0).as_secs_f64();
+        Some((last.1[0] - prev.1[0]).hypot(last.1[1] - prev.1[1]) / dt)
+    }
+
+    /// STATUSTEXTs from the vehicle (any component), with times.
+    pub fn statustexts(&self) -> Vec<(Instant, String)> {
+        self.log()
+            .into_iter()
+            .filter(|r| r.sys == self.target.0)
+            .filter_map(|r| text_of(&r.msg).map(|t| (r.t, t)))
+            .collect()
+    }
+
+    pub fn statustexts_since(&self, t0: Instant) -> Vec<String> {
+        self.statustexts()
+            .into_iter()
+            .filter(|(t, _)| *t >= t0)
+            .map(|(_, s)| s)
+            .collect()
+    }
+
+    /// Sends COMMAND_LONG until the vehicle acknowledges it (resent each second), bounded.
+    pub fn command(&self, command: MavCmd, p: [f32; 7], timeout: Duration) -> Option<MavResult> {
+        let t0 = Instant::now();
+        let deadline = t0 + timeout;
+        let mut next = t0;
+        loop {
+            if Instant::now() >= next {
+                self.send(&cmd_long(self.target, command, p));
+                next = Instant::now() + Duration::from_secs(1);
+            }
+            let ack = self.log().into_iter().rev().find_map(|r| match &r.msg {
+                MavMessage::COMMAND_ACK(a)
+                    if r.t >= t0 && a.command == command && r.sys == self.target.0 =>
+                {
+                    Some(a.result)
+                }
+                _ => None,
+            });
+            if let Some(a) = ack {
+                if a != MavResult::MAV_RESULT_IN_PROGRESS {
+                    return Some(a);
+                }
+            }
+            if Instant::now() > deadline {
+                return None;
+            }
+            thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// DO_SET_MODE until acknowledged and the HEARTBEAT shows the mode (bounded, 10 s).
+    pub fn set_mode(&self, m: Mode) -> Result<(), String> {
+        let p = self.stack.set_mode_params(m);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut last = None;
+        while Instant::now() < deadline {
+            last = self.command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0],
+                Duration::from_secs(3),
+            );
+            if last == Some(MavResult::MAV_RESULT_ACCEPTED)
+                && wait_for(Duration::from_secs(2), || self.in_mode(m).then_some(())).is_some()
+            {
+                return Ok(());
+            }
+            thread::sleep(Duration::from_millis(300));
+        }
+        Err(format!(
+            "mode {m:?} refused: last ack {last:?}, mode now {:?}; texts {:?}",
+            self.custom_mode().map(|c| self.stack.mode_name(c)),
+            tail_vec(&self.statustexts(), 5)
+        ))
+    }
+
+    /// MAV_CMD_COMPONENT_ARM_DISARM once; the result.
+    pub fn arm(&self, arm: bool) -> Option<MavResult> {
+        self.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            Duration::from_secs(3),
+        )
+    }
+
+    /// Readiness: retry arming (each refusal's STATUSTEXT read) until the vehicle arms, then
+    /// disarm at once; bounded by the stack's timeout. ArduCopter is put in GUIDED first
+    /// (arming in its default STABILIZE would need throttle). Returns the time it took.
+    pub fn wait_ready(&self, sitl: &Sitl) -> Duration {
+        let bound = match self.stack {
+            Stack::ArduCopter => ARDUCOPTER_READY_TIMEOUT,
+            Stack::Px4 => PX4_READY_TIMEOUT,
+        };
+        let deadline = sitl.started + bound;
+        loop {
+            if self.stack == Stack::ArduCopter && !self.in_mode(Mode::Guided) {
+                let p = self.stack.set_mode_params(Mode::Guided);
+                self.command(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0],
+                    Duration::from_secs(2),
+                );
+            }
+            if self.arm(true) == Some(MavResult::MAV_RESULT_ACCEPTED)
+                && wait_for(Duration::from_secs(3), || self.armed().then_some(())).is_some()
+            {
+                let disarmed = wait_for(Duration::from_secs(10), || {
+                    self.arm(false);
+                    (!self.armed()).then_some(())
+                });
+                assert!(disarmed.is_some(), "the readiness check could not disarm");
+                let took = sitl.started.elapsed();
+                println!(
+                    "{} instance {}: ready to arm {:.1} s after start",
+                    self.stack.name(),
+                    sitl.instance,
+                    took.as_secs_f64()
+                );
+                return took;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{} instance {} not ready to arm within {bound:?}; last texts: {:?}\n{}",
+                self.stack.name(),
+                sitl.instance,
+                tail_vec(&self.statustexts(), 8),
+                sitl.log_tail(20)
+            );
+            thread::sleep(Duration::from_millis(1000));
+        }
+    }
+
+    /// The pilot's takeoff to `height_m` above home: ArduCopter GUIDED + arm + NAV_TAKEOFF;
+    /// PX4 arm + NAV_TAKEOFF (AUTO.TAKEOFF to an AMSL altitude). Waits (bounded) until the
+    /// vehicle is within 1 m of the height.
+    pub fn takeoff(&self, height_m: f64) -> Result<(), String> {
+        if self.stack == Stack::ArduCopter {
+            self.set_mode(Mode::Guided)?;
+        }
+        let r = self.arm(true);
+        if r != Some(MavResult::MAV_RESULT_ACCEPTED) {
+            return Err(format!(
+                "arming refused: {r:?}; {:?}",
+                tail_vec(&self.statustexts(), 5)
+            ));
+        }
+        let alt = match self.stack {
+            Stack::ArduCopter => height_m as f32,
+            Stack::Px4 => (self.frame.origin.alt_m + height_m) as f32,
+        };
+        let r = self.command(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt],
+            Duration::from_secs(5),
+        );
+        if r != Some(MavResult::MAV_RESULT_ACCEPTED) {
+            return Err(format!(
+                "takeoff refused: {r:?}; {:?}",
+                tail_vec(&self.statustexts(), 5)
+            ));
+        }
+        wait_for(Duration::from_secs(40), || {
+            self.height().filter(|h| *h > height_m - 1.0).map(|_| ())
+        })
+        .ok_or_else(|| {
+            format!(
+                "takeoff to {height_m} m not reached: height {:?}, armed {}, texts {:?}",
+                self.height(),
+                self.armed(),
+                tail_vec(&self.statustexts(), 5)
+            )
+        })
+    }
+
+    /// MAV_CMD_MISSION_START (first item to last).
+    pub fn mission_start(&self) -> Option<MavResult> {
+        self.command(
+            MavCmd::MAV_CMD_MISSION_START,
+            [0.0; 7],
+            Duration::from_secs(5),
+        )
+    }
+
+    /// PARAM_SET (float), waiting for the PARAM_VALUE echo (bounded, resent each second).
+    pub fn set_param(&self, name: &str, value: f32) -> bool {
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: value,
+                target_system: self.target.0,
+                target_component: self.target.1,
+                param_id: name.into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            }));
+            let ok = wait_for(Duration::from_secs(1), || {
+                self.log().into_iter().rev().find_map(|r| match &r.msg {
+                    MavMessage::PARAM_VALUE(p)
+                        if r.t >= t0
+                            && p.param_id.to_str().unwrap_or("").trim_end_matches('\0') == name
+                            && (p.param_value - value).abs() < 1e-3 =>
+                    {
+                        Some(())
+                    }
+                    _ => None,
+                })
+            });
+            if ok.is_some() {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// How many mission items the vehicle holds, asked on this link (MISSION_REQUEST_LIST ->
+    /// MISSION_COUNT, closed with a MISSION_ACK), resent each second, bounded.
+    pub fn mission_count(&self) -> Option<u16> {
+        use mavlink::dialects::common::{
+            MavMissionResult, MavMissionType, MISSION_ACK_DATA, MISSION_REQUEST_LIST_DATA,
+        };
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            self.send(&MavMessage::MISSION_REQUEST_LIST(
+                MISSION_REQUEST_LIST_DATA {
+                    target_system: self.target.0,
+                    target_component: self.target.1,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                },
+            ));
+            let n = wait_for(Duration::from_secs(1), || {
+                self.log().into_iter().rev().find_map(|r| match &r.msg {
+                    MavMessage::MISSION_COUNT(c) if r.t >= t0 && r.sys == self.target.0 => {
+                        Some(c.count)
+                    }
+                    _ => None,
+                })
+            });
+            if let Some(n) = n {
+                self.send(&MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                    target_system: self.target.0,
+                    target_component: self.target.1,
+                    mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                    opaque_id: 0,
+                }));
+                return Some(n);
+            }
+        }
+        None
+    }
+
+    /// A NAMED_VALUE_FLOAT on this link (broadcast).
+    pub fn named_value(&self, name: &str, value: f32) {
+        self.send(&MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms: 0,
+            value,
+            name: name.into(),
+        }));
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.inner.stop.store(true, Ordering::Relaxed);
+        if let Some(s) = &self.tcp {
+            let _ = s.shutdown(std::net::Shutdown::Both);
+        }
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn tail_vec(v: &[(Instant, String)], n: usize) -> Vec<String> {
+    v[v.len().saturating_sub(n)..]
+        .iter()
+        .map(|x| x.1.clone())
+        .collect()
+}
+
+/// Poll `f` every 50 ms until `Some`, or `None` after `timeout`.
+pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        thread::sleep(Duration::from_millis(50));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The recording relay between the daemon and the vehicle
+
+struct RelayInner {
+    from_daemon: Mutex<Vec<Rec>>,
+    vehicle_addr: Mutex<Option<SocketAddr>>,
+    stop: AtomicBool,
+    seq: AtomicU8,
+}
+
+/// A UDP relay: binds the vehicle's daemon port, forwards to a daemon listening on
+/// `daemon_url()`, records every message the daemon sends.
+pub struct Relay {
+    inner: Arc<RelayInner>,
+    daemon_side: UdpSocket,
+    daemon_port: u16,
+    threads: Vec<thread::JoinHandle<()>>,
+}
+
+impl Relay {
+    pub fn start(sitl: &Sitl) -> Relay {
+        let vehicle_side =
+            UdpSocket::bind(("127.0.0.1", sitl.daemon_port())).expect("bind the vehicle's port");
+        let daemon_side = UdpSocket::bind("127.0.0.1:0").expect("bind");
+        let daemon_port = super::free_udp_port();
+        for s in [&vehicle_side, &daemon_side] {
+            s.set_read_timeout(Some(Duration::from_millis(200))).ok();
+        }
+        let inner = Arc::new(RelayInner {
+            from_daemon: Mutex::new(vec![]),
+            vehicle_addr: Mutex::new(None),
+            stop: AtomicBool::new(false),
+            seq: AtomicU8::new(0),
+        });
+        let to_daemon: SocketAddr = format!("127.0.0.1:{daemon_port}").parse().unwrap();
+        let mut threads = vec![];
+        {
+            let inner = inner.clone();
+            let v = vehicle_side.try_clone().unwrap();
+            let d = daemon_side.try_clone().unwrap();
+            threads.push(thread::spawn(move || {
+                let mut buf = vec![0u8; 65536];
+                while !inner.stop.load(Ordering::Relaxed) {
+                    if let Ok((n, from)) = v.recv_from(&mut buf) {
+                        *inner.vehicle_addr.lock().unwrap() = Some(from);
+                        let _ = d.send_to(&buf[..n], to_daemon);
+                    }
+                }
+            }));
+        }
+        {
+            let inner = inner.clone();
+            let v = vehicle_side;
+            let d = daemon_side.try_clone().unwrap();
+            threads.push(thread::spawn(move || {
+                let mut buf = vec![0u8; 65536];
+                while !inner.stop.load(Ordering::Relaxed) {
+                    if let Ok((n, _)) = d.recv_from(&mut buf) {
+                        let t = Instant::now();
+                        let msgs = parse_datagram(&buf[..n]);
+                        {
+                            let mut log = inner.from_daemon.lock().unwrap();
+                            for (h, m) in msgs {
+                                log.push(Rec {
+                                    t,
+                                    sys: h.system_id as u8,
+                                    comp: h.component_id,
+                                    msg: m,
+                                });
+                            }
+                        }
+                        let to = *inner.vehicle_addr.lock().unwrap();
+                        if let Some(to) = to {
+                            let _ = v.send_to(&buf[..n], to);
+                        }
+                    }
+                }
+            }));
+        }
+        Relay {
+            inner,
+            daemon_side,
+            daemon_port,
+            threads,
+        }
+    }
+
+    /// The daemon's `--connect`.
+    pub fn daemon_url(&self) -> String {
+        format!("udpin:127.0.0.1:{}", self.daemon_port)
+    }
+
+    /// Everything the daemon sent so far.
+    pub fn daemon_sent(&self) -> Vec<Rec> {
+        self.inner.from_daemon.lock().unwrap().clone()
+    }
+
+    /// Commanding messages (anything but HEARTBEAT, TIMESYNC, SYSTEM_TIME)
+    /// the daemon sent at or after `t0`.
+    pub fn commands_since(&self, t0: Instant) -> Vec<Rec> {
+        self.daemon_sent()
+            .into_iter()
+            .filter(|r| r.t >= t0)
+            .filter(|r| {
+                !matches!(
+                    r.msg,
+                    MavMessage::HEARTBEAT(_) | MavMessage::TIMESYNC(_) | MavMessage::SYSTEM_TIME(_)
+                )
+            })
+            .collect()
+    }
+
+    /// Sends `msg` to the daemon as if from the vehicle's system, component `comp`.
+    pub fn inject_to_daemon(&self, sys: u8, comp: u8, msg: &MavMessage) {
+        let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed);
+        let b = frame(sys, comp, seq, msg);
+        let _ = self
+            .daemon_side
+            .send_to(&b, ("127.0.0.1", self.daemon_port));
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.inner.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The daemon, its plan, and tracking from the test's telemetry
+
+/// `skyrelay` running in the background: stdout lines timestamped, stderr to a file.
+pub struct Daemon {
+    child: Option<Child>,
+    lines: Arc<Mutex<Vec<(Instant, String)>>>,
+    reader: Option<thread::JoinHandle<()>>,
+    stderr_path: PathBuf,
+    pub started: Instant,
+    pub code: Option<i32>,
+}
+
+impl Daemon {
+    pub fn spawn(args: &[&str], dir: &Path) -> Daemon {
+        let stderr_path = dir.join(format!("daemon-{}.stderr", super::free_udp_port()));
+        let err = File::create(&stderr_path).expect("stderr file");
+        let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(err))
+            .spawn()
+            .expect("start the skyrelay binary");
+        let out = child.stdout.take().unwrap();
+        let lines = Arc::new(Mutex::new(vec![]));
+        let l2 = lines.clone();
+        let reader = thread::spawn(move || {
+            for l in BufReader::new(out).lines() {
+                match l {
+                    Ok(l) => l2.lock().unwrap().push((Instant::now(), l)),
+                    Err(_) => break,
+                }
+            }
+        });
+        Daemon {
+            child: Some(child),
+            lines,
+            reader: Some(reader),
+            stderr_path,
+            started: Instant::now(),
+            code: None,
+        }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().map(|c| c.id() as i32).unwrap_or(0)
+    }
+
+    pub fn signal(&self, sig: i32) {
+        if let Some(c) = &self.child {
+            // SAFETY: a signal to our own child process.
+            unsafe { kill(c.id() as i32, sig) };
+        }
+    }
+
+    /// The JSON lines on stdout, with their arrival times.
+    pub fn json_lines(&self) -> Vec<(Instant, Value)> {
+        self.lines
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|(t, l)| serde_json::from_str(l).ok().map(|v| (*t, v)))
+            .collect()
+    }
+
+    pub fn status(&self) -> Vec<(Instant, Value)> {
+        self.json_lines()
+            .into_iter()
+            .filter(|(_, v)| v["type"] == "status")
+            .collect()
+    }
+
+    pub fn summary(&self) -> Option<Value> {
+        self.json_lines()
+            .into_iter()
+            .map(|x| x.1)
+            .find(|v| v["type"] == "summary")
+    }
+
+    /// The state of the last status line.
+    pub fn state(&self) -> Option<String> {
+        self.status()
+            .last()
+            .and_then(|(_, v)| v["state"].as_str().map(String::from))
+    }
+
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    /// Exit code when it has exited (None while running, or killed by a signal).
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.as_mut()?.try_wait().ok().flatten()
+    }
+
+    /// Waits up to `timeout` for the exit; killed after that. Returns (exit code, timed out).
+    pub fn wait(&mut self, timeout: Duration) -> (Option<i32>, bool) {
+        let Some(mut c) = self.child.take() else {
+            return (self.code, false);
+        };
+        let t0 = Instant::now();
+        let mut timed_out = false;
+        let status = loop {
+            if let Ok(Some(s)) = c.try_wait() {
+                break Some(s);
+            }
+            if t0.elapsed() > timeout {
+                let _ = c.kill();
+                let _ = c.wait();
+                timed_out = true;
+                break None;
+            }
+            thread::sleep(Duration::from_millis(20));
+        };
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        self.code = status.and_then(|s| s.code());
+        (self.code, timed_out)
+    }
+
+    /// A short account for assertion messages.
+    pub fn explain(&self) -> String {
+        format!(
+            "daemon exit {:?}, last status {:?}\n--- daemon stderr (tail)\n{}",
+            self.code,
+            self.status().last().map(|x| x.1.to_string()),
+            tail(&self.stderr(), 40)
+        )
+    }
+
+    /// When the plan's clock read 0, from the status lines (each printed just after its
+    /// plan_time_s was taken: the earliest `arrival - plan_time_s`), over the first plan only.
+    pub fn plan_epoch(&self) -> Option<Instant> {
+        let mut best: Option<Instant> = None;
+        for (t, v) in self.status() {
+            if v["plan_generation"].as_u64().unwrap_or(0) != 0 {
+                break;
+            }
+            if let Some(pt) = v["plan_time_s"].as_f64() {
+                let e = t.checked_sub(Duration::from_secs_f64(pt.max(0.0)))?;
+                best = Some(best.map_or(e, |b: Instant| b.min(e)));
+            }
+        }
+        best
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The daemon's first plan as the dry run writes it (setpoints.csv, NED relative to S, 10 Hz):
+/// the same mission file with a start state plans the same path.
+pub struct PlannedPath {
+    /// t_s, north, east, down.
+    pub rows: Vec<[f64; 4]>,
+    pub dir: tempfile::TempDir,
+}
+
+impl PlannedPath {
+    pub fn dry_run(mission_file: &str) -> PlannedPath {
+        let dir = tempfile::tempdir().expect("tmp");
+        let out = dir.path().join("out");
+        let o = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+            .args(["run", mission_file, "--dry-run", "--out"])
+            .arg(&out)
+            .output()
+            .expect("dry run");
+        assert!(
+            o.status.success(),
+            "dry run failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let csv = std::fs::read_to_string(out.join("setpoints.csv")).expect("setpoints.csv");
+        let rows = csv
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let v: Vec<f64> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+                (v.len() >= 4).then(|| [v[0], v[1], v[2], v[3]])
+            })
+            .collect::<Vec<_>>();
+        assert!(rows.len() > 10, "setpoints.csv too short");
+        PlannedPath { rows, dir }
+    }
+
+    pub fn end_s(&self) -> f64 {
+        self.rows.last().unwrap()[0]
+    }
+
+    /// The planned position at plan time `t` (linear between rows), None outside the plan.
+    pub fn at(&self, t: f64) -> Option<[f64; 3]> {
+        if t < self.rows[0][0] || t > self.end_s() {
+            return None;
+        }
+        let k = self.rows.partition_point(|r| r[0] <= t).max(1) - 1;
+        let a = self.rows[k];
+        let b = *self.rows.get(k + 1).unwrap_or(&a);
+        let f = if b[0] > a[0] {
+            (t - a[0]) / (b[0] - a[0])
+        } else {
+            0.0
+        };
+        Some([
+            a[1] + f * (b[1] - a[1]),
+            a[2] + f * (b[2] - a[2]),
+            a[3] + f * (b[3] - a[3]),
+        ])
+    }
+
+    /// The plan's end point.
+    pub fn end(&self) -> [f64; 3] {
+        let r = self.rows.last().unwrap();
+        [r[1], r[2], r[3]]
+    }
+}
+
+/// Distance vehicle ↔ plan over a flight, from the test's own telemetry.
+#[derive(Debug, Clone, Copy)]
+pub struct Tracking {
+    pub mean_m: f64,
+    pub max_m: f64,
+    pub samples: usize,
+    pub from_s: f64,
+    pub to_s: f64,
+}
+
+/// Tracking over plan times [from_s, to_s]: each vehicle position against the plan at the
+/// same plan time (epoch from the daemon's status lines).
+pub fn tracking(
+    plan: &PlannedPath,
+    epoch: Instant,
+    positions: &[(Instant, [f64; 3])],
+    from_s: f64,
+    to_s: f64,
+) -> Option<Tracking> {
+    let mut sum = 0.0;
+    let mut max: f64 = 0.0;
+    let mut n = 0;
+    for (t, p) in positions {
+        let Some(pt) = t.checked_duration_since(epoch).map(|d| d.as_secs_f64()) else {
+            continue;
+        };
+        if pt < from_s || pt > to_s {
+            continue;
+        }
+        let Some(q) = plan.at(pt) else { continue };
+        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+        sum += d;
+        max = max.max(d);
+        n += 1;
+    }
+    (n > 0).then(|| Tracking {
+        mean_m: sum / n as f64,
+        max_m: max,
+        samples: n,
+        from_s,
+        to_s,
+    })
+}
+
+/// The bundled short mission (home of both SITLs is its S).
+pub fn short_mission_file() -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/daemon-short.toml")
+        .display()
+        .to_string()
+}
+
+pub fn load_mission(path: &str) -> Mission {
+    Mission::load(path).expect("mission file")
+}
+
+// ---------------------------------------------------------------------------------------------
+// One daemon flight on a SITL, judged from the test's own link (used by tests/sitl_*.rs)
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlyMode {
+    Mission,
+    Guided,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// The daemon arms and takes off (`--arm`).
+    Arm,
+    /// The test's pilot arms, takes off and switches modes on its own link.
+    Pilot,
+}
+
+impl FlyMode {
+    pub fn arg(self) -> &'static str {
+        match self {
+            FlyMode::Mission => "mission",
+            FlyMode::Guided => "guided",
+        }
+    }
+    /// (mean, max) tracking goals of issue 9, metres.
+    pub fn goal(self) -> (f64, f64) {
+        match self {
+            FlyMode::Mission => (5.0, 15.0),
+            FlyMode::Guided => (1.0, 3.0),
+        }
+    }
+    /// Safety bounds asserted today (mean, max), metres: the vehicle follows the plan at all
+    /// (a vehicle 2.5 s behind a 10 m/s plan is 25 m off; the plan spans 600 m). Measured on
+    /// PX4 guided: 10–15 m mean, 18–26 m max on this loaded 2-core machine.
+    pub fn safety(self) -> (f64, f64) {
+        match self {
+            FlyMode::Mission => (40.0, 90.0),
+            FlyMode::Guided => (25.0, 50.0),
+        }
+    }
+}
+
+/// Flight height of tests/data/daemon-short.toml.
+pub const HEIGHT_M: f64 = 20.0;
+
+pub struct Flight {
+    pub stack: Stack,
+    pub mode: FlyMode,
+    pub start: Start,
+    pub sitl: Sitl,
+    pub link: Link,
+    pub relay: Relay,
+    pub daemon: Daemon,
+    pub plan: PlannedPath,
+    pub test: String,
+}
+
+impl Flight {
+    /// Starts the SITL, waits for it to be ready, starts the recording relay and the daemon.
+    /// None: skipped (no SITL).
+    pub fn start(
+        stack: Stack,
+        mode: FlyMode,
+        start: Start,
+        extra: &[&str],
+        test: &str,
+    ) -> Option<Self> {
+        let mission_file = short_mission_file();
+        let mission = load_mission(&mission_file);
+        let plan = PlannedPath::dry_run(&mission_file);
+        let sitl = Sitl::start(stack, mission.site.source, test)?;
+        let link = sitl.link(LocalFrame::from_mission(&mission));
+        link.wait_ready(&sitl);
+        let relay = Relay::start(&sitl);
+        let url = relay.daemon_url();
+        let mut args = vec![
+            "--log",
+            "info",
+            "run",
+            &mission_file,
+            "--connect",
+            &url,
+            "--mode",
+            mode.arg(),
+            "--status-json",
+            "--start-timeout-s",
+            "90",
+        ];
+        if start == Start::Arm {
+            args.push("--arm");
+        }
+        args.extend_from_slice(extra);
+        let daemon = Daemon::spawn(&args, sitl.dir());
+        Some(Flight {
+            stack,
+            mode,
+            start,
+            sitl,
+            link,
+            relay,
+            daemon,
+            plan,
+            test: test.to_string(),
+        })
+    }
+
+    pub fn explain(&self) -> String {
+        format!(
+            "{}\nvehicle: armed {}, mode {:?}, height {:?} m, position {:?}\nlast texts: {:?}",
+            self.daemon.explain(),
+            self.link.armed(),
+            self.link.custom_mode().map(|c| self.stack.mode_name(c)),
+            self.link.height(),
+            self.link.position(),
+            last_texts(&self.link, 12)
+        )
+    }
+
+    /// The pilot's part (no `--arm`): once the daemon waits for the start, take off to the
+    /// flight height on the test's link and hand over in the daemon's mode.
+    pub fn pilot_start(&self) {
+        // The status line's state, or the log's state change (status lines may start later).
+        let waiting = wait_for(Duration::from_secs(60), || {
+            (self.daemon.state().as_deref() == Some("waiting_for_start")
+                || self.daemon.stderr().contains("WaitingForStart"))
+            .then_some(())
+        });
+        assert!(
+            waiting.is_some(),
+            "{}: the daemon never waited for the start\n{}",
+            self.test,
+            self.explain()
+        );
+        self.link
+            .takeoff(HEIGHT_M)
+            .unwrap_or_else(|e| panic!("{}: pilot takeoff: {e}\n{}", self.test, self.explain()));
+        match self.mode {
+            FlyMode::Mission => {
+                self.link
+                    .set_mode(Mode::Auto)
+                    .unwrap_or_else(|e| panic!("{}: {e}\n{}", self.test, self.explain()));
+                if self.stack == Stack::ArduCopter {
+                    // AUTO while flying starts the mission by itself; MISSION_START is harmless.
+                    self.link.mission_start();
+                }
+            }
+            FlyMode::Guided => {
+                if self.stack == Stack::Px4 {
+                    self.link
+                        .set_mode(Mode::Guided)
+                        .unwrap_or_else(|e| panic!("{}: {e}\n{}", self.test, self.explain()));
+                }
+            }
+        }
+    }
+
+    /// Waits for the daemon to end (bounded), returns (code, summary).
+    pub fn finish(&mut self) -> (Option<i32>, Value) {
+        let (code, timed_out) = self.daemon.wait(Duration::from_secs(200));
+        assert!(
+            !timed_out,
+            "{}: the daemon did not end\n{}",
+            self.test,
+            self.explain()
+        );
+        let summary = self.daemon.summary().unwrap_or(Value::Null);
+        (code, summary)
+    }
+
+    /// Tracking from the test's telemetry over the first plan (to `to_s` or its end).
+    pub fn tracking(&self, to_s: f64) -> Option<Tracking> {
+        let epoch = self.daemon.plan_epoch()?;
+        tracking(
+            &self.plan,
+            epoch,
+            &self.link.positions(),
+            0.0,
+            to_s.min(self.plan.end_s()),
+        )
+    }
+
+    pub fn print_tracking(&self, tr: &Option<Tracking>, summary: &Value) {
+        let (gm, gx) = self.mode.goal();
+        match tr {
+            Some(t) => println!(
+                "SITL-TRACKING stack={} mode={} start={:?} mean_m={:.2} max_m={:.2} samples={} \
+                 window_s={:.0}..{:.0} goal_mean_m={gm} goal_max_m={gx} goal_met={} \
+                 daemon_mean_m={} daemon_max_m={} outcome={} replans={} vehicle_clock={:.3} \
+                 test={}",
+                self.stack.name(),
+                self.mode.arg(),
+                self.start,
+                t.mean_m,
+                t.max_m,
+                t.samples,
+                t.from_s,
+                t.to_s,
+                t.mean_m <= gm && t.max_m <= gx,
+                summary["tracking_error_mean_m"],
+                summary["tracking_error_max_m"],
+                summary["outcome"],
+                summary["replans"].as_array().map_or(0, |a| a.len()),
+                self.link.clock_factor().unwrap_or(f64::NAN),
+                self.test
+            ),
+            None => println!(
+                "SITL-TRACKING stack={} mode={} start={:?} no-samples test={}",
+                self.stack.name(),
+                self.mode.arg(),
+                self.start,
+                self.test
+            ),
+        }
+    }
+
+    /// After the daemon's end: the vehicle comes to rest (bounded: braking from V_max) and then
+    /// holds: armed, at height, not moving, over `secs` seconds of telemetry.
+    pub fn assert_holding(&self, secs: f64) {
+        let stopped = wait_for(Duration::from_secs(25), || {
+            self.link.ground_speed().filter(|v| *v < 0.5).map(|_| ())
+        });
+        assert!(
+            stopped.is_some(),
+            "{}: still moving {:?} m/s 25 s after the end (mode {:?})\n{}",
+            self.test,
+            self.link.ground_speed(),
+            self.link.custom_mode().map(|c| self.stack.mode_name(c)),
+            self.explain()
+        );
+        let t0 = Instant::now();
+        std::thread::sleep(Duration::from_secs_f64(secs));
+        let p: Vec<(Instant, [f64; 3])> = self
+            .link
+            .positions()
+            .into_iter()
+            .filter(|(t, _)| *t >= t0)
+            .collect();
+        assert!(p.len() > 5, "{}: no telemetry after the end", self.test);
+        let first = p.first().unwrap().1;
+        let last = p.last().unwrap().1;
+        let moved = (last[0] - first[0]).hypot(last[1] - first[1]);
+        let climb = first[2] - last[2];
+        assert!(
+            self.link.armed(),
+            "{}: disarmed after the end\n{}",
+            self.test,
+            self.explain()
+        );
+        assert!(
+            -last[2] > HEIGHT_M - 5.0,
+            "{}: not holding at height: {:.1} m\n{}",
+            self.test,
+            -last[2],
+            self.explain()
+        );
+        assert!(
+            moved < 3.0 && climb.abs() < 1.5,
+            "{}: not holding: moved {moved:.1} m, height change {climb:.1} m over {secs} s \
+             (mode {:?})\n{}",
+            self.test,
+            self.link.custom_mode().map(|c| self.stack.mode_name(c)),
+            self.explain()
+        );
+    }
+}
+
+/// Mission time the first re-plan took over (summary `replans[0].at_s`).
+pub fn first_replan_s(summary: &Value) -> Option<f64> {
+    summary["replans"]
+        .as_array()?
+        .iter()
+        .filter_map(|r| r["at_s"].as_f64())
+        .reduce(f64::min)
+}
+
+pub fn last_texts(link: &Link, n: usize) -> Vec<String> {
+    let t = link.statustexts();
+    t[t.len().saturating_sub(n)..]
+        .iter()
+        .map(|x| x.1.clone())
+        .collect()
+}
+
+/// One flight of the matrix to the horizon's end.
+pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
+    let Some(mut fl) = Flight::start(stack, mode, start, &[], test) else {
+        return;
+    };
+    if start == Start::Pilot {
+        fl.pilot_start();
+    }
+    let (code, summary) = fl.finish();
+    // Judged against the first plan only: up to the first re-plan taking over, if any.
+    let to_s = first_replan_s(&summary).unwrap_or(f64::INFINITY);
+    let tr = fl.tracking(to_s);
+    fl.print_tracking(&tr, &summary);
+    assert_eq!(code, Some(0), "{test}: exit code\n{}", fl.explain());
+    assert_eq!(
+        summary["outcome"],
+        "horizon_end",
+        "{test}: {summary}\n{}",
+        fl.explain()
+    );
+    let tr = tr.unwrap_or_else(|| panic!("{test}: no tracking samples\n{}", fl.explain()));
+    // The whole plan was flown, seen on the vehicle's own clock of positions.
+    assert!(
+        tr.samples > 100,
+        "{test}: only {} positions within the plan ({:.0}..{:.0} s)",
+        tr.samples,
+        tr.from_s,
+        tr.to_s
+    );
+    let (sm, sx) = mode.safety();
+    assert!(
+        tr.mean_m <= sm && tr.max_m <= sx,
+        "{test}: tracking mean {:.1} m / max {:.1} m beyond the safety bound {sm} / {sx} m\n{}",
+        tr.mean_m,
+        tr.max_m,
+        fl.explain()
+    );
+    // The vehicle got to the plan's end.
+    let end = fl.plan.end();
+    let last = fl.link.position().unwrap();
+    let miss = (last[0] - end[0]).hypot(last[1] - end[1]);
+    assert!(
+        miss < sx,
+        "{test}: the vehicle ended {miss:.1} m from the plan's end\n{}",
+        fl.explain()
+    );
+    // Without --arm the daemon arms nothing and takes off nothing.
+    if start == Start::Pilot {
+        let arming: Vec<Rec> = fl
+            .relay
+            .daemon_sent()
+            .into_iter()
+            .filter(|r| {
+                matches!(&r.msg, MavMessage::COMMAND_LONG(c)
+                    if matches!(c.command as u32, 400 | 22 | 300))
+            })
+            .collect();
+        assert!(
+            arming.is_empty(),
+            "{test}: the daemon armed / took off / started without --arm: {:?}",
+            arming
+                .iter()
+                .map(|r| format!("{:?}", r.msg))
+                .collect::<Vec<_>>()
+        );
+    }
+    fl.assert_holding(5.0);
+}
