@@ -235,13 +235,8 @@ pub struct Planner {
     pub tolerance: f64,
 }
 
-/// Which autopilot's mission dialect to write.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Autopilot {
-    Ardupilot,
-    Px4,
-}
+/// Which autopilot's mission dialect to write (the crate's one autopilot type).
+pub use crate::autopilot::Autopilot;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -8,6 +8,7 @@
 //! mission protocol, telemetry) → [`daemon`] (the run loop that wires them). The physics knows
 //! nothing of MAVLink, the protocol code nothing of the paper.
 
+pub mod autopilot;
 pub mod config;
 pub mod daemon;
 pub mod link;

@@ -705,8 +705,12 @@ fn cli_upload_download_and_exit_codes() {
         out.stdout
     );
     let got = skyrelay::mission::wpl::read_file(&back).expect("read back");
-    mission_upload::compare_missions(&items, &got, mission_upload::Flavor::ArduPilot)
-        .expect("downloaded file matches");
+    mission_upload::compare_missions(
+        &items,
+        &got,
+        Some(skyrelay::autopilot::Autopilot::Ardupilot),
+    )
+    .expect("downloaded file matches");
     // Plain summary line.
     let mut args = vec!["upload", "--waypoints", &wp_s, "--connect", &url];
     args.extend(timeouts);
@@ -817,9 +821,9 @@ fn set_current_clear_and_download() {
                 &items,
                 &got,
                 if ardupilot {
-                    mission_upload::Flavor::ArduPilot
+                    Some(skyrelay::autopilot::Autopilot::Ardupilot)
                 } else {
-                    mission_upload::Flavor::Px4
+                    Some(skyrelay::autopilot::Autopilot::Px4)
                 },
             )
             .expect("download matches the upload");

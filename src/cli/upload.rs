@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use skyrelay::config::{Autopilot, Mission};
-use skyrelay::mavlink::mission_upload::{self, Flavor, UploadConfig, UploadReport};
+use skyrelay::mavlink::mission_upload::{self, UploadConfig, UploadReport};
 use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -180,11 +180,7 @@ fn items_for(
         Source::File(items) => Ok(items),
         Source::Plan(m, plan) => {
             let mut opts = skyrelay::mission::waypoints::MissionOptions::from_mission(&m, &plan);
-            let vehicle = match Flavor::of(target.autopilot) {
-                Flavor::ArduPilot => Some(Autopilot::Ardupilot),
-                Flavor::Px4 => Some(Autopilot::Px4),
-                Flavor::Generic => None,
-            };
+            let vehicle = Autopilot::from_mav(target.autopilot);
             if let Some(v) = vehicle {
                 if v != opts.autopilot {
                     tracing::warn!(

@@ -34,10 +34,11 @@
 #![allow(deprecated)]
 
 use super::transport::{Link, LinkError, Received};
+use crate::autopilot::Autopilot;
 use ::mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavMissionResult, MavMissionType, MavResult,
-    MISSION_ACK_DATA, MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
-    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MISSION_SET_CURRENT_DATA,
+    MavCmd, MavFrame, MavMessage, MavMissionResult, MavMissionType, MavResult, MISSION_ACK_DATA,
+    MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_LIST_DATA, MISSION_SET_CURRENT_DATA,
 };
 use std::fmt;
 use std::time::Duration;
@@ -166,27 +167,6 @@ impl UploadConfig {
 
     fn silence_budget(&self, passive: Duration) -> Duration {
         passive * (self.retries + 1)
-    }
-}
-
-/// Which vehicle-side implementation the target is, for its documented deviations.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flavor {
-    /// seq 0 is home (overwritten by the vehicle); uploads are written in place (non-atomic);
-    /// Copter stores only param1 (as whole seconds) of NAV_WAYPOINT.
-    ArduPilot,
-    /// Uploads are double-buffered (atomic); CRC32 opaque_id.
-    Px4,
-    Generic,
-}
-
-impl Flavor {
-    pub fn of(autopilot: MavAutopilot) -> Flavor {
-        match autopilot {
-            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Flavor::ArduPilot,
-            MavAutopilot::MAV_AUTOPILOT_PX4 => Flavor::Px4,
-            _ => Flavor::Generic,
-        }
     }
 }
 
@@ -550,7 +530,7 @@ enum UpState {
 pub struct UploadMachine {
     items: Vec<MISSION_ITEM_INT_DATA>,
     target: (u8, u8),
-    flavor: Flavor,
+    autopilot: Option<Autopilot>,
     cfg: UploadConfig,
     state: UpState,
     /// Highest seq the vehicle has requested in this attempt.
@@ -573,6 +553,11 @@ pub struct UploadMachine {
     burst: u16,
     /// A message of this transfer arrived since the last timeout.
     heard: bool,
+    /// ArduPilot answered MISSION_COUNT with NO_SPACE since the last timeout.
+    no_space: bool,
+    /// ArduPilot said "Only 0 items are supported" since the last timeout: it is still booting
+    /// (its mission storage is not up yet), so its NO_SPACE is transient.
+    booting: bool,
 }
 
 impl UploadMachine {
@@ -581,7 +566,7 @@ impl UploadMachine {
     pub fn new(
         items: &[MISSION_ITEM_INT_DATA],
         target: (u8, u8),
-        flavor: Flavor,
+        autopilot: Option<Autopilot>,
         cfg: &UploadConfig,
     ) -> Result<Self, MissionError> {
         cfg.validate()?;
@@ -619,7 +604,7 @@ impl UploadMachine {
         Ok(Self {
             items: own,
             target,
-            flavor,
+            autopilot,
             cfg: cfg.clone(),
             state: UpState::Idle,
             requested_max: None,
@@ -635,6 +620,8 @@ impl UploadMachine {
             count_nack: None,
             burst: 2,
             heard: false,
+            no_space: false,
+            booting: false,
         })
     }
 
@@ -658,9 +645,9 @@ impl UploadMachine {
         if !self.count_sent {
             return PreviousMission::Intact;
         }
-        match self.flavor {
-            Flavor::Px4 => PreviousMission::Intact,
-            Flavor::ArduPilot | Flavor::Generic => PreviousMission::MaybeChanged,
+        match self.autopilot {
+            Some(a) if a.atomic_upload() => PreviousMission::Intact,
+            _ => PreviousMission::MaybeChanged,
         }
     }
 
@@ -774,6 +761,19 @@ impl UploadMachine {
         match self.state {
             UpState::Idle | UpState::Done => {}
             UpState::Count => {
+                if self.no_space && !self.booting {
+                    // A NO_SPACE not explained by a vehicle still booting: the mission is too
+                    // long for it.
+                    let e = nack_error(
+                        Step::Count,
+                        MavMissionResult::MAV_MISSION_NO_SPACE,
+                        None,
+                        PreviousMission::Intact,
+                    );
+                    return self.finish(out, Err(e));
+                }
+                self.no_space = false;
+                self.booting = false;
                 if self.silent >= self.cfg.silence_budget(self.cfg.count_timeout) {
                     let e = match self.count_nack {
                         Some(r) => nack_error(Step::Count, r, None, PreviousMission::Intact),
@@ -927,6 +927,12 @@ impl UploadMachine {
                 self.on_request(r.seq, out)
             }
             MavMessage::MISSION_ACK(a) if a.mission_type == mt => self.on_ack(a, out),
+            MavMessage::STATUSTEXT(t) if self.state == UpState::Count => {
+                let n = t.text.iter().position(|&b| b == 0).unwrap_or(t.text.len());
+                if t.text[..n].starts_with(b"Only 0 items are supported") {
+                    self.booting = true;
+                }
+            }
             _ => {}
         }
     }
@@ -991,6 +997,18 @@ impl UploadMachine {
                 );
                 self.restarts += 1;
                 self.start_count(out);
+            }
+            (UpState::Count, MAV_MISSION_NO_SPACE)
+                if self.autopilot == Some(Autopilot::Ardupilot) =>
+            {
+                // ArduCopter answers every MISSION_COUNT with NO_SPACE while it boots (then
+                // STATUSTEXT "Only 0 items are supported"); seen on 4.5.7 SITL until about 2 s
+                // after "ArduPilot Ready". Decided at the next resend: booting, COUNT goes out
+                // again (bounded by this step's silence budget, the NACK reported when it runs
+                // out); not booting, the NO_SPACE stands.
+                self.nacks_tolerated += 1;
+                self.no_space = true;
+                self.count_nack = Some(MAV_MISSION_NO_SPACE);
             }
             (UpState::Count, MAV_MISSION_ERROR) => {
                 // A late ERROR for an item of the previous transfer (or of this one before a
@@ -1275,6 +1293,33 @@ impl DownloadMachine {
     }
 }
 
+/// Whether ArduPilot's AP_Mission stores `cmd` with a location (and so keeps its frame);
+/// every other command reads back with MAV_FRAME_GLOBAL and x = y = z = 0.
+fn ardupilot_stores_location(cmd: MavCmd) -> bool {
+    use MavCmd::*;
+    matches!(
+        cmd,
+        MAV_CMD_NAV_WAYPOINT
+            | MAV_CMD_NAV_LOITER_UNLIM
+            | MAV_CMD_NAV_LOITER_TURNS
+            | MAV_CMD_NAV_LOITER_TIME
+            | MAV_CMD_NAV_RETURN_TO_LAUNCH
+            | MAV_CMD_NAV_LAND
+            | MAV_CMD_NAV_TAKEOFF
+            | MAV_CMD_NAV_CONTINUE_AND_CHANGE_ALT
+            | MAV_CMD_NAV_LOITER_TO_ALT
+            | MAV_CMD_NAV_SPLINE_WAYPOINT
+            | MAV_CMD_NAV_GUIDED_ENABLE
+            | MAV_CMD_NAV_PAYLOAD_PLACE
+            | MAV_CMD_NAV_VTOL_TAKEOFF
+            | MAV_CMD_NAV_VTOL_LAND
+            | MAV_CMD_DO_SET_HOME
+            | MAV_CMD_DO_LAND_START
+            | MAV_CMD_DO_GO_AROUND
+            | MAV_CMD_DO_SET_ROI
+    )
+}
+
 fn same_frame(a: MavFrame, b: MavFrame) -> bool {
     use MavFrame::*;
     #[allow(deprecated)]
@@ -1301,9 +1346,10 @@ fn close(a: f32, b: f32, abs: f32, rel: f32) -> bool {
 pub fn compare_missions(
     sent: &[MISSION_ITEM_INT_DATA],
     got: &[MISSION_ITEM_INT_DATA],
-    flavor: Flavor,
+    autopilot: Option<Autopilot>,
 ) -> Result<(), MissionError> {
     let previous = PreviousMission::Replaced;
+    let ardupilot = autopilot == Some(Autopilot::Ardupilot);
     if sent.len() != got.len() {
         return Err(MissionError::CountMismatch {
             expected: sent.len(),
@@ -1320,7 +1366,7 @@ pub fn compare_missions(
     };
     for (s, g) in sent.iter().zip(got) {
         let seq = s.seq;
-        if flavor == Flavor::ArduPilot && seq == 0 {
+        if ardupilot && seq == 0 {
             continue;
         }
         if g.seq != s.seq {
@@ -1334,7 +1380,11 @@ pub fn compare_missions(
                 format!("{:?}", g.command),
             ));
         }
-        if !same_frame(s.frame, g.frame) {
+        // ArduPilot keeps no frame or location for a command it does not store with a
+        // location (DO_CHANGE_SPEED and most DO_* / CONDITION_*): it reads back
+        // MAV_FRAME_GLOBAL and 0, 0, 0 whatever was sent (seen on ArduCopter 4.5.7 SITL).
+        let located = !ardupilot || ardupilot_stores_location(s.command);
+        if located && !same_frame(s.frame, g.frame) {
             return Err(mismatch(
                 seq,
                 "frame",
@@ -1350,9 +1400,6 @@ pub fn compare_missions(
                 g.autocontinue.to_string(),
             ));
         }
-        // ArduPilot keeps no location for DO_CHANGE_SPEED (reads back 0, 0, 0).
-        let located =
-            !(flavor == Flavor::ArduPilot && s.command == MavCmd::MAV_CMD_DO_CHANGE_SPEED);
         if located && (i64::from(s.x) - i64::from(g.x)).abs() > 1 {
             return Err(mismatch(seq, "x", s.x.to_string(), g.x.to_string()));
         }
@@ -1370,11 +1417,11 @@ pub fn compare_missions(
             Whole,
             Dropped,
         }
-        let keep: [Keep; 4] = match (flavor, s.command) {
-            (Flavor::ArduPilot, MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_TAKEOFF) => {
+        let keep: [Keep; 4] = match (ardupilot, s.command) {
+            (true, MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_TAKEOFF) => {
                 [Keep::Whole, Keep::Dropped, Keep::Dropped, Keep::Dropped]
             }
-            (Flavor::ArduPilot, MavCmd::MAV_CMD_DO_CHANGE_SPEED) => {
+            (true, MavCmd::MAV_CMD_DO_CHANGE_SPEED) => {
                 [Keep::Whole, Keep::Exact, Keep::Exact, Keep::Dropped]
             }
             _ => [Keep::Exact, Keep::Exact, Keep::Exact, Keep::Exact],
@@ -1587,9 +1634,9 @@ pub async fn upload(
     cfg.validate()?;
     let t0 = tokio::time::Instant::now();
     let target = target_of(link, cfg).await?;
-    let flavor = Flavor::of(target.autopilot);
+    let autopilot = Autopilot::from_mav(target.autopilot);
     let tgt = (target.system, target.component);
-    let mut machine = UploadMachine::new(items, tgt, flavor, cfg)?;
+    let mut machine = UploadMachine::new(items, tgt, autopilot, cfg)?;
     let deadline = cfg.deadline_for(items.len());
     let mut rx = link.subscribe();
     let outcome = drive(link, tgt, &mut machine, &mut rx, deadline, t0).await?;
@@ -1658,7 +1705,7 @@ pub async fn upload(
                 e
             }
         };
-        compare_missions(machine.items(), &got.items, flavor).map_err(prev_if_missing)?;
+        compare_missions(machine.items(), &got.items, autopilot).map_err(prev_if_missing)?;
         verified = true;
     }
     Ok(UploadReport {
@@ -1748,13 +1795,70 @@ pub async fn clear(link: &Link, cfg: &UploadConfig) -> Result<(), MissionError> 
     })
 }
 
-/// Makes `seq` the current item: MAV_CMD_DO_SET_MISSION_CURRENT (falling back to the older
-/// MISSION_SET_CURRENT message when the command is unsupported or unanswered), confirmed only by
-/// a MISSION_CURRENT with that seq.
+/// Makes `seq` the current item; see [`set_current_in`]. Without the mission at hand, an
+/// ArduPilot vehicle's confirmation is any MISSION_CURRENT at or after `seq` sent after its
+/// COMMAND_ACK (it reports the NAV command it now flies, see [`confirms_current`]).
 pub async fn set_current(link: &Link, seq: u16, cfg: &UploadConfig) -> Result<(), MissionError> {
+    set_current_in(link, None, seq, cfg).await.map(|_| ())
+}
+
+/// Which NAV command ArduPilot makes current after being asked for `seq`: the first NAV
+/// command at or after `seq` (`None`: none, ArduPilot refuses).
+pub fn next_nav(mission: &[MISSION_ITEM_INT_DATA], seq: u16) -> Option<u16> {
+    mission
+        .iter()
+        .filter(|it| it.seq >= seq)
+        .find(|it| is_nav(it.command))
+        .map(|it| it.seq)
+}
+
+/// A NAV command in ArduPilot's sense (ids below MAV_CMD_NAV_LAST = 95).
+fn is_nav(cmd: MavCmd) -> bool {
+    (cmd as u32) < 95
+}
+
+/// Whether a MISSION_CURRENT reporting `reported` confirms a set-current to `seq`.
+/// `by_command`: asked with MAV_CMD_DO_SET_MISSION_CURRENT and its COMMAND_ACK was seen before
+/// this MISSION_CURRENT (otherwise with the MISSION_SET_CURRENT message).
+///
+/// Seen on the real stacks: ArduCopter 4.5.7 answers the command with the NAV command it now
+/// flies (asked for a DO_CHANGE_SPEED at 3 it reports 4, the waypoint after it), and the
+/// message with an echo of `seq`; PX4 1.14 answers the command UNSUPPORTED and reports the
+/// item set by the message, whatever its command (it ignores it while its mission is invalid).
+pub fn confirms_current(
+    autopilot: Option<Autopilot>,
+    mission: Option<&[MISSION_ITEM_INT_DATA]>,
+    seq: u16,
+    by_command: bool,
+    reported: u16,
+) -> bool {
+    let nav_only = autopilot.is_some_and(Autopilot::current_is_nav_only);
+    if !(by_command && nav_only) {
+        return reported == seq;
+    }
+    match mission.map(|m| next_nav(m, seq)) {
+        // The item itself (a vehicle that reports DO items) or the NAV command after it.
+        Some(Some(nav)) => (seq..=nav).contains(&reported),
+        Some(None) => reported == seq,
+        None => reported >= seq,
+    }
+}
+
+/// Makes `seq` the current item: MAV_CMD_DO_SET_MISSION_CURRENT (falling back to the older
+/// MISSION_SET_CURRENT message when the command is unsupported or unanswered, as on PX4 1.14),
+/// confirmed only by a MISSION_CURRENT that [`confirms_current`]. `mission`, when given, is
+/// what the vehicle holds; it makes ArduPilot's confirmation exact. Returns the seq the vehicle
+/// reports current (ArduPilot: the NAV command at or after `seq`).
+pub async fn set_current_in(
+    link: &Link,
+    mission: Option<&[MISSION_ITEM_INT_DATA]>,
+    seq: u16,
+    cfg: &UploadConfig,
+) -> Result<u16, MissionError> {
     cfg.validate()?;
     let target = target_of(link, cfg).await?;
     let tgt = (target.system, target.component);
+    let autopilot = Autopilot::from_mav(target.autopilot);
     let link_err = |source| MissionError::Link {
         step: Step::SetCurrent,
         source,
@@ -1785,6 +1889,8 @@ pub async fn set_current(link: &Link, seq: u16, cfg: &UploadConfig) -> Result<()
         target_system: tgt.0,
         target_component: tgt.1,
     });
+    // On the command path, MISSION_CURRENTs queued before the COMMAND_ACK tell the old state.
+    let mut acked = use_legacy;
     for _ in 0..=cfg.retries {
         if use_legacy {
             link.send(&legacy).await.map_err(link_err)?;
@@ -1801,16 +1907,34 @@ pub async fn set_current(link: &Link, seq: u16, cfg: &UploadConfig) -> Result<()
                     if r.0.system_id != u32::from(tgt.0) {
                         continue;
                     }
-                    if let MavMessage::MISSION_CURRENT(c) = &r.1 {
-                        if c.seq == seq {
-                            return Ok(());
+                    match &r.1 {
+                        MavMessage::COMMAND_ACK(a)
+                            if a.command == MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT
+                                && a.result == MavResult::MAV_RESULT_ACCEPTED
+                                && link.is_for_us(a.target_system, a.target_component) =>
+                        {
+                            acked = true;
                         }
+                        MavMessage::MISSION_CURRENT(c)
+                            if acked
+                                && confirms_current(
+                                    autopilot,
+                                    mission,
+                                    seq,
+                                    !use_legacy,
+                                    c.seq,
+                                ) =>
+                        {
+                            return Ok(c.seq);
+                        }
+                        _ => {}
                     }
                 }
             }
         }
         if !use_legacy {
             // ACCEPTED but no MISSION_CURRENT yet: keep waiting, the command stands.
+            acked = true;
             continue;
         }
     }

@@ -399,8 +399,8 @@ fn run_upload(
     link: &mut Link2,
 ) -> SimResult<UploadOutcome> {
     let flavor = match kind {
-        Kind::ArduPilot => Flavor::ArduPilot,
-        Kind::Px4 => Flavor::Px4,
+        Kind::ArduPilot => Some(Autopilot::Ardupilot),
+        Kind::Px4 => Some(Autopilot::Px4),
     };
     let items = mission(n);
     let mut m = UploadMachine::new(&items, TGT, flavor, cfg).unwrap();
@@ -434,9 +434,9 @@ fn lossless_upload_both_flavours() {
             .result
             .unwrap();
         let flavor = if kind == Kind::Px4 {
-            Flavor::Px4
+            Some(Autopilot::Px4)
         } else {
-            Flavor::ArduPilot
+            Some(Autopilot::Ardupilot)
         };
         let mut sent = mission(50);
         for it in &mut sent {
@@ -572,7 +572,8 @@ fn every_nack_has_its_own_error() {
         );
     }
     // INVALID_SEQUENCE mid-upload is tolerated, not an error.
-    let mut m = UploadMachine::new(&mission(3), TGT, Flavor::ArduPilot, &fast_cfg()).unwrap();
+    let mut m =
+        UploadMachine::new(&mission(3), TGT, Some(Autopilot::Ardupilot), &fast_cfg()).unwrap();
     m.step(Event::Start);
     let req = MavMessage::MISSION_REQUEST(::mavlink::dialects::common::MISSION_REQUEST_DATA {
         seq: 0,
@@ -661,7 +662,7 @@ fn silent_vehicle_times_out_within_the_budget() {
 fn vehicle_going_silent_mid_upload_times_out_in_items() {
     let cfg = fast_cfg();
     let items = mission(40);
-    let mut m = UploadMachine::new(&items, TGT, Flavor::Px4, &cfg).unwrap();
+    let mut m = UploadMachine::new(&items, TGT, Some(Autopilot::Px4), &cfg).unwrap();
     m.step(Event::Start);
     let req = |seq| {
         MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
@@ -714,7 +715,7 @@ fn vehicle_going_silent_mid_upload_times_out_in_items() {
 #[test]
 fn resend_burst_grows_only_while_the_vehicle_answers() {
     let cfg = fast_cfg();
-    let mut m = UploadMachine::new(&mission(60), TGT, Flavor::ArduPilot, &cfg).unwrap();
+    let mut m = UploadMachine::new(&mission(60), TGT, Some(Autopilot::Ardupilot), &cfg).unwrap();
     m.step(Event::Start);
     let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
         seq: 0,
@@ -764,7 +765,7 @@ fn resend_burst_grows_only_while_the_vehicle_answers() {
 #[test]
 fn stale_and_out_of_range_requests_are_ignored() {
     let cfg = fast_cfg();
-    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::Px4, &cfg).unwrap();
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Px4), &cfg).unwrap();
     m.step(Event::Start);
     let req = |seq, mt| {
         MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
@@ -822,14 +823,14 @@ fn late_error_nack_at_count_is_tolerated_a_lasting_one_reported() {
         target_component: 191,
         mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
     });
-    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::ArduPilot, &cfg).unwrap();
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Ardupilot), &cfg).unwrap();
     m.step(Event::Start);
     assert!(m.step(Event::Message(&err)).is_empty());
     assert!(!m.is_done());
     let a = m.step(Event::Message(&req0));
     assert!(matches!(&a[0], Action::Send(MavMessage::MISSION_ITEM_INT(i)) if i.seq == 0));
     // a vehicle that answers every COUNT with ERROR: reported as ERROR after the budget
-    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::Px4, &cfg).unwrap();
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Px4), &cfg).unwrap();
     m.step(Event::Start);
     let e = loop {
         m.step(Event::Message(&err));
@@ -852,7 +853,7 @@ fn late_error_nack_at_count_is_tolerated_a_lasting_one_reported() {
 
 #[test]
 fn stale_ack_before_any_request_is_ignored() {
-    let mut m = UploadMachine::new(&mission(5), TGT, Flavor::Px4, &fast_cfg()).unwrap();
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Px4), &fast_cfg()).unwrap();
     m.step(Event::Start);
     let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
         target_system: 1,
@@ -876,7 +877,7 @@ fn lost_final_ack_is_reported_as_missing_for_readback() {
         assert_eq!(v.stored.len(), 20);
     }
     // PX4 re-ACKs a duplicate last item: one lost ACK is recovered without readback.
-    let mut m = UploadMachine::new(&mission(2), TGT, Flavor::Px4, &fast_cfg()).unwrap();
+    let mut m = UploadMachine::new(&mission(2), TGT, Some(Autopilot::Px4), &fast_cfg()).unwrap();
     m.step(Event::Start);
     for s in 0..2 {
         m.step(Event::Message(&MavMessage::MISSION_REQUEST_INT(
@@ -930,20 +931,20 @@ fn bad_missions_are_refused_before_sending() {
     let mut items = mission(3);
     items[2].seq = 5;
     assert!(matches!(
-        UploadMachine::new(&items, TGT, Flavor::Px4, &cfg),
+        UploadMachine::new(&items, TGT, Some(Autopilot::Px4), &cfg),
         Err(MissionError::InvalidMission(_))
     ));
     let mut items = mission(3);
     items[1].mission_type = MavMissionType::MAV_MISSION_TYPE_FENCE;
-    assert!(UploadMachine::new(&items, TGT, Flavor::Px4, &cfg).is_err());
+    assert!(UploadMachine::new(&items, TGT, Some(Autopilot::Px4), &cfg).is_err());
     let mut items = mission(3);
     items[1].param1 = f32::INFINITY;
-    assert!(UploadMachine::new(&items, TGT, Flavor::Px4, &cfg).is_err());
+    assert!(UploadMachine::new(&items, TGT, Some(Autopilot::Px4), &cfg).is_err());
     let bad = UploadConfig {
         item_timeout: Duration::ZERO,
         ..cfg.clone()
     };
-    let e = UploadMachine::new(&mission(3), TGT, Flavor::Px4, &bad).unwrap_err();
+    let e = UploadMachine::new(&mission(3), TGT, Some(Autopilot::Px4), &bad).unwrap_err();
     assert!(e.to_string().contains("item_timeout"), "{e}");
 }
 
@@ -1054,16 +1055,16 @@ fn download_of_silent_vehicle_times_out() {
 fn compare_respects_precision_and_ardupilot_home() {
     let sent = mission(4);
     let mut got = sent.clone();
-    compare_missions(&sent, &got, Flavor::Px4).unwrap();
+    compare_missions(&sent, &got, Some(Autopilot::Px4)).unwrap();
     got[0].x += 100; // home overwritten: fine on ArduPilot only
-    compare_missions(&sent, &got, Flavor::ArduPilot).unwrap();
-    assert!(compare_missions(&sent, &got, Flavor::Px4).is_err());
+    compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).unwrap();
+    assert!(compare_missions(&sent, &got, Some(Autopilot::Px4)).is_err());
     let mut got = sent.clone();
     got[2].z += 0.004; // below cm storage precision
     got[2].frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
-    compare_missions(&sent, &got, Flavor::Px4).unwrap();
+    compare_missions(&sent, &got, Some(Autopilot::Px4)).unwrap();
     got[2].z += 0.05;
-    let e = compare_missions(&sent, &got, Flavor::Px4).unwrap_err();
+    let e = compare_missions(&sent, &got, Some(Autopilot::Px4)).unwrap_err();
     assert!(
         matches!(
             e,
@@ -1078,7 +1079,7 @@ fn compare_respects_precision_and_ardupilot_home() {
     let mut got = sent.clone();
     got[3].y += 2;
     assert!(matches!(
-        compare_missions(&sent, &got, Flavor::Px4),
+        compare_missions(&sent, &got, Some(Autopilot::Px4)),
         Err(MissionError::Mismatch {
             seq: 3,
             field: "y",
@@ -1087,19 +1088,82 @@ fn compare_respects_precision_and_ardupilot_home() {
     ));
     let mut got = sent.clone();
     got[1].command = MavCmd::MAV_CMD_NAV_LOITER_TIME;
-    assert!(compare_missions(&sent, &got, Flavor::ArduPilot).is_err());
+    assert!(compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).is_err());
     let mut got = sent.clone();
     got[1].param4 = 0.0; // ArduPilot Copter drops NAV_WAYPOINT yaw
-    compare_missions(&sent, &got, Flavor::ArduPilot).unwrap();
-    assert!(compare_missions(&sent, &got, Flavor::Px4).is_err());
+    compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).unwrap();
+    assert!(compare_missions(&sent, &got, Some(Autopilot::Px4)).is_err());
     assert!(matches!(
-        compare_missions(&sent, &sent[..3], Flavor::Px4),
+        compare_missions(&sent, &sent[..3], Some(Autopilot::Px4)),
         Err(MissionError::CountMismatch {
             expected: 4,
             got: 3,
             ..
         })
     ));
+}
+
+#[test]
+fn ardupilot_reads_do_items_back_in_frame_global_without_location() {
+    // What ArduCopter 4.5.7 SITL returns for a DO_CHANGE_SPEED sent in MAV_FRAME_MISSION.
+    let mut sent = mission(4);
+    sent[2].command = MavCmd::MAV_CMD_DO_CHANGE_SPEED;
+    sent[2].frame = MavFrame::MAV_FRAME_MISSION;
+    sent[2].param1 = 1.0;
+    sent[2].param2 = 7.5;
+    sent[2].param3 = -1.0;
+    let mut got = sent.clone();
+    got[2].frame = MavFrame::MAV_FRAME_GLOBAL;
+    got[2].x = 0;
+    got[2].y = 0;
+    got[2].z = 0.0;
+    compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).unwrap();
+    // PX4 (and an unknown autopilot) keep the frame: the same read-back is a mismatch.
+    for other in [Some(Autopilot::Px4), None] {
+        let e = compare_missions(&sent, &got, other).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                MissionError::Mismatch {
+                    seq: 2,
+                    field: "frame",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+    }
+    // A NAV item keeps its frame on ArduPilot too.
+    let mut got = sent.clone();
+    got[1].frame = MavFrame::MAV_FRAME_GLOBAL;
+    let e = compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            MissionError::Mismatch {
+                seq: 1,
+                field: "frame",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // The DO item's stored params are still compared.
+    let mut got = sent.clone();
+    got[2].frame = MavFrame::MAV_FRAME_GLOBAL;
+    got[2].param2 = 5.0;
+    let e = compare_missions(&sent, &got, Some(Autopilot::Ardupilot)).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            MissionError::Mismatch {
+                seq: 2,
+                field: "param2",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
 }
 
 #[test]
@@ -1117,4 +1181,116 @@ fn reboot_watch_detects_boot_clock_going_back() {
     assert!(!w.observe(&gp(49_500))); // reordering, not a reboot
     assert!(w.observe(&gp(200)));
     assert!(!w.observe(&gp(400)));
+}
+
+#[test]
+fn set_current_confirmation_follows_each_autopilot() {
+    // home, takeoff, wp, DO_CHANGE_SPEED, wp, DO_CHANGE_SPEED (the daemon-short layout, cut).
+    let mut m = mission(6);
+    m[1].command = MavCmd::MAV_CMD_NAV_TAKEOFF;
+    m[3].command = MavCmd::MAV_CMD_DO_CHANGE_SPEED;
+    m[5].command = MavCmd::MAV_CMD_DO_CHANGE_SPEED;
+    assert_eq!(next_nav(&m, 3), Some(4));
+    assert_eq!(next_nav(&m, 4), Some(4));
+    assert_eq!(next_nav(&m, 5), None);
+    let ap = Some(Autopilot::Ardupilot);
+    let px = Some(Autopilot::Px4);
+    // ArduCopter 4.5.7 SITL: the command to DO item 3 is answered with MISSION_CURRENT 4.
+    assert!(confirms_current(ap, Some(&m), 3, true, 4));
+    assert!(confirms_current(ap, Some(&m), 3, true, 3));
+    assert!(!confirms_current(ap, Some(&m), 3, true, 2));
+    assert!(!confirms_current(ap, Some(&m), 3, true, 5));
+    assert!(!confirms_current(ap, Some(&m), 2, true, 4));
+    // Without the mission: at or after the seq asked for.
+    assert!(confirms_current(ap, None, 3, true, 4));
+    assert!(!confirms_current(ap, None, 3, true, 2));
+    // The MISSION_SET_CURRENT message is echoed by ArduPilot; PX4 reports what was set.
+    assert!(confirms_current(ap, Some(&m), 3, false, 3));
+    assert!(!confirms_current(ap, Some(&m), 3, false, 4));
+    assert!(confirms_current(px, Some(&m), 3, true, 3));
+    assert!(!confirms_current(px, Some(&m), 3, true, 4));
+    assert!(!confirms_current(None, None, 3, true, 4));
+}
+
+#[test]
+fn ardupilot_no_space_while_booting_is_retried_a_real_one_is_not() {
+    use ::mavlink::dialects::common::{MISSION_REQUEST_DATA, STATUSTEXT_DATA};
+    let nack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: 1,
+        target_component: 191,
+        mavtype: MavMissionResult::MAV_MISSION_NO_SPACE,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 0,
+    });
+    let text = |s: &str| {
+        let mut t = STATUSTEXT_DATA::default();
+        t.text[..s.len()].copy_from_slice(s.as_bytes());
+        MavMessage::STATUSTEXT(t)
+    };
+    let req0 = MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+        seq: 0,
+        target_system: 1,
+        target_component: 191,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    });
+    let is_count = |a: &[Action<UploadOutcome>]| {
+        a.iter()
+            .any(|x| matches!(x, Action::Send(MavMessage::MISSION_COUNT(_))))
+    };
+    // Booting (what ArduCopter 4.5.7 SITL sends before it is ready): COUNT again, then it
+    // requests item 0 and the upload goes on.
+    let ap = Some(Autopilot::Ardupilot);
+    let mut m = UploadMachine::new(&mission(3), TGT, ap, &fast_cfg()).unwrap();
+    assert!(is_count(&m.step(Event::Start)));
+    for _ in 0..3 {
+        assert!(m.step(Event::Message(&nack)).is_empty());
+        m.step(Event::Message(&text("Only 0 items are supported")));
+        assert!(is_count(&m.step(Event::Timeout)));
+        assert!(!m.is_done());
+    }
+    let a = m.step(Event::Message(&req0));
+    assert!(matches!(&a[0], Action::Send(MavMessage::MISSION_ITEM_INT(i)) if i.seq == 0));
+    // A NO_SPACE without the booting text (the mission is too long: "Only 700 items are
+    // supported") ends the upload at the next tick, the previous mission intact.
+    let mut m = UploadMachine::new(&mission(3), TGT, ap, &fast_cfg()).unwrap();
+    m.step(Event::Start);
+    m.step(Event::Message(&nack));
+    m.step(Event::Message(&text("Only 700 items are supported")));
+    let a = m.step(Event::Timeout);
+    assert!(
+        matches!(
+            &a[..],
+            [Action::Finish(Err(MissionError::NoSpace {
+                step: Step::Count,
+                previous: PreviousMission::Intact,
+                ..
+            }))]
+        ),
+        "{a:?}"
+    );
+    // PX4 has no such state: its NO_SPACE ends the upload at once.
+    let mut m = UploadMachine::new(&mission(3), TGT, Some(Autopilot::Px4), &fast_cfg()).unwrap();
+    m.step(Event::Start);
+    let a = m.step(Event::Message(&nack));
+    assert!(
+        matches!(&a[..], [Action::Finish(Err(MissionError::NoSpace { .. }))]),
+        "{a:?}"
+    );
+    // A vehicle that keeps booting is bounded by the COUNT step's silence budget.
+    let mut m = UploadMachine::new(&mission(3), TGT, ap, &fast_cfg()).unwrap();
+    m.step(Event::Start);
+    let mut done = None;
+    for i in 0..1000 {
+        m.step(Event::Message(&nack));
+        m.step(Event::Message(&text("Only 0 items are supported")));
+        let a = m.step(Event::Timeout);
+        if let Some(Action::Finish(r)) = a.into_iter().last() {
+            done = Some((i, r));
+            break;
+        }
+    }
+    let (i, r) = done.expect("bounded");
+    assert!(matches!(r, Err(MissionError::NoSpace { .. })), "{r:?}");
+    // fast_cfg: 300 ms count timeout x 6, resent every 50 ms.
+    assert!((30..=40).contains(&i), "{i}");
 }
