@@ -182,57 +182,6 @@ async fn recv_until<T>(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn px4_mock_acks_with_a_crc32_opaque_id_and_streams_it() {
-    let mock = Mock::start(&["--personality", "px4", "--duration", "60"]);
-    exchange_heartbeat(&mock.url(), Duration::from_secs(15))
-        .await
-        .expect("mock up");
-    let conn = mavlink::connect_async::<MavMessage>(&mock.url())
-        .await
-        .unwrap();
-    let h = gcs_header();
-    conn.send(&h, &count(3)).await.unwrap();
-    let frame = mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
-    let mut opaque = None;
-    for _ in 0..20 {
-        let got = recv_until(&conn, Duration::from_secs(2), |m| match m {
-            MavMessage::MISSION_REQUEST_INT(r) => Some(Ok(r.seq)),
-            MavMessage::MISSION_REQUEST(_) => panic!("PX4 requests with MISSION_REQUEST_INT"),
-            MavMessage::MISSION_ACK(a) => Some(Err(a.clone())),
-            _ => None,
-        })
-        .await
-        .expect("request or ACK");
-        match got {
-            Ok(seq) => {
-                conn.send(&h, &item(seq, (1, 1), frame)).await.unwrap();
-            }
-            Err(ack) => {
-                assert_eq!(ack.mavtype, mav::MavMissionResult::MAV_MISSION_ACCEPTED);
-                opaque = Some(ack.opaque_id);
-                break;
-            }
-        }
-    }
-    let opaque = opaque.expect("final ACK");
-    assert_ne!(opaque, 0, "PX4 gives a CRC32 opaque_id");
-    let streamed = recv_until(&conn, Duration::from_secs(3), |m| match m {
-        MavMessage::MISSION_CURRENT(c) => Some((c.mission_id, c.total)),
-        _ => None,
-    })
-    .await
-    .expect("MISSION_CURRENT");
-    assert_eq!(streamed, (opaque, 3));
-    let st = common::wait_until(Duration::from_secs(3), || {
-        mock.state().filter(|s| s["uploads_accepted"] == 1)
-    })
-    .expect("state file shows the accepted upload");
-    assert_eq!(st["mission"].as_array().map(|m| m.len()), Some(3));
-    assert_eq!(st["opaque_id"], opaque);
-    assert_eq!(st["armed"], false);
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ardupilot_mock_requests_with_mission_request_and_nacks_out_of_sequence() {
     let mock = Mock::start(&["--personality", "ardupilot", "--duration", "60"]);
     exchange_heartbeat(&mock.url(), Duration::from_secs(15))
@@ -269,4 +218,455 @@ async fn ardupilot_mock_requests_with_mission_request_and_nacks_out_of_sequence(
     })
     .await;
     assert_eq!(next, Some(1));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Behaviours checked against the real autopilots (ArduCopter 4.5.7 and PX4 1.14 SITL in
+// ../shared/sitl; sitl/README.md lists how). Each test fails against the mock as it was before.
+
+/// A ground station on its own link to a mock: send, wait for messages, command, upload.
+struct Gcs {
+    conn: mavlink::AsyncConnection<MavMessage>,
+    target: (u8, u8),
+}
+
+/// ArduCopter's custom modes and PX4's main/sub modes used below.
+const AP_AUTO: f32 = 3.0;
+const PX4_AUTO_LOITER: u32 = (4 << 16) | (3 << 24);
+
+/// Local NED metres from the mock's default home to MISSION_ITEM_INT lat/lon (1e-7 deg).
+fn latlon_e7(north_m: f64, east_m: f64) -> (i32, i32) {
+    let (lat0, lon0) = (-35.363262f64, 149.165237f64);
+    let lat = lat0 + north_m / 111_319.5;
+    let lon = lon0 + east_m / (111_319.5 * lat0.to_radians().cos());
+    ((lat * 1e7).round() as i32, (lon * 1e7).round() as i32)
+}
+
+fn mission_item(
+    seq: u16,
+    command: mav::MavCmd,
+    frame: mav::MavFrame,
+    p: [f32; 4],
+    ne: (f64, f64),
+    z: f32,
+) -> MavMessage {
+    let (x, y) = if ne == (0.0, 0.0) {
+        (0, 0)
+    } else {
+        latlon_e7(ne.0, ne.1)
+    };
+    MavMessage::MISSION_ITEM_INT(mav::MISSION_ITEM_INT_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        x,
+        y,
+        z,
+        seq,
+        command,
+        target_system: 1,
+        target_component: 1,
+        frame,
+        current: 0,
+        autocontinue: 1,
+        mission_type: mav::MavMissionType::MAV_MISSION_TYPE_MISSION,
+    })
+}
+
+/// A short mission: [ArduPilot's home,] NAV_TAKEOFF to `alt`, waypoints at `wps` (north, east
+/// m) with a DO_CHANGE_SPEED (frame MAV_FRAME_MISSION, 4 m/s) after the first.
+fn short_mission(ardupilot: bool, alt: f32, wps: &[(f64, f64)]) -> Vec<MavMessage> {
+    use mav::MavCmd::*;
+    let rel = mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let mut v = Vec::new();
+    if ardupilot {
+        v.push((
+            MAV_CMD_NAV_WAYPOINT,
+            mav::MavFrame::MAV_FRAME_GLOBAL,
+            [0.0; 4],
+            (0.0, 0.0),
+            584.0,
+        ));
+    }
+    v.push((MAV_CMD_NAV_TAKEOFF, rel, [0.0; 4], (0.0, 0.0), alt));
+    for (i, &ne) in wps.iter().enumerate() {
+        v.push((MAV_CMD_NAV_WAYPOINT, rel, [0.0; 4], ne, alt));
+        if i == 0 {
+            let mission = mav::MavFrame::MAV_FRAME_MISSION;
+            v.push((
+                MAV_CMD_DO_CHANGE_SPEED,
+                mission,
+                [1.0, 4.0, -1.0, 0.0],
+                (0.0, 0.0),
+                0.0,
+            ));
+        }
+    }
+    v.into_iter()
+        .enumerate()
+        .map(|(i, (c, f, p, ne, z))| mission_item(i as u16, c, f, p, ne, z))
+        .collect()
+}
+
+impl Gcs {
+    async fn connect(mock: &Mock) -> Gcs {
+        exchange_heartbeat(&mock.url(), Duration::from_secs(15))
+            .await
+            .unwrap_or_else(|| panic!("no HEARTBEAT from the mock; stderr:\n{}", mock.stderr()));
+        let conn = mavlink::connect_async::<MavMessage>(&mock.url())
+            .await
+            .unwrap();
+        let g = Gcs {
+            conn,
+            target: (1, 1),
+        };
+        g.send(heartbeat()).await; // the mock now streams to this link
+        g
+    }
+
+    async fn send(&self, m: MavMessage) {
+        self.conn.send(&gcs_header(), &m).await.unwrap();
+    }
+
+    async fn until<T>(
+        &self,
+        timeout: Duration,
+        f: impl FnMut(&MavMessage) -> Option<T>,
+    ) -> Option<T> {
+        recv_until(&self.conn, timeout, f).await
+    }
+
+    /// COMMAND_LONG; its result and the STATUSTEXTs that came before its COMMAND_ACK.
+    async fn command_and_texts(
+        &self,
+        command: mav::MavCmd,
+        p: [f32; 7],
+    ) -> (Option<mav::MavResult>, Vec<String>) {
+        self.send(MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: self.target.0,
+            target_component: self.target.1,
+            confirmation: 0,
+        }))
+        .await;
+        let mut texts = Vec::new();
+        let result = self
+            .until(Duration::from_secs(3), |m| match m {
+                MavMessage::STATUSTEXT(s) => {
+                    texts.push(text_of(s));
+                    None
+                }
+                MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+                _ => None,
+            })
+            .await;
+        (result, texts)
+    }
+
+    async fn command(&self, command: mav::MavCmd, p: [f32; 7]) -> Option<mav::MavResult> {
+        self.command_and_texts(command, p).await.0
+    }
+
+    async fn set_mode(&self, custom: f32, sub: f32) -> Option<mav::MavResult> {
+        self.command(
+            mav::MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, custom, sub, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await
+    }
+
+    async fn arm(&self) -> Option<mav::MavResult> {
+        self.command(
+            mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await
+    }
+
+    /// Uploads `items` answering each request; the kinds of request seen (true = _INT) and the
+    /// final MISSION_ACK. Every item is sent as MISSION_ITEM_INT.
+    async fn upload(&self, items: &[MavMessage]) -> (Vec<bool>, Option<mav::MISSION_ACK_DATA>) {
+        self.send(count(items.len() as u16)).await;
+        let mut kinds = Vec::new();
+        for _ in 0..(3 * items.len() + 10) {
+            let got = self
+                .until(Duration::from_secs(3), |m| match m {
+                    MavMessage::MISSION_REQUEST_INT(r) => Some(Ok((true, r.seq))),
+                    MavMessage::MISSION_REQUEST(r) => Some(Ok((false, r.seq))),
+                    MavMessage::MISSION_ACK(a) => Some(Err(a.clone())),
+                    _ => None,
+                })
+                .await;
+            match got {
+                Some(Ok((int, seq))) => {
+                    kinds.push(int);
+                    self.send(items[usize::from(seq)].clone()).await;
+                }
+                Some(Err(ack)) => return (kinds, Some(ack)),
+                None => break,
+            }
+        }
+        (kinds, None)
+    }
+
+    async fn upload_ok(&self, items: &[MavMessage]) -> Vec<bool> {
+        let (kinds, ack) = self.upload(items).await;
+        let ack = ack.expect("a final MISSION_ACK");
+        assert_eq!(ack.mavtype, mav::MavMissionResult::MAV_MISSION_ACCEPTED);
+        kinds
+    }
+
+    /// Waits up to `timeout` for a HEARTBEAT whose armed flag is `armed`.
+    async fn wait_armed(&self, armed: bool, timeout: Duration) -> bool {
+        self.until(timeout, |m| match m {
+            MavMessage::HEARTBEAT(h)
+                if h.base_mode
+                    .contains(mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+                    == armed =>
+            {
+                Some(())
+            }
+            _ => None,
+        })
+        .await
+        .is_some()
+    }
+
+    async fn mission_current(&self) -> mav::MISSION_CURRENT_DATA {
+        self.until(Duration::from_secs(3), |m| match m {
+            MavMessage::MISSION_CURRENT(c) => Some(c.clone()),
+            _ => None,
+        })
+        .await
+        .expect("MISSION_CURRENT")
+    }
+}
+
+fn text_of(s: &mav::STATUSTEXT_DATA) -> String {
+    let end = s.text.iter().position(|&b| b == 0).unwrap_or(s.text.len());
+    String::from_utf8_lossy(&s.text[..end]).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_requests_items_in_the_kind_it_last_received() {
+    // PX4 1.14 SITL: MISSION_REQUEST for item 0, MISSION_REQUEST_INT once a MISSION_ITEM_INT
+    // came (also for the next upload); ACK and MISSION_CURRENT carry no opaque_id / total.
+    let mock = Mock::start(&["--personality", "px4", "--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let items = short_mission(false, 5.0, &[(10.0, 0.0)]);
+    let (kinds, ack) = g.upload(&items).await;
+    let ack = ack.expect("final ACK");
+    assert_eq!(ack.mavtype, mav::MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(kinds, vec![false, true, true], "REQUEST, then REQUEST_INT");
+    assert_eq!(ack.opaque_id, 0, "PX4 1.14 sends no opaque_id");
+    let kinds = g.upload_ok(&items).await;
+    assert_eq!(kinds, vec![true, true, true]);
+    let c = g.mission_current().await;
+    assert_eq!(
+        (c.seq, c.total, c.mission_id),
+        (0, 0, 0),
+        "PX4 1.14 fills only seq"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_with_px4_opaque_id_acks_with_a_crc32_and_streams_it() {
+    let mock = Mock::start(&[
+        "--personality",
+        "px4",
+        "--px4-opaque-id",
+        "--duration",
+        "60",
+    ]);
+    let g = Gcs::connect(&mock).await;
+    let items = short_mission(false, 5.0, &[(10.0, 0.0)]);
+    let (_, ack) = g.upload(&items).await;
+    let ack = ack.expect("final ACK");
+    assert_eq!(ack.mavtype, mav::MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_ne!(ack.opaque_id, 0, "a CRC32 opaque_id");
+    let c = g.mission_current().await;
+    assert_eq!((c.mission_id, c.total), (ack.opaque_id, 3));
+    let st = common::wait_until(Duration::from_secs(3), || {
+        mock.state().filter(|s| s["uploads_accepted"] == 1)
+    })
+    .expect("state file shows the accepted upload");
+    assert_eq!(st["mission"].as_array().map(|m| m.len()), Some(3));
+    assert_eq!(st["opaque_id"], ack.opaque_id);
+    assert_eq!(st["armed"], false);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_boots_in_hold_and_refuses_what_px4_1_14_refuses() {
+    let mock = Mock::start(&["--personality", "px4", "--duration", "60"]);
+    let (_, hb) = exchange_heartbeat(&mock.url(), Duration::from_secs(15))
+        .await
+        .expect("mock up");
+    assert_eq!(hb.custom_mode, PX4_AUTO_LOITER, "PX4 boots in AUTO.LOITER");
+    let g = Gcs::connect(&mock).await;
+    let interval = |id: f32| {
+        g.command(
+            mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [id, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    };
+    use mav::MavResult::*;
+    assert_eq!(interval(0.0).await, Some(MAV_RESULT_FAILED), "HEARTBEAT");
+    assert_eq!(
+        interval(42.0).await,
+        Some(MAV_RESULT_FAILED),
+        "MISSION_CURRENT"
+    );
+    assert_eq!(
+        interval(33.0).await,
+        Some(MAV_RESULT_ACCEPTED),
+        "GLOBAL_POSITION_INT"
+    );
+    g.upload_ok(&short_mission(false, 5.0, &[(10.0, 0.0)]))
+        .await;
+    let r = g
+        .command(
+            mav::MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await;
+    assert_eq!(
+        r,
+        Some(MAV_RESULT_UNSUPPORTED),
+        "1.14 has only MISSION_SET_CURRENT"
+    );
+    g.send(MavMessage::MISSION_SET_CURRENT(
+        mav::MISSION_SET_CURRENT_DATA {
+            seq: 1,
+            target_system: 1,
+            target_component: 1,
+        },
+    ))
+    .await;
+    let seq = g
+        .until(Duration::from_secs(3), |m| match m {
+            MavMessage::MISSION_CURRENT(c) if c.seq != 0 => Some(c.seq),
+            _ => None,
+        })
+        .await;
+    assert_eq!(seq, Some(1));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_disarms_a_vehicle_armed_and_not_flown() {
+    // COM_DISARM_PRFLT: the SITL disarmed 11 s after arming in Hold.
+    let mock = Mock::start(&["--personality", "px4", "--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    assert_eq!(g.arm().await, Some(mav::MavResult::MAV_RESULT_ACCEPTED));
+    let armed_at = std::time::Instant::now();
+    assert!(g.wait_armed(true, Duration::from_secs(3)).await);
+    assert!(
+        g.wait_armed(false, Duration::from_secs(15)).await,
+        "still armed 15 s after arming"
+    );
+    let after = armed_at.elapsed().as_secs_f64();
+    assert!((9.0..13.0).contains(&after), "disarmed after {after:.1} s");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_repeats_item_reached_and_keeps_the_current_item_on_upload() {
+    let mock = Mock::start(&["--personality", "px4", "--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let items = short_mission(false, 3.0, &[(30.0, 0.0), (30.0, 30.0)]);
+    g.upload_ok(&items).await;
+    assert_eq!(
+        g.set_mode(4.0, 4.0).await,
+        Some(mav::MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(g.arm().await, Some(mav::MavResult::MAV_RESULT_ACCEPTED));
+    // the takeoff (seq 0) is reported about ten times, 0.1 s apart
+    let mut copies = 0;
+    let past = g
+        .until(Duration::from_secs(20), |m| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) if r.seq == 0 => {
+                copies += 1;
+                None
+            }
+            MavMessage::MISSION_CURRENT(c) if c.seq >= 1 && copies > 0 => {
+                // let the repeats come in before stopping
+                (copies >= 10).then_some(c.seq)
+            }
+            _ => None,
+        })
+        .await;
+    assert!(
+        past.is_some(),
+        "MISSION_ITEM_REACHED(0) came {copies} times"
+    );
+    assert!(copies >= 10, "MISSION_ITEM_REACHED(0) came {copies} times");
+    // the same mission again while flying item 1: PX4 keeps its current item
+    g.upload_ok(&items).await;
+    for _ in 0..3 {
+        let c = g.mission_current().await;
+        assert!(c.seq >= 1, "the upload reset the current item to {}", c.seq);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_can_refuse_uploads_just_after_boot() {
+    // ArduCopter SITL answered MISSION_COUNT with NO_SPACE ("Only 0 items are supported") for
+    // its first ~2 s; the mock does it with --boot-no-space-s.
+    let mock = Mock::start(&["--boot-no-space-s", "3", "--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let items = short_mission(true, 5.0, &[(10.0, 0.0)]);
+    let (kinds, ack) = g.upload(&items).await;
+    assert!(kinds.is_empty());
+    assert_eq!(
+        ack.map(|a| a.mavtype),
+        Some(mav::MavMissionResult::MAV_MISSION_NO_SPACE)
+    );
+    let text = g
+        .until(Duration::from_secs(3), |m| match m {
+            MavMessage::STATUSTEXT(s) => Some(text_of(s)),
+            _ => None,
+        })
+        .await;
+    assert_eq!(text.as_deref(), Some("Only 0 items are supported"));
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    g.upload_ok(&items).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_reports_states_and_refusals_like_arducopter() {
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let c = g.mission_current().await;
+    assert_eq!(c.mission_mode, 0, "ArduCopter: 0 outside AUTO");
+    g.upload_ok(&short_mission(true, 5.0, &[(10.0, 0.0)])).await;
+    assert_eq!(
+        g.set_mode(AP_AUTO, 0.0).await,
+        Some(mav::MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let c = g
+        .until(Duration::from_secs(3), |m| match m {
+            MavMessage::MISSION_CURRENT(c) if c.mission_mode == 1 => Some(c.clone()),
+            _ => None,
+        })
+        .await
+        .expect("MISSION_CURRENT in AUTO");
+    assert_eq!(
+        c.mission_state,
+        mav::MissionState::MISSION_STATE_ACTIVE,
+        "ArduCopter: ACTIVE in AUTO, disarmed"
+    );
+    let (result, texts) = g
+        .command_and_texts(
+            mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await;
+    assert_eq!(result, Some(mav::MavResult::MAV_RESULT_FAILED));
+    assert_eq!(texts, vec!["Arm: AUTO mode not armable".to_string()]);
 }

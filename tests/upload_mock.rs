@@ -162,7 +162,7 @@ fn assert_mock_holds(mock: &Mock, sent: &[MISSION_ITEM_INT_DATA], ardupilot: boo
 /// Uploads each size in turn over one link to one mock; all must succeed and verify.
 fn matrix(personality: &str, drop: &str, sizes: &[u16], seed: &str) {
     let ardupilot = personality == "ardupilot";
-    let mock = Mock::start(&[
+    let mut args = vec![
         "--personality",
         personality,
         "--drop",
@@ -171,7 +171,11 @@ fn matrix(personality: &str, drop: &str, sizes: &[u16], seed: &str) {
         seed,
         "--capacity",
         "2000",
-    ]);
+    ];
+    if !ardupilot {
+        args.push("--px4-opaque-id"); // the CRC32 of PX4 >= 1.15 (1.14 sends 0)
+    }
+    let mock = Mock::start(&args);
     let rt = runtime();
     rt.block_on(async {
         let link = connect(mock.url()).await;

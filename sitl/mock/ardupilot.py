@@ -2,13 +2,39 @@
 
 from .consts import (
     AP_MODES, AUTO, CMD_DO_CHANGE_SPEED, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT,
-    MAV_MISSION_ACCEPTED, MAV_MISSION_DENIED, MAV_MISSION_ERROR,
-    MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_UNSUPPORTED, MAV_RESULT_ACCEPTED,
-    MAV_RESULT_FAILED, f32, now,
+    MAV_MISSION_ACCEPTED, MAV_MISSION_DENIED, MAV_MISSION_ERROR, MAV_MISSION_INVALID_SEQUENCE,
+    MAV_MISSION_NO_SPACE, MAV_MISSION_UNSUPPORTED, MAV_RESULT_ACCEPTED, MAV_RESULT_FAILED, f32,
+    now,
 )
 
 
 class ArduPilotPersonality:
+    def ap_count(self, src, count, addr):
+        if now() - self.boot_t < self.a.boot_no_space_s:
+            # ArduCopter SITL in its first ~2 s: the mission storage is not ready yet
+            self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
+            self.statustext(4, "Only 0 items are supported", addr)
+            return
+        if self.up is not None:
+            if src != self.up["src"]:
+                self.mission_ack(src[0], src[1], MAV_MISSION_DENIED, addr)
+                return
+            self.up = None  # same GCS restarts
+        if count > self.a.capacity:
+            self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
+            self.statustext(4, f"Only {self.a.capacity} items are supported", addr)
+            return
+        # truncate(): the stored mission is cut to count now (uploads are not atomic)
+        if len(self.mission) > count:
+            del self.mission[max(count, 1):]
+        if count == 0:
+            self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr)
+            self.mission_changed()
+            return
+        self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
+                       items=None)
+        self.send_request()
+
     def ap_item(self, m, src, addr, item):
         up = self.up
         if item["current"] == 2:

@@ -76,6 +76,14 @@ def parse_args(argv):
                         "MISSION_ACK(--nack-result); the stored mission stays")
     p.add_argument("--nack-result", type=int, default=MAV_MISSION_DENIED,
                    help="MAV_MISSION_RESULT for --nack-uploads-after (default 14, DENIED)")
+    p.add_argument("--px4-opaque-id", action="store_true",
+                   help="PX4 personality: give a CRC32 opaque_id in MISSION_ACK, MISSION_COUNT and "
+                        "MISSION_CURRENT, and fill MISSION_CURRENT's total/state/mode, as PX4 >= 1.15 "
+                        "does by its source (PX4 1.14, the SITL, sends 0 and only seq)")
+    p.add_argument("--boot-no-space-s", type=float, default=0.0,
+                   help="ArduPilot personality: answer MISSION_COUNT with MAV_MISSION_NO_SPACE "
+                        "(\"Only 0 items are supported\") for S seconds after boot, as ArduCopter "
+                        "SITL does for ~2 s (default 0: off)")
     p.add_argument("--state", default=None,
                    help="JSON file rewritten (atomically) at 5 Hz with the vehicle's true state: "
                         "armed, mode, position/velocity NED, current item, stored mission")
@@ -90,7 +98,7 @@ def parse_args(argv):
         a.drop_in = a.drop
     if a.drop_out is None:
         a.drop_out = a.drop
-    for n in ("delay_ms", "jitter_ms", "duration", "lag_s", "wind_after"):
+    for n in ("delay_ms", "jitter_ms", "duration", "lag_s", "wind_after", "boot_no_space_s"):
         if getattr(a, n) < 0:
             p.error(f"--{n.replace('_', '-')} must be >= 0")
     if a.v_max <= 0 or a.a_max <= 0 or a.sim_hz <= 0:

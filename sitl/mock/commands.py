@@ -4,11 +4,11 @@ start, set-current, message intervals."""
 import math
 
 from .consts import (
-    AP_ARMABLE, AP_TAKEOFF_MODES, AUTO, BRAKE, CMD_COMPONENT_ARM_DISARM,
-    CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_NAV_LAND,
-    CMD_NAV_RTL, CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL,
-    DEFAULT_INTERVALS, GUIDED, LAND, LOITER, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED,
-    MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED, PX4_MAIN_AUTO, PX4_SUB_LAND, PX4_SUB_MISSION,
+    AP_ARMABLE, AP_MODE_NAMES, AP_TAKEOFF_MODES, AUTO, BRAKE, CMD_COMPONENT_ARM_DISARM,
+    CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_NAV_LAND, CMD_NAV_RTL,
+    CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, DEFAULT_INTERVALS, GUIDED,
+    LAND, LOITER, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED, PX4_FIXED_STREAMS, PX4_MAIN_AUTO, PX4_SUB_LAND, PX4_SUB_MISSION,
     PX4_SUB_RTL, PX4_SUB_TAKEOFF, RTL, STABILIZE, STREAMABLE, now,
 )
 
@@ -31,6 +31,8 @@ class Commands:
             r = self.cmd_set_mode(int(p[0]), p[1], p[2])
         elif cmd == CMD_NAV_TAKEOFF:
             r = self.cmd_takeoff(p[6])
+        elif cmd == CMD_DO_SET_MISSION_CURRENT and not self.ap:
+            r = MAV_RESULT_UNSUPPORTED  # PX4 1.14: only the MISSION_SET_CURRENT message
         elif cmd == CMD_DO_SET_MISSION_CURRENT:
             seq = int(p[0])
             if seq == -1:
@@ -65,7 +67,7 @@ class Commands:
             if self.armed:
                 return MAV_RESULT_ACCEPTED
             if self.ap and self.mode not in AP_ARMABLE and int(p[1]) != 2989:
-                self.statustext(3, "Arm: Mode not armable", addr)
+                self.statustext(3, f"Arm: {AP_MODE_NAMES.get(self.mode, 'Mode')} mode not armable", addr)
                 return MAV_RESULT_FAILED
             self.armed = True
             self.landed = True
@@ -154,7 +156,7 @@ class Commands:
         return MAV_RESULT_ACCEPTED
 
     def cmd_interval(self, mid, interval_us):
-        if mid not in STREAMABLE:
+        if mid not in STREAMABLE or (not self.ap and mid in PX4_FIXED_STREAMS):
             return MAV_RESULT_FAILED
         if interval_us < 0:
             self.intervals[mid] = None

@@ -66,6 +66,9 @@ DISARM_DELAY_S = 10.0  # ArduCopter DISARM_DELAY: armed and landed without takin
 
 DEFAULT_INTERVALS = {0: 1.0, 1: 1.0, 32: 0.25, 33: 0.25, 42: 1.0, 245: 1.0}
 STREAMABLE = set(DEFAULT_INTERVALS) | {74}
+PX4_FIXED_STREAMS = {0, 42}  # PX4 1.14 refuses SET_MESSAGE_INTERVAL for HEARTBEAT, MISSION_CURRENT
+PX4_REACHED_COPIES = 11  # PX4 1.14 sends MISSION_ITEM_REACHED 11 times, 0.1 s apart
+PX4_DISARM_PRFLT_S = 10.0  # PX4 COM_DISARM_PRFLT: armed and not taken off
 
 SIGNING_EPOCH = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps are 10 us since then
 

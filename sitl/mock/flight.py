@@ -7,9 +7,10 @@ import sys
 from .consts import (
     AUTO, CMD_DO_CHANGE_SPEED, CMD_NAV_DELAY, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
     CMD_NAV_LOITER_UNLIM, CMD_NAV_RTL, CMD_NAV_SPLINE_WAYPOINT, CMD_NAV_TAKEOFF,
-    CMD_NAV_WAYPOINT, DISARM_DELAY_S, GUIDED, GUID_TIMEOUT_S, LAND, POS_P, PX4_MAIN_AUTO,
-    PX4_OFFBOARD_LOSS_S, PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_TAKEOFF, RTL, RTL_ALT_M,
-    SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M, WPNAV_SPEED_MPS, now,
+    CMD_NAV_WAYPOINT, DISARM_DELAY_S, GUIDED, GUID_TIMEOUT_S, LAND, POS_P, PX4_DISARM_PRFLT_S,
+    PX4_MAIN_AUTO, PX4_OFFBOARD_LOSS_S, PX4_REACHED_COPIES, PX4_SUB_LOITER, PX4_SUB_RTL,
+    PX4_SUB_TAKEOFF, RTL, RTL_ALT_M, SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
+    WPNAV_SPEED_MPS, now,
 )
 from .geo import vnorm, vclamp
 
@@ -123,6 +124,7 @@ class FlightModel:
                     self.wp_speed = min(it["param2"], self.a.v_max)
                 elif it["param2"] == -2:
                     self.wp_speed = min(WPNAV_SPEED_MPS, self.a.v_max)
+                self.item_reached(self.current)  # both stacks report DO items reached too
                 self.current += 1
                 continue
             if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_TAKEOFF, CMD_NAV_LOITER_TIME, CMD_NAV_LAND,
@@ -227,9 +229,27 @@ class FlightModel:
         self.next_nav(t)
 
     def item_reached(self, seq):
+        if self.ap:
+            # ArduPilot queues one deferred MISSION_ITEM_REACHED: a NAV item and the DO items
+            # run right after it in the same step report only the last seq
+            self.reached_pending = seq
+            return
+        for k in range(PX4_REACHED_COPIES):
+            self.schedule(now() + 0.1 * k, self.send_reached, seq)
+
+    def send_reached(self, seq):
         self.send(self.tx.mission_item_reached_encode(seq))
 
+    def flush_reached(self):
+        if self.reached_pending is not None:
+            seq, self.reached_pending = self.reached_pending, None
+            self.send_reached(seq)
+
     def sim_step(self):
+        self.sim_step_physics()
+        self.flush_reached()
+
+    def sim_step_physics(self):
         t = now()
         dt = min(max(t - self.last_sim, 0.0), 0.2)
         self.last_sim = t
@@ -271,6 +291,7 @@ class FlightModel:
             self.landed = False
         if self.armed and self.landed and self.takeoff_target is None and \
                 not (self.behaviour == AUTO and self.nav is not None) and \
-                t - self.landed_since > DISARM_DELAY_S and self.ap:
-            sys.stderr.write("mock: auto-disarm (DISARM_DELAY)\n")
+                t - self.landed_since > (DISARM_DELAY_S if self.ap else PX4_DISARM_PRFLT_S):
+            # ArduCopter DISARM_DELAY, PX4 COM_DISARM_PRFLT: armed on the ground, not taking off
+            sys.stderr.write("mock: auto-disarm (DISARM_DELAY / COM_DISARM_PRFLT)\n")
             self.disarm()

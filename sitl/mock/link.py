@@ -9,7 +9,7 @@ import struct
 import sys
 
 from .consts import mavlink
-from .consts import (SIGNING_EPOCH, now)
+from .consts import SIGNING_EPOCH, now
 
 
 class Link:

@@ -9,8 +9,7 @@ import zlib
 
 from .consts import (
     AUTO, MAV_MISSION_ACCEPTED, MAV_MISSION_DENIED, MAV_MISSION_ERROR,
-    MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_NO_SPACE, MAV_MISSION_OPERATION_CANCELLED,
-    MAV_MISSION_UNSUPPORTED, now,
+    MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_OPERATION_CANCELLED, MAV_MISSION_UNSUPPORTED, now,
 )
 
 
@@ -27,60 +26,22 @@ class MissionProtocol:
         if not self.mission_type_ok(m, addr):
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
-        count = m.count
         n_after = self.a.nack_uploads_after
         if n_after is not None and self.uploads_accepted >= n_after and self.up is None:
             self.mission_ack(src[0], src[1], self.a.nack_result, addr)
             return
         if self.ap:
-            if self.up is not None:
-                if src != self.up["src"]:
-                    self.mission_ack(src[0], src[1], MAV_MISSION_DENIED, addr)
-                    return
-                self.up = None  # same GCS restarts
-            if count > self.a.capacity:
-                self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
-                self.statustext(4, f"Only {self.a.capacity} items are supported", addr)
-                return
-            # truncate(): the stored mission is cut to count now (uploads are not atomic)
-            if len(self.mission) > count:
-                del self.mission[max(count, 1):]
-            if count == 0:
-                self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr)
-                self.mission_changed()
-                return
-            self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
-                           items=None)
-            self.send_request()
+            self.ap_count(src, m.count, addr)
         else:
-            if self.up is not None:
-                if src == self.up["src"] and self.up["next"] == 0:
-                    self.up["t_recv"] = now()
-                    self.send_request()  # our request was lost, try again
-                    return
-                self.statustext(2, "WPM: REJ. CMD: Busy", addr)
-                self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
-                return
-            if count > self.a.capacity:
-                self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
-                return
-            if count == 0:
-                self.mission = []
-                self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr,
-                                 opaque_id=self.opaque_id())
-                self.mission_changed()
-                return
-            self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
-                           items=[])
-            self.send_request()
-        self.px4_done = None
+            self.px4_count(src, m.count, addr)
 
     def send_request(self):
         up = self.up
         if up is None:
             return
         s, c = up["src"]
-        if self.ap:
+        if self.ap or not self.px4_int_mode:
+            # ArduPilot always; PX4 until it has received a MISSION_ITEM_INT
             msg = self.tx.mission_request_encode(s, c, up["next"], 0)
         else:
             msg = self.tx.mission_request_int_encode(s, c, up["next"], 0)
@@ -90,9 +51,11 @@ class MissionProtocol:
     def on_MISSION_ITEM(self, m, addr):
         if self.ap:
             self.statustext(6, "got MISSION_ITEM; GCS should send MISSION_ITEM_INT", addr)
+        else:
+            self.px4_int_mode = False  # PX4 answers in the kind of item it last received
         item = dict(frame=m.frame, command=m.command, current=m.current,
                     autocontinue=m.autocontinue, param1=m.param1, param2=m.param2,
-                    param3=m.param3, param4=m.param4, z=m.z)
+                    param3=m.param3, param4=m.param4, z=m.z, is_int=False)
         if m.frame in (0, 3, 5, 6, 10, 11):
             item["x"], item["y"] = int(m.x * 1e7), int(m.y * 1e7)
         else:
@@ -100,12 +63,15 @@ class MissionProtocol:
         self.mission_item(m, addr, item)
 
     def on_MISSION_ITEM_INT(self, m, addr):
+        if not self.ap:
+            self.px4_int_mode = True
         item = dict(frame=m.frame, command=m.command, current=m.current,
                     autocontinue=m.autocontinue, param1=m.param1, param2=m.param2,
-                    param3=m.param3, param4=m.param4, x=m.x, y=m.y, z=m.z)
+                    param3=m.param3, param4=m.param4, x=m.x, y=m.y, z=m.z, is_int=True)
         self.mission_item(m, addr, item)
 
     def mission_item(self, m, addr, item):
+        is_int = item.pop("is_int")
         src = (m.get_srcSystem(), m.get_srcComponent())
         mt = getattr(m, "mission_type", 0)
         if mt != 0:
@@ -114,7 +80,7 @@ class MissionProtocol:
         if self.ap:
             self.ap_item(m, src, addr, item)
         else:
-            self.px4_item(m, src, addr, item)
+            self.px4_item(m, src, addr, item, is_int)
 
     def upload_update(self):
         up = self.up
@@ -161,7 +127,10 @@ class MissionProtocol:
             if self.current >= n:
                 self.current = max(1, n - 1) if n > 1 else 1
         else:
-            self.current = 0
+            # PX4 1.14 keeps the current index of a mission changed in flight (and flies to
+            # the new item there)
+            if self.current >= n or self.mission_state == "complete":
+                self.current = 0
             if self.behaviour == AUTO:
                 self.nav = None
         if self.mission_state == "complete":
@@ -266,15 +235,18 @@ class MissionProtocol:
             state = 1
         elif self.mission_state == "complete":
             state = 5
-        elif self.behaviour == AUTO and self.armed:
-            state = 3
-        elif self.mission_state == "started":
+        elif self.behaviour == AUTO and (self.armed or self.ap):
+            state = 3  # ArduCopter: ACTIVE in AUTO even disarmed
+        elif self.mission_state == "started" and not self.ap:
             state = 4
         else:
-            state = 2
-        mode = 1 if self.behaviour == AUTO else 2
-        msg = self.tx.mission_current_encode(self.current, total, state, mode)
-        payload = struct.pack("<HHBBIII", self.current, total, state, mode, self.opaque_id(), 0, 0)
+            state = 2  # ArduCopter: NOT_STARTED outside AUTO, even after a paused mission
+        mode = 1 if self.behaviour == AUTO else (0 if self.ap else 2)
+        seq = self.current
+        if not self.ap and not self.a.px4_opaque_id:
+            total = state = mode = 0  # PX4 1.14 fills in only seq
+        msg = self.tx.mission_current_encode(seq, total, state, mode)
+        payload = struct.pack("<HHBBIII", seq, total, state, mode, self.opaque_id(), 0, 0)
         return msg, payload
 
     def send_mission_current(self, addr=None):
@@ -282,8 +254,8 @@ class MissionProtocol:
         self.send(msg, addr, payload=payload)
 
     def opaque_id(self):
-        if self.ap:
-            return 0  # ArduPilot sends no opaque_id
+        if self.ap or not self.a.px4_opaque_id:
+            return 0  # ArduPilot and PX4 1.14 send none (PX4 >= 1.15: a CRC32, --px4-opaque-id)
         crc = 0
         for it in self.mission:
             raw = struct.pack("<BHBffffiif", it["frame"], it["command"], it["autocontinue"],

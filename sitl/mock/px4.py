@@ -2,15 +2,39 @@
 
 from .consts import (
     AUTO, CMD_NAV_SPLINE_WAYPOINT, GUIDED, LAND, LOITER, MAV_MISSION_ACCEPTED,
-    MAV_MISSION_ERROR, MAV_MISSION_UNSUPPORTED, MAV_MISSION_UNSUPPORTED_FRAME,
-    MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_UNSUPPORTED,
-    PX4_MAIN_ALTCTL, PX4_MAIN_AUTO, PX4_MAIN_MANUAL, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL,
-    PX4_SUB_LAND, PX4_SUB_LOITER, PX4_SUB_MISSION, PX4_SUB_RTL, PX4_SUB_TAKEOFF, RTL, now,
+    MAV_MISSION_ERROR, MAV_MISSION_NO_SPACE, MAV_MISSION_UNSUPPORTED,
+    MAV_MISSION_UNSUPPORTED_FRAME, MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED, PX4_MAIN_ALTCTL, PX4_MAIN_AUTO, PX4_MAIN_MANUAL, PX4_MAIN_OFFBOARD,
+    PX4_MAIN_POSCTL, PX4_SUB_LAND, PX4_SUB_LOITER, PX4_SUB_MISSION, PX4_SUB_RTL,
+    PX4_SUB_TAKEOFF, RTL, now,
 )
 
 
 class Px4Personality:
-    def px4_item(self, m, src, addr, item):
+    def px4_count(self, src, count, addr):
+        if self.up is not None:
+            if src == self.up["src"] and self.up["next"] == 0:
+                self.up["t_recv"] = now()
+                self.send_request()  # our request was lost, try again
+                return
+            self.statustext(2, "WPM: REJ. CMD: Busy", addr)
+            self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
+            return
+        if count > self.a.capacity:
+            self.mission_ack(src[0], src[1], MAV_MISSION_NO_SPACE, addr)
+            return
+        if count == 0:
+            self.mission = []
+            self.mission_ack(src[0], src[1], MAV_MISSION_ACCEPTED, addr,
+                             opaque_id=self.opaque_id())
+            self.mission_changed()
+            return
+        self.up = dict(src=src, addr=addr, count=count, next=0, t_recv=now(), t_req=0.0,
+                       items=[])
+        self.send_request()
+        self.px4_done = None
+
+    def px4_item(self, m, src, addr, item, is_int):
         up = self.up
         if up is None:
             done = getattr(self, "px4_done", None)
@@ -28,7 +52,7 @@ class Px4Personality:
             return
         if m.seq != up["next"]:
             return  # PX4 ignores out-of-sequence items silently
-        err = self.px4_check(item)
+        err = self.px4_check(item, is_int)
         if err != MAV_MISSION_ACCEPTED:
             self.up = None
             self.mission_ack(src[0], src[1], err, addr)
@@ -49,10 +73,12 @@ class Px4Personality:
             return
         self.send_request()
 
-    def px4_check(self, it):
+    def px4_check(self, it, is_int):
         frame, cmd = it["frame"], it["command"]
         if cmd == CMD_NAV_SPLINE_WAYPOINT:
             return MAV_MISSION_UNSUPPORTED
+        if not is_int and frame in (5, 6):
+            return MAV_MISSION_UNSUPPORTED_FRAME  # an _INT frame in a float MISSION_ITEM
         if frame in (0, 3, 5, 6):
             return MAV_MISSION_ACCEPTED
         if frame == 2:

@@ -5,7 +5,7 @@ import json
 import math
 import os
 
-from .consts import (AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, now)
+from .consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, now
 from .geo import vnorm
 
 

@@ -10,8 +10,8 @@ import sys
 
 from .consts import mavlink
 from .consts import (
-    CMD_NAV_WAYPOINT, DEFAULT_INTERVALS, LOITER, PX4_MAIN_POSCTL, SIGNING_EPOCH, STABILIZE,
-    WPNAV_SPEED_MPS, f32, now,
+    CMD_NAV_WAYPOINT, DEFAULT_INTERVALS, LOITER, PX4_MAIN_AUTO, PX4_SUB_LOITER, SIGNING_EPOCH,
+    STABILIZE, WPNAV_SPEED_MPS, f32, now,
 )
 from .geo import Geo
 from .ardupilot import ArduPilotPersonality
@@ -63,8 +63,11 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.intervals = dict(DEFAULT_INTERVALS)
         self.next_due = {k: self.boot_t for k in self.intervals}
         self.armed = False
-        self.mode = STABILIZE if self.ap else (PX4_MAIN_POSCTL << 16)
+        # ArduCopter boots in STABILIZE, PX4 1.14 in AUTO.LOITER (Hold)
+        self.mode = STABILIZE if self.ap else (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24)
         self.behaviour = STABILIZE if self.ap else LOITER
+        self.px4_int_mode = False  # PX4 requests with MISSION_REQUEST until a MISSION_ITEM_INT
+        self.reached_pending = None  # ArduPilot: the latest MISSION_ITEM_REACHED of a step
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
         self.landed = True
