@@ -14,7 +14,7 @@ use mavlink::dialects::common::{
     MavState, MavType, HEARTBEAT_DATA, MISSION_ACK_DATA, MISSION_ITEM_INT_DATA,
     MISSION_REQUEST_INT_DATA,
 };
-use skyrelay::mavlink::mission_upload::{
+use skyrelay::mavlink::mission::{
     self, AckState, MissionError, PreviousMission, Step, UploadConfig, UploadReport,
 };
 use skyrelay::mavlink::transport::{Link, LinkConfig};
@@ -181,7 +181,7 @@ fn matrix(personality: &str, drop: &str, sizes: &[u16], seed: &str) {
         let link = connect(mock.url()).await;
         for &n in sizes {
             let items = mission(n, ardupilot);
-            let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+            let r = mission::upload(&link, &items, &test_cfg()).await;
             report_line(
                 &format!("personality={personality} drop={drop} seed={seed}"),
                 n,
@@ -259,7 +259,7 @@ fn duplicates_reordering_and_corruption_are_survived() {
         rt.block_on(async {
             let link = connect(mock.url()).await;
             let items = mission(200, ardupilot);
-            let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+            let r = mission::upload(&link, &items, &test_cfg()).await;
             report_line(
                 &format!("personality={personality} drop=0.1 dup=0.05 reorder=0.05 corrupt=0.03"),
                 200,
@@ -280,7 +280,7 @@ fn mavsdk_vehicle_receives_exactly_what_was_sent() {
     let items = mission(200, false);
     rt.block_on(async {
         let link = connect(v.url()).await;
-        let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+        let r = mission::upload(&link, &items, &test_cfg()).await;
         report_line("peer=mavsdk", 200, &r);
         let r = r.unwrap_or_else(|e| panic!("{e}\nvehicle stderr:\n{}", v.stderr()));
         assert!(r.verified);
@@ -311,15 +311,12 @@ fn mavsdk_vehicle_receives_exactly_what_was_sent() {
 
 fn variant(e: &MissionError) -> String {
     match e {
-        MissionError::VehicleError { .. } => "ERROR".into(),
-        MissionError::UnsupportedFrame { .. } => "UNSUPPORTED_FRAME".into(),
-        MissionError::Unsupported { .. } => "UNSUPPORTED".into(),
-        MissionError::NoSpace { .. } => "NO_SPACE".into(),
-        MissionError::Invalid { .. } => "INVALID".into(),
-        MissionError::InvalidParam { param, .. } => format!("INVALID_PARAM{param}"),
-        MissionError::InvalidSequence { .. } => "INVALID_SEQUENCE".into(),
-        MissionError::Denied { .. } => "DENIED".into(),
-        MissionError::Cancelled { .. } => "OPERATION_CANCELLED".into(),
+        MissionError::Rejected { result, .. } => match e.invalid_param() {
+            Some(n) => format!("INVALID_PARAM{n}"),
+            None => format!("{result:?}")
+                .trim_start_matches("MAV_MISSION_")
+                .to_string(),
+        },
         other => format!("{other:?}"),
     }
 }
@@ -360,11 +357,11 @@ fn every_nack_is_its_own_error() {
             let link = connect(mock.url()).await;
             let ardupilot = personality == "ardupilot";
             let first = mission(12, ardupilot);
-            mission_upload::upload(&link, &first, &test_cfg())
+            mission::upload(&link, &first, &test_cfg())
                 .await
                 .unwrap_or_else(|e| panic!("first upload: {e}"));
             let second = mission(30, ardupilot);
-            let e = mission_upload::upload(&link, &second, &test_cfg())
+            let e = mission::upload(&link, &second, &test_cfg())
                 .await
                 .expect_err("the mock NACKs the second upload");
             assert_eq!(variant(&e), name, "code {code}: {e}");
@@ -387,13 +384,14 @@ fn vehicle_side_rejections() {
     let mock = Mock::start(&["--personality", "ardupilot", "--capacity", "50"]);
     rt.block_on(async {
         let link = connect(mock.url()).await;
-        let e = mission_upload::upload(&link, &mission(51, true), &test_cfg())
+        let e = mission::upload(&link, &mission(51, true), &test_cfg())
             .await
             .expect_err("above capacity");
         assert!(
             matches!(
                 e,
-                MissionError::NoSpace {
+                MissionError::Rejected {
+                    result: MavMissionResult::MAV_MISSION_NO_SPACE,
                     step: Step::Count,
                     ..
                 }
@@ -406,18 +404,19 @@ fn vehicle_side_rejections() {
     rt.block_on(async {
         let link = connect(mock.url()).await;
         let good = mission(10, false);
-        mission_upload::upload(&link, &good, &test_cfg())
+        mission::upload(&link, &good, &test_cfg())
             .await
             .expect("good mission");
         let mut local = mission(10, false);
         local[6].frame = MavFrame::MAV_FRAME_LOCAL_NED;
-        let e = mission_upload::upload(&link, &local, &test_cfg())
+        let e = mission::upload(&link, &local, &test_cfg())
             .await
             .expect_err("local frame");
         assert!(
             matches!(
                 e,
-                MissionError::UnsupportedFrame {
+                MissionError::Rejected {
+                    result: MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
                     step: Step::Items,
                     seq: Some(6),
                     ..
@@ -428,10 +427,19 @@ fn vehicle_side_rejections() {
         assert_eq!(e.previous(), Some(PreviousMission::Intact), "PX4 is atomic");
         let mut spline = mission(10, false);
         spline[3].command = MavCmd::MAV_CMD_NAV_SPLINE_WAYPOINT;
-        let e = mission_upload::upload(&link, &spline, &test_cfg())
+        let e = mission::upload(&link, &spline, &test_cfg())
             .await
             .expect_err("spline");
-        assert!(matches!(e, MissionError::Unsupported { .. }), "{e:?}");
+        assert!(
+            matches!(
+                e,
+                MissionError::Rejected {
+                    result: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
         assert_mock_holds(&mock, &good, false);
     });
 }
@@ -455,7 +463,7 @@ fn silent_vehicle_times_out_within_the_bound() {
         }
         let cfg = test_cfg();
         let t0 = Instant::now();
-        let e = mission_upload::upload(&link, &mission(20, true), &cfg)
+        let e = mission::upload(&link, &mission(20, true), &cfg)
             .await
             .expect_err("silent vehicle");
         let took = t0.elapsed();
@@ -490,7 +498,7 @@ fn reboot_mid_upload_is_restarted_never_false_success() {
         rt.block_on(async {
             let link = connect(mock.url()).await;
             let items = mission(200, ardupilot);
-            let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+            let r = mission::upload(&link, &items, &test_cfg()).await;
             report_line(
                 &format!("personality={personality} reboot-after-items=60"),
                 200,
@@ -594,7 +602,7 @@ fn garbage_and_foreign_system_are_ignored() {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let inj = spawn_injector(mock.port(), stop.clone(), false);
         let items = mission(200, true);
-        let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+        let r = mission::upload(&link, &items, &test_cfg()).await;
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let injected = inj.join().expect("injector");
         report_line(
@@ -632,7 +640,7 @@ fn signed_link_rejects_unsigned_injector() {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let inj = spawn_injector(mock.port(), stop.clone(), true);
         let items = mission(100, false);
-        let r = mission_upload::upload(&link, &items, &test_cfg()).await;
+        let r = mission::upload(&link, &items, &test_cfg()).await;
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let injected = inj.join().expect("injector");
         report_line("personality=px4 signed + unsigned injector", 100, &r);
@@ -650,7 +658,7 @@ fn signed_link_rejects_unsigned_injector() {
     let mock = Mock::start_udpout(&["--personality", "px4", "--signing-key", &key_arg]);
     rt.block_on(async {
         let link = connect(mock.url()).await;
-        let e = mission_upload::upload(&link, &mission(10, false), &test_cfg())
+        let e = mission::upload(&link, &mission(10, false), &test_cfg())
             .await
             .expect_err("unsigned uploader");
         assert!(
@@ -709,7 +717,7 @@ fn cli_upload_download_and_exit_codes() {
         out.stdout
     );
     let got = skyrelay::mission::wpl::read_file(&back).expect("read back");
-    mission_upload::compare_missions(
+    mission::compare_missions(
         &items,
         &got,
         Some(skyrelay::autopilot::Autopilot::Ardupilot),
@@ -800,10 +808,8 @@ fn set_current_clear_and_download() {
             let link = connect(mock.url()).await;
             let cfg = test_cfg();
             let items = mission(20, ardupilot);
-            mission_upload::upload(&link, &items, &cfg)
-                .await
-                .expect("upload");
-            mission_upload::set_current(&link, 7, &cfg)
+            mission::upload(&link, &items, &cfg).await.expect("upload");
+            mission::set_current(&link, 7, &cfg)
                 .await
                 .unwrap_or_else(|e| panic!("{personality}: set_current: {e}"));
             let deadline = Instant::now() + Duration::from_secs(5);
@@ -814,14 +820,12 @@ fn set_current_clear_and_download() {
                 );
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
-            let e = mission_upload::set_current(&link, 500, &cfg)
+            let e = mission::set_current(&link, 500, &cfg)
                 .await
                 .expect_err("seq beyond the mission");
             assert_eq!(e.step(), Some(Step::SetCurrent), "{e}");
-            let got = mission_upload::download(&link, &cfg)
-                .await
-                .expect("download");
-            mission_upload::compare_missions(
+            let got = mission::download(&link, &cfg).await.expect("download");
+            mission::compare_missions(
                 &items,
                 &got,
                 if ardupilot {
@@ -831,8 +835,8 @@ fn set_current_clear_and_download() {
                 },
             )
             .expect("download matches the upload");
-            mission_upload::clear(&link, &cfg).await.expect("clear");
-            let got = mission_upload::download(&link, &cfg)
+            mission::clear(&link, &cfg).await.expect("clear");
+            let got = mission::download(&link, &cfg)
                 .await
                 .expect("download after clear");
             // ArduPilot always holds home at seq 0.

@@ -4,7 +4,7 @@
 //! download failed.
 
 use super::upload::{LinkArgs, EXIT_MISSION};
-use skyrelay::mavlink::mission_upload;
+use skyrelay::mavlink::mission;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -40,7 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         };
         let t0 = std::time::Instant::now();
-        match mission_upload::download_full(&link, &cfg).await {
+        match mission::download_full(&link, &cfg).await {
             Ok(d) => {
                 skyrelay::mission::wpl::write_file(&args.out, &d.items)?;
                 let seconds = t0.elapsed().as_secs_f64();

@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use skyrelay::config::{Autopilot, Mission};
-use skyrelay::mavlink::mission_upload::{self, UploadConfig, UploadReport};
+use skyrelay::mavlink::mission::{self, UploadConfig, UploadReport};
 use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -211,7 +211,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         };
         let items = items_for(src, &target)?;
-        let r = mission_upload::upload(&link, &items, &cfg).await;
+        let r = mission::upload(&link, &items, &cfg).await;
         let tgt = format!(
             "{}:{} ({:?})",
             target.system, target.component, target.autopilot
@@ -262,8 +262,8 @@ pub fn summary(r: &UploadReport, target: &str) -> String {
         "NOT verified"
     };
     let ack = match r.ack {
-        mission_upload::AckState::Accepted => "ACK accepted".to_string(),
-        mission_upload::AckState::Missing => "final ACK lost, settled by read-back".to_string(),
+        mission::AckState::Accepted => "ACK accepted".to_string(),
+        mission::AckState::Missing => "final ACK lost, settled by read-back".to_string(),
     };
     let mut s = format!(
         "uploaded {} items to {target} in {:.2} s, {} retries, {verified} ({ack}",

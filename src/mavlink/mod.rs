@@ -1,8 +1,11 @@
 //! MAVLink transport and protocols: connection strings, heartbeats, target discovery, signing
-//! (transport), the mission upload/download state machines (mission_upload), telemetry as typed
+//! (transport), the mission protocol (mission: pure upload/download state machines, their driver,
+//! per-autopilot verification), telemetry as typed
 //! events (telemetry), and commands and setpoint streaming (guided). Knows nothing of the paper.
 
 pub mod guided;
-pub mod mission_upload;
+pub mod mission;
+/// The mission protocol's former name, kept while the daemon moves to [`mission`].
+pub use mission as mission_upload;
 pub mod telemetry;
 pub mod transport;

@@ -1,8 +1,10 @@
 //! State-machine tests without a socket: a discrete-time simulation of ArduPilot- and PX4-like
 //! vehicles (as their sources behave on the wire) behind a lossy, duplicating channel.
 
+use super::driver::RebootWatch;
 use super::*;
 use ::mavlink::dialects::common::MavFrame;
+use ::mavlink::dialects::common::{MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_REQUEST_INT_DATA};
 
 const TGT: (u8, u8) = (1, 1);
 
@@ -552,14 +554,19 @@ fn every_nack_has_its_own_error() {
             .result
             .unwrap_err();
         let got = match &e {
-            MissionError::VehicleError { .. } => "VehicleError".to_string(),
-            MissionError::UnsupportedFrame { .. } => "UnsupportedFrame".into(),
-            MissionError::Unsupported { .. } => "Unsupported".into(),
-            MissionError::NoSpace { .. } => "NoSpace".into(),
-            MissionError::Invalid { .. } => "Invalid".into(),
-            MissionError::InvalidParam { param, .. } => format!("InvalidParam{param}"),
-            MissionError::Denied { .. } => "Denied".into(),
-            MissionError::Cancelled { .. } => "Cancelled".into(),
+            MissionError::Rejected { result, .. } => match e.invalid_param() {
+                Some(n) => format!("InvalidParam{n}"),
+                None => match result {
+                    MAV_MISSION_ERROR => "VehicleError".into(),
+                    MAV_MISSION_UNSUPPORTED_FRAME => "UnsupportedFrame".into(),
+                    MAV_MISSION_UNSUPPORTED => "Unsupported".into(),
+                    MAV_MISSION_NO_SPACE => "NoSpace".into(),
+                    MAV_MISSION_INVALID => "Invalid".into(),
+                    MAV_MISSION_DENIED => "Denied".into(),
+                    MAV_MISSION_OPERATION_CANCELLED => "Cancelled".into(),
+                    other => format!("{other:?}"),
+                },
+            },
             other => format!("{other:?}"),
         };
         assert_eq!(got, name);
@@ -604,7 +611,8 @@ fn no_space_at_count_and_ardupilot_partial_write_is_reported() {
     assert!(
         matches!(
             e,
-            MissionError::NoSpace {
+            MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_NO_SPACE,
                 step: Step::Count,
                 ..
             }
@@ -841,7 +849,8 @@ fn late_error_nack_at_count_is_tolerated_a_lasting_one_reported() {
     assert!(
         matches!(
             e,
-            MissionError::VehicleError {
+            MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_ERROR,
                 step: Step::Count,
                 ..
             }
@@ -1013,7 +1022,8 @@ fn download_tolerates_busy_and_stale_nacks_then_reports_them() {
     assert!(
         matches!(
             e,
-            MissionError::Denied {
+            MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_DENIED,
                 step: Step::DownloadCount,
                 ..
             }
@@ -1028,7 +1038,10 @@ fn download_tolerates_busy_and_stale_nacks_then_reports_them() {
     )));
     assert!(matches!(
         &a[..],
-        [Action::Finish(Err(MissionError::Unsupported { .. }))]
+        [Action::Finish(Err(MissionError::Rejected {
+            result: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+            ..
+        }))]
     ));
 }
 
@@ -1260,7 +1273,8 @@ fn ardupilot_no_space_while_booting_is_retried_a_real_one_is_not() {
     assert!(
         matches!(
             &a[..],
-            [Action::Finish(Err(MissionError::NoSpace {
+            [Action::Finish(Err(MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_NO_SPACE,
                 step: Step::Count,
                 previous: PreviousMission::Intact,
                 ..
@@ -1273,7 +1287,13 @@ fn ardupilot_no_space_while_booting_is_retried_a_real_one_is_not() {
     m.step(Event::Start);
     let a = m.step(Event::Message(&nack));
     assert!(
-        matches!(&a[..], [Action::Finish(Err(MissionError::NoSpace { .. }))]),
+        matches!(
+            &a[..],
+            [Action::Finish(Err(MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_NO_SPACE,
+                ..
+            }))]
+        ),
         "{a:?}"
     );
     // A vehicle that keeps booting is bounded by the COUNT step's silence budget.
@@ -1290,7 +1310,16 @@ fn ardupilot_no_space_while_booting_is_retried_a_real_one_is_not() {
         }
     }
     let (i, r) = done.expect("bounded");
-    assert!(matches!(r, Err(MissionError::NoSpace { .. })), "{r:?}");
+    assert!(
+        matches!(
+            r,
+            Err(MissionError::Rejected {
+                result: MavMissionResult::MAV_MISSION_NO_SPACE,
+                ..
+            })
+        ),
+        "{r:?}"
+    );
     // fast_cfg: 300 ms count timeout x 6, resent every 50 ms.
     assert!((30..=40).contains(&i), "{i}");
 }

@@ -1,0 +1,556 @@
+//! The upload state machine: MISSION_COUNT, items on request (with resends and speculative
+//! bursts on our own short timer), the final MISSION_ACK. Pure: no socket, no clock.
+
+use super::error::{MissionError, PreviousMission, Step};
+use super::{Action, Event, UploadConfig};
+use crate::autopilot::Autopilot;
+use ::mavlink::dialects::common::{
+    MavMessage, MavMissionResult, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+};
+use std::time::Duration;
+
+/// Most items sent in one resend burst (see [`UploadConfig::speculative_next`]).
+pub const SPECULATION_WINDOW: u16 = 32;
+/// Most items in a resend burst while the vehicle says nothing at all.
+pub const SILENT_BURST: u16 = 4;
+
+/// How the upload's final acknowledgement went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AckState {
+    Accepted,
+    /// Every item was requested but the final MISSION_ACK never came: settle by reading back.
+    Missing,
+}
+
+/// Result of the upload machine (before verification).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UploadOutcome {
+    pub ack: AckState,
+    pub opaque_id: u32,
+    /// Messages we resent: COUNT repeats, item resends on our timer, answers to duplicate
+    /// requests.
+    pub resends: u32,
+    pub nacks_tolerated: u32,
+    pub restarts: u32,
+    /// ACCEPTED came before the last item was requested (it went out in a resend burst): the
+    /// upload counts only after a read-back matches.
+    pub verify_required: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum UpState {
+    Idle,
+    Count,
+    Items,
+    FinalAck,
+    Done,
+}
+
+/// The upload state machine. Pure: feed it [`Event`]s, perform the [`Action`]s it returns.
+#[derive(Debug, Clone)]
+pub struct UploadMachine {
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    target: (u8, u8),
+    autopilot: Option<Autopilot>,
+    cfg: UploadConfig,
+    state: UpState,
+    /// Highest seq the vehicle has requested in this attempt.
+    requested_max: Option<u16>,
+    /// Highest seq we have sent in this attempt.
+    sent_max: Option<u16>,
+    /// Silence (no transfer message from the vehicle) accumulated from timer expiries.
+    silent: Duration,
+    /// Time spent in FinalAck.
+    in_final: Duration,
+    final_resent: bool,
+    armed: Duration,
+    resends: u32,
+    nacks_tolerated: u32,
+    restarts: u32,
+    count_sent: bool,
+    /// An ERROR NACK seen while waiting for the first request.
+    count_nack: Option<MavMissionResult>,
+    /// Items per resend burst (2 after progress, +1 per timeout in which the vehicle answered).
+    burst: u16,
+    /// A message of this transfer arrived since the last timeout.
+    heard: bool,
+    /// ArduPilot answered MISSION_COUNT with NO_SPACE since the last timeout.
+    no_space: bool,
+    /// ArduPilot said "Only 0 items are supported" since the last timeout: it is still booting
+    /// (its mission storage is not up yet), so its NO_SPACE is transient.
+    booting: bool,
+}
+
+impl UploadMachine {
+    /// Checks the items (seq 0..n-1, mission_type, at most 65535) and fills in the target and
+    /// mission_type fields.
+    pub fn new(
+        items: &[MISSION_ITEM_INT_DATA],
+        target: (u8, u8),
+        autopilot: Option<Autopilot>,
+        cfg: &UploadConfig,
+    ) -> Result<Self, MissionError> {
+        cfg.validate()?;
+        if items.len() > usize::from(u16::MAX) {
+            return Err(MissionError::InvalidMission(format!(
+                "{} items, at most 65535 fit MISSION_COUNT",
+                items.len()
+            )));
+        }
+        let mut own = items.to_vec();
+        for (i, it) in own.iter_mut().enumerate() {
+            if usize::from(it.seq) != i {
+                return Err(MissionError::InvalidMission(format!(
+                    "item at position {i} has seq {} (must be 0..n-1 in order)",
+                    it.seq
+                )));
+            }
+            if it.mission_type != cfg.mission_type {
+                return Err(MissionError::InvalidMission(format!(
+                    "item {i} has mission_type {:?}, the transfer is {:?}",
+                    it.mission_type, cfg.mission_type
+                )));
+            }
+            if [it.param1, it.param2, it.param3, it.param4, it.z]
+                .iter()
+                .any(|v| v.is_infinite())
+            {
+                return Err(MissionError::InvalidMission(format!(
+                    "item {i} has an infinite param or z (NaN is allowed, infinity is not)"
+                )));
+            }
+            it.target_system = target.0;
+            it.target_component = target.1;
+        }
+        Ok(Self {
+            items: own,
+            target,
+            autopilot,
+            cfg: cfg.clone(),
+            state: UpState::Idle,
+            requested_max: None,
+            sent_max: None,
+            silent: Duration::ZERO,
+            in_final: Duration::ZERO,
+            final_resent: false,
+            armed: Duration::ZERO,
+            resends: 0,
+            nacks_tolerated: 0,
+            restarts: 0,
+            count_sent: false,
+            count_nack: None,
+            burst: 2,
+            heard: false,
+            no_space: false,
+            booting: false,
+        })
+    }
+
+    /// The items as they go on the wire.
+    pub fn items(&self) -> &[MISSION_ITEM_INT_DATA] {
+        &self.items
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.state == UpState::Done
+    }
+
+    fn count(&self) -> u16 {
+        self.items.len() as u16
+    }
+
+    /// What a failure now would leave on the vehicle.
+    pub fn previous(&self) -> PreviousMission {
+        // ArduPilot truncates its mission to the new count when MISSION_COUNT arrives, then
+        // writes items in place; PX4 fills an inactive slot.
+        if !self.count_sent {
+            return PreviousMission::Intact;
+        }
+        match self.autopilot {
+            Some(a) if a.atomic_upload() => PreviousMission::Intact,
+            _ => PreviousMission::MaybeChanged,
+        }
+    }
+
+    pub(crate) fn step_name(&self) -> Step {
+        match self.state {
+            UpState::Idle | UpState::Count => Step::Count,
+            UpState::Items => Step::Items,
+            UpState::FinalAck | UpState::Done => Step::FinalAck,
+        }
+    }
+
+    /// The error for the overall deadline passing now.
+    pub fn deadline_error(&self, deadline: Duration) -> MissionError {
+        MissionError::Deadline {
+            step: self.step_name(),
+            deadline,
+            previous: self.previous(),
+        }
+    }
+
+    fn count_msg(&self) -> MavMessage {
+        MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: self.count(),
+            target_system: self.target.0,
+            target_component: self.target.1,
+            mission_type: self.cfg.mission_type,
+            opaque_id: 0,
+        })
+    }
+
+    fn item_msg(&mut self, seq: u16) -> MavMessage {
+        self.sent_max = Some(self.sent_max.map_or(seq, |m| m.max(seq)));
+        MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone())
+    }
+
+    fn arm(&mut self, out: &mut Vec<Action<UploadOutcome>>, d: Duration) {
+        self.armed = d;
+        out.push(Action::Arm(d));
+    }
+
+    fn finish(
+        &mut self,
+        out: &mut Vec<Action<UploadOutcome>>,
+        r: Result<UploadOutcome, MissionError>,
+    ) {
+        self.state = UpState::Done;
+        out.push(Action::Finish(r));
+    }
+
+    fn outcome(&self, ack: AckState, opaque_id: u32) -> UploadOutcome {
+        UploadOutcome {
+            ack,
+            opaque_id,
+            resends: self.resends,
+            nacks_tolerated: self.nacks_tolerated,
+            restarts: self.restarts,
+            verify_required: false,
+        }
+    }
+
+    fn start_count(&mut self, out: &mut Vec<Action<UploadOutcome>>) {
+        self.state = UpState::Count;
+        self.requested_max = None;
+        self.sent_max = None;
+        self.silent = Duration::ZERO;
+        self.in_final = Duration::ZERO;
+        self.final_resent = false;
+        self.count_sent = true;
+        self.count_nack = None;
+        out.push(Action::Send(self.count_msg()));
+        let t = self.cfg.resend_period();
+        self.arm(out, t);
+    }
+
+    /// Advances the machine by one event.
+    pub fn step(&mut self, ev: Event<'_>) -> Vec<Action<UploadOutcome>> {
+        let mut out = Vec::new();
+        if self.state == UpState::Done {
+            return out;
+        }
+        match ev {
+            Event::Start => {
+                if self.state == UpState::Idle {
+                    self.start_count(&mut out);
+                }
+            }
+            Event::Rebooted => {
+                if self.state == UpState::Idle {
+                    return out;
+                }
+                if self.restarts >= self.cfg.max_restarts {
+                    let e = MissionError::VehicleRebooted {
+                        step: self.step_name(),
+                        restarts: self.restarts + 1,
+                        previous: self.previous(),
+                    };
+                    self.finish(&mut out, Err(e));
+                } else {
+                    self.restarts += 1;
+                    self.start_count(&mut out);
+                }
+            }
+            Event::Timeout => self.on_timeout(&mut out),
+            Event::Message(m) => self.on_message(m, &mut out),
+        }
+        out
+    }
+
+    fn on_timeout(&mut self, out: &mut Vec<Action<UploadOutcome>>) {
+        self.silent += self.armed;
+        match self.state {
+            UpState::Idle | UpState::Done => {}
+            UpState::Count => {
+                if self.no_space && !self.booting {
+                    // A NO_SPACE not explained by a vehicle still booting: the mission is too
+                    // long for it.
+                    let e = MissionError::rejected(
+                        Step::Count,
+                        MavMissionResult::MAV_MISSION_NO_SPACE,
+                        None,
+                        PreviousMission::Intact,
+                    );
+                    return self.finish(out, Err(e));
+                }
+                self.no_space = false;
+                self.booting = false;
+                if self.silent >= self.cfg.silence_budget(self.cfg.count_timeout) {
+                    let e = match self.count_nack {
+                        Some(r) => {
+                            MissionError::rejected(Step::Count, r, None, PreviousMission::Intact)
+                        }
+                        None => MissionError::Timeout {
+                            step: Step::Count,
+                            seq: None,
+                            silent: self.silent,
+                            resends: self.resends,
+                            previous: self.previous(),
+                        },
+                    };
+                    return self.finish(out, Err(e));
+                }
+                self.resends += 1;
+                out.push(Action::Send(self.count_msg()));
+                let t = self.cfg.resend_period();
+                self.arm(out, t);
+            }
+            UpState::Items => {
+                let budget = self.cfg.silence_budget(self.cfg.ack_timeout);
+                if self.sent_max == Some(self.count() - 1) && self.silent >= budget {
+                    // The last item went out in a burst and the vehicle fell silent for the
+                    // whole budget (a vehicle still receiving would have re-requested): it may
+                    // have completed with its ACK lost. Settle by reading back.
+                    let mut o = self.outcome(AckState::Missing, 0);
+                    o.verify_required = true;
+                    return self.finish(out, Ok(o));
+                }
+                if self.silent >= budget {
+                    let e = MissionError::Timeout {
+                        step: Step::Items,
+                        seq: self.requested_max,
+                        silent: self.silent,
+                        resends: self.resends,
+                        previous: self.previous(),
+                    };
+                    return self.finish(out, Err(e));
+                }
+                // The vehicle waits for some seq in pending ..= sent_max + 1 (it can't have
+                // stored what we never sent). Send that range in order, capped: whichever item
+                // it waits for arrives first, and the ones after it are then in order too. The
+                // range grows by one per silent timeout, so two lost requests in a row cost two
+                // short timeouts, not the vehicle's own re-request. The last item goes out
+                // unrequested only once everything before it was sent; an ACCEPTED after that
+                // is then only believed after reading the mission back.
+                // The burst grows to 32 only while the vehicle answers (NACKs, repeated requests)
+                // without progressing; a silent vehicle (rebooting, out of range, or ignoring
+                // out-of-sequence items like PX4) gets at most 4 items per timeout, not a flood
+                // a slow radio could not carry.
+                let pending = self.requested_max.unwrap_or(0);
+                let mut hi = pending;
+                if self.cfg.speculative_next && self.count() >= 2 {
+                    let top = self.sent_max.map_or(pending, |m| m.saturating_add(1));
+                    hi = top
+                        .min(self.count() - 1)
+                        .min(pending.saturating_add(self.burst - 1))
+                        .max(pending);
+                }
+                for seq in pending..=hi {
+                    self.resends += 1;
+                    let m = self.item_msg(seq);
+                    out.push(Action::Send(m));
+                }
+                // Next burst: one wider, up to the full window while the vehicle answers, up
+                // to SILENT_BURST while it says nothing.
+                let cap = if self.heard {
+                    SPECULATION_WINDOW
+                } else {
+                    SILENT_BURST
+                };
+                if self.burst < cap {
+                    self.burst += 1;
+                }
+                self.heard = false;
+                let t = self.cfg.item_timeout;
+                self.arm(out, t);
+            }
+            UpState::FinalAck => {
+                self.in_final += self.armed;
+                if self.in_final >= self.cfg.ack_timeout {
+                    // Every item was requested and sent; the ACK is lost or never sent.
+                    let o = self.outcome(AckState::Missing, 0);
+                    return self.finish(out, Ok(o));
+                }
+                // PX4 re-ACKs a duplicate last item; others ignore or NACK it harmlessly.
+                self.resends += 1;
+                self.final_resent = true;
+                let last = self.count() - 1;
+                let m = self.item_msg(last);
+                out.push(Action::Send(m));
+                let t = self.cfg.item_timeout.min(self.cfg.ack_timeout);
+                self.arm(out, t);
+            }
+        }
+    }
+
+    fn on_request(&mut self, seq: u16, out: &mut Vec<Action<UploadOutcome>>) {
+        if seq >= self.count() {
+            return; // beyond the mission: ignore (a stale request of a longer mission)
+        }
+        let limit = self.sent_max.map_or(0, |m| m.saturating_add(1));
+        if seq > limit {
+            return; // beyond the next item: ignore
+        }
+        match self.requested_max {
+            Some(r) if seq < r => return, // stale: the vehicle already asked for a later one
+            Some(r) if seq == r => {
+                self.resends += 1; // duplicate request: answer again
+                self.silent = Duration::ZERO;
+            }
+            _ => {
+                self.requested_max = Some(seq);
+                self.silent = Duration::ZERO;
+                self.burst = 2;
+                self.heard = false; // progress, not "answering without progress"
+            }
+        }
+        let m = self.item_msg(seq);
+        out.push(Action::Send(m));
+        if seq == self.count() - 1 {
+            if self.state != UpState::FinalAck {
+                self.state = UpState::FinalAck;
+                self.in_final = Duration::ZERO;
+            }
+            let t = self.cfg.item_timeout.min(self.cfg.ack_timeout);
+            self.arm(out, t);
+        } else {
+            self.state = UpState::Items;
+            let t = self.cfg.item_timeout;
+            self.arm(out, t);
+        }
+    }
+
+    fn on_message(&mut self, m: &MavMessage, out: &mut Vec<Action<UploadOutcome>>) {
+        let mt = self.cfg.mission_type;
+        self.heard |= match m {
+            MavMessage::MISSION_REQUEST_INT(r) => r.mission_type == mt,
+            MavMessage::MISSION_REQUEST(r) => r.mission_type == mt,
+            MavMessage::MISSION_ACK(a) => a.mission_type == mt,
+            _ => false,
+        };
+        match m {
+            MavMessage::MISSION_REQUEST_INT(r)
+                if r.mission_type == mt && self.state != UpState::Idle =>
+            {
+                self.on_request(r.seq, out)
+            }
+            MavMessage::MISSION_REQUEST(r)
+                if r.mission_type == mt && self.state != UpState::Idle =>
+            {
+                self.on_request(r.seq, out)
+            }
+            MavMessage::MISSION_ACK(a) if a.mission_type == mt => self.on_ack(a, out),
+            MavMessage::STATUSTEXT(t) if self.state == UpState::Count => {
+                let n = t.text.iter().position(|&b| b == 0).unwrap_or(t.text.len());
+                if t.text[..n].starts_with(b"Only 0 items are supported") {
+                    self.booting = true;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn on_ack(&mut self, a: &MISSION_ACK_DATA, out: &mut Vec<Action<UploadOutcome>>) {
+        use MavMissionResult::*;
+        match (self.state, a.mavtype) {
+            (UpState::Idle | UpState::Done, _) => {}
+            (UpState::Count, MAV_MISSION_ACCEPTED) => {
+                if self.count() == 0 {
+                    let o = self.outcome(AckState::Accepted, a.opaque_id);
+                    self.finish(out, Ok(o));
+                }
+                // count > 0: a stale ACK of an earlier transfer; nothing was requested yet.
+            }
+            (UpState::Items, MAV_MISSION_ACCEPTED) if self.sent_max == Some(self.count() - 1) => {
+                // Our resend burst carried the last item before its request arrived: every
+                // item went out in order, but the vehicle's word alone is not enough.
+                let mut o = self.outcome(AckState::Accepted, a.opaque_id);
+                o.verify_required = true;
+                self.finish(out, Ok(o));
+            }
+            (UpState::Items, MAV_MISSION_ACCEPTED) => {
+                let e = MissionError::Protocol {
+                    step: Step::Items,
+                    detail: format!(
+                        "MISSION_ACK ACCEPTED before every item was requested (highest requested {:?} of {})",
+                        self.requested_max,
+                        self.count()
+                    ),
+                    previous: PreviousMission::MaybeChanged,
+                };
+                self.finish(out, Err(e));
+            }
+            (UpState::FinalAck, MAV_MISSION_ACCEPTED) => {
+                let o = self.outcome(AckState::Accepted, a.opaque_id);
+                self.finish(out, Ok(o));
+            }
+            (_, MAV_MISSION_INVALID_SEQUENCE) => {
+                // ArduPilot answers duplicated/out-of-order items with it; not fatal.
+                self.nacks_tolerated += 1;
+                self.silent = Duration::ZERO;
+            }
+            (UpState::FinalAck, r) if r == MAV_MISSION_ERROR || self.final_resent => {
+                // ArduPilot answers an item after its upload completed (our resend, or a
+                // duplicated datagram overtaking the ACK) with ERROR: ambiguous. Keep waiting
+                // for the ACK; without one the final-ACK timeout settles by reading back.
+                // Not vehicle activity: the silence budget keeps running.
+                self.nacks_tolerated += 1;
+            }
+            (UpState::Items, MAV_MISSION_ERROR) if self.sent_max == Some(self.count() - 1) => {
+                // The same, after a resend burst carried the last item.
+                self.nacks_tolerated += 1;
+            }
+            (UpState::Items, MAV_MISSION_ERROR) if self.restarts < self.cfg.max_restarts => {
+                // ArduPilot answers items with ERROR when no upload is in progress: it
+                // rebooted or gave up. Start over (within the restart budget); a vehicle that
+                // keeps failing is reported below.
+                tracing::warn!(
+                    "vehicle answered MAV_MISSION_ERROR at item {:?}: restarting the upload",
+                    self.requested_max
+                );
+                self.restarts += 1;
+                self.start_count(out);
+            }
+            (UpState::Count, MAV_MISSION_NO_SPACE)
+                if self.autopilot == Some(Autopilot::Ardupilot) =>
+            {
+                // ArduCopter answers every MISSION_COUNT with NO_SPACE while it boots (then
+                // STATUSTEXT "Only 0 items are supported"); seen on 4.5.7 SITL until about 2 s
+                // after "ArduPilot Ready". Decided at the next resend: booting, COUNT goes out
+                // again (bounded by this step's silence budget, the NACK reported when it runs
+                // out); not booting, the NO_SPACE stands.
+                self.nacks_tolerated += 1;
+                self.no_space = true;
+                self.count_nack = Some(MAV_MISSION_NO_SPACE);
+            }
+            (UpState::Count, MAV_MISSION_ERROR) => {
+                // A late ERROR for an item of the previous transfer (or of this one before a
+                // restart), or PX4's "busy": keep resending COUNT; if the budget runs out, this
+                // NACK is the error reported.
+                self.nacks_tolerated += 1;
+                self.count_nack = Some(MAV_MISSION_ERROR);
+            }
+            (state, result) => {
+                let (step, previous) = match state {
+                    // The vehicle refused the count: nothing was replaced.
+                    UpState::Count => (Step::Count, PreviousMission::Intact),
+                    UpState::Items => (Step::Items, self.previous()),
+                    _ => (Step::FinalAck, self.previous()),
+                };
+                let e = MissionError::rejected(step, result, self.requested_max, previous);
+                self.finish(out, Err(e));
+            }
+        }
+    }
+}
