@@ -670,3 +670,226 @@ async fn ardupilot_mock_reports_states_and_refusals_like_arducopter() {
     assert_eq!(result, Some(mav::MavResult::MAV_RESULT_FAILED));
     assert_eq!(texts, vec!["Arm: AUTO mode not armable".to_string()]);
 }
+
+const AP_GUIDED: f32 = 4.0;
+
+impl Gcs {
+    async fn takeoff(&self, alt: f32) -> Option<mav::MavResult> {
+        self.command(
+            mav::MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt],
+        )
+        .await
+    }
+
+    /// The next GLOBAL_POSITION_INT: (north, east, up) m from the default home, (vn, ve) m/s.
+    async fn position(&self) -> ([f64; 3], [f64; 2]) {
+        self.until(Duration::from_secs(3), |m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                let n = (f64::from(g.lat) * 1e-7 + 35.363262) * 111_319.5;
+                let e = (f64::from(g.lon) * 1e-7 - 149.165237)
+                    * 111_319.5
+                    * (-35.363262f64).to_radians().cos();
+                Some((
+                    [n, e, f64::from(g.relative_alt) * 1e-3],
+                    [f64::from(g.vx) * 0.01, f64::from(g.vy) * 0.01],
+                ))
+            }
+            _ => None,
+        })
+        .await
+        .expect("GLOBAL_POSITION_INT")
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_reports_the_nav_command_as_current() {
+    // ArduCopter SITL: set current to a DO item -> MISSION_CURRENT shows the NAV item after it;
+    // the MISSION_SET_CURRENT message is echoed once with the seq asked for.
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    // 0 home, 1 takeoff, 2 wp, 3 DO_CHANGE_SPEED, 4 wp
+    g.upload_ok(&short_mission(true, 5.0, &[(10.0, 0.0), (10.0, 10.0)]))
+        .await;
+    let r = g
+        .command(
+            mav::MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+            [3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await;
+    assert_eq!(r, Some(mav::MavResult::MAV_RESULT_ACCEPTED));
+    let c = g.mission_current().await;
+    assert_eq!(
+        c.seq, 4,
+        "MISSION_CURRENT names the NAV item after the DO item"
+    );
+    g.send(MavMessage::MISSION_SET_CURRENT(
+        mav::MISSION_SET_CURRENT_DATA {
+            seq: 3,
+            target_system: 1,
+            target_component: 1,
+        },
+    ))
+    .await;
+    let echo = g.mission_current().await;
+    assert_eq!(echo.seq, 3, "the message is echoed");
+    let next = g.mission_current().await;
+    assert_eq!(next.seq, 4);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_upload_in_auto_restarts_the_current_command() {
+    // ArduCopter SITL, AUTO flying to item 6: an upload moving item 6 elsewhere gave "Auto
+    // mission changed, restarted command" once per item and it turned to the new item at once.
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let north = short_mission(true, 5.0, &[(200.0, 0.0)]);
+    g.upload_ok(&north).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    assert_eq!(g.takeoff(5.0).await, ok);
+    let t = std::time::Instant::now();
+    while g.position().await.0[2] < 4.6 {
+        assert!(t.elapsed() < Duration::from_secs(10), "no takeoff");
+    }
+    assert_eq!(g.set_mode(AP_AUTO, 0.0).await, ok);
+    while g.position().await.1[0] < 2.0 {
+        assert!(t.elapsed() < Duration::from_secs(20), "not flying north");
+    }
+    let east = short_mission(true, 5.0, &[(0.0, 200.0)]);
+    g.send(count(east.len() as u16)).await;
+    let mut restarts = 0;
+    let mut acked = false;
+    while !acked {
+        let got = g
+            .until(Duration::from_secs(3), |m| match m {
+                MavMessage::MISSION_REQUEST(r) => Some(Ok(r.seq)),
+                MavMessage::MISSION_ACK(a) => Some(Err(a.mavtype)),
+                MavMessage::STATUSTEXT(s)
+                    if text_of(s) == "Auto mission changed, restarted command" =>
+                {
+                    restarts += 1;
+                    None
+                }
+                _ => None,
+            })
+            .await
+            .expect("request or ACK");
+        match got {
+            Ok(seq) => g.send(east[usize::from(seq)].clone()).await,
+            Err(r) => {
+                assert_eq!(r, mav::MavMissionResult::MAV_MISSION_ACCEPTED);
+                acked = true;
+            }
+        }
+    }
+    assert!(
+        restarts >= east.len() - 1,
+        "{restarts} restarts for {} items",
+        east.len()
+    );
+    // it turns to the new item 2 at once (the old mock flew the old leg to its end, 200 m on)
+    let t = std::time::Instant::now();
+    let mut v = [0.0, 0.0];
+    while t.elapsed() < Duration::from_secs(10) && !(v[1] > 3.0 && v[0] < 1.0) {
+        v = g.position().await.1;
+    }
+    assert!(
+        v[1] > 3.0 && v[0] < 1.0,
+        "still flying the old leg 10 s after the upload: velocity N {:.1} E {:.1}",
+        v[0],
+        v[1]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_stores_do_items_in_frame_0() {
+    // ArduCopter SITL: DO_CHANGE_SPEED sent with MAV_FRAME_MISSION (2) read back with frame 0,
+    // the NAV items with the frame sent (3).
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    g.upload_ok(&short_mission(true, 5.0, &[(10.0, 0.0), (10.0, 10.0)]))
+        .await;
+    let mut frames = Vec::new();
+    for seq in [2u16, 3] {
+        g.send(MavMessage::MISSION_REQUEST_INT(
+            mav::MISSION_REQUEST_INT_DATA {
+                seq,
+                target_system: 1,
+                target_component: 1,
+                mission_type: mav::MavMissionType::MAV_MISSION_TYPE_MISSION,
+            },
+        ))
+        .await;
+        let it = g
+            .until(Duration::from_secs(3), |m| match m {
+                MavMessage::MISSION_ITEM_INT(i) if i.seq == seq => Some((i.command, i.frame)),
+                _ => None,
+            })
+            .await
+            .expect("MISSION_ITEM_INT");
+        frames.push(it);
+    }
+    use mav::MavFrame::*;
+    assert_eq!(
+        frames,
+        vec![
+            (
+                mav::MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT
+            ),
+            (mav::MavCmd::MAV_CMD_DO_CHANGE_SPEED, MAV_FRAME_GLOBAL),
+        ]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mock_pilot_switches_modes_and_disarms_on_schedule() {
+    // --pilot-mode-at / --pilot-disarm-at: a pilot's RC switches, for the daemon's takeover tests.
+    let mock = Mock::start(&[
+        "--pilot-mode-at",
+        "3:5",
+        "--pilot-disarm-at",
+        "5",
+        "--duration",
+        "60",
+    ]);
+    let g = Gcs::connect(&mock).await;
+    assert_eq!(g.arm().await, Some(mav::MavResult::MAV_RESULT_ACCEPTED));
+    let mode = g
+        .until(Duration::from_secs(6), |m| match m {
+            MavMessage::HEARTBEAT(h) if h.custom_mode != 0 => Some(h.custom_mode),
+            _ => None,
+        })
+        .await;
+    assert_eq!(mode, Some(5), "the pilot's LOITER");
+    assert!(
+        g.wait_armed(false, Duration::from_secs(6)).await,
+        "the pilot's disarm"
+    );
+    let st = common::wait_until(Duration::from_secs(3), || {
+        mock.state()
+            .filter(|s| s["pilot_events"].as_array().is_some_and(|e| e.len() == 2))
+    })
+    .expect("both pilot events in the state file");
+    assert_eq!(st["pilot_events"][0]["custom_mode"], 5);
+    assert_eq!(st["pilot_events"][1]["event"], "disarm");
+    let px4 = Mock::start(&[
+        "--personality",
+        "px4",
+        "--pilot-mode-at",
+        "2:4.5",
+        "--duration",
+        "60",
+    ]);
+    let g = Gcs::connect(&px4).await;
+    let rtl = (4 << 16) | (5 << 24);
+    let mode = g
+        .until(Duration::from_secs(6), |m| match m {
+            MavMessage::HEARTBEAT(h) if h.custom_mode == rtl => Some(()),
+            _ => None,
+        })
+        .await;
+    assert!(mode.is_some(), "PX4 mock never showed the pilot's AUTO.RTL");
+}

@@ -58,6 +58,13 @@ class ArduPilotPersonality:
             self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
             self.up = None
             return
+        if self.behaviour == AUTO and self.armed and self.mission_state == "started":
+            # AP_Mission: every write while running restarts the current NAV command from
+            # what is now stored at its index
+            self.statustext(6, "Auto mission changed, restarted command", addr)
+            if self.nav is not None:
+                self.current = self.nav["seq"]
+            self.nav = None
         up["t_recv"] = now()
         up["next"] += 1
         self.items_stored_total += 1
@@ -88,6 +95,7 @@ class ArduPilotPersonality:
             s["param1"] = float(max(0, min(65535, int(s["param1"]))))
             s["param2"] = s["param3"] = s["param4"] = 0.0
         elif cmd == CMD_DO_CHANGE_SPEED:
+            s["frame"] = 0  # ArduCopter SITL: DO items read back with MAV_FRAME_GLOBAL, as sent or not
             s["param1"] = float(max(0, min(255, int(s["param1"]))))
             s["param4"] = 0.0
             s["x"] = s["y"] = 0

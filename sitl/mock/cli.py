@@ -2,7 +2,7 @@
 
 import argparse
 
-from .consts import MAV_MISSION_DENIED
+from .consts import AP_MODE_NAMES, MAV_MISSION_DENIED
 
 
 def parse_args(argv):
@@ -84,6 +84,11 @@ def parse_args(argv):
                    help="ArduPilot personality: answer MISSION_COUNT with MAV_MISSION_NO_SPACE "
                         "(\"Only 0 items are supported\") for S seconds after boot, as ArduCopter "
                         "SITL does for ~2 s (default 0: off)")
+    p.add_argument("--pilot-mode-at", default="",
+                   help='pilot mode switches "T:MODE,..." T seconds after start; MODE an '
+                        'ArduCopter mode number, or for PX4 "MAIN.SUB" (e.g. 4.3 AUTO.LOITER)')
+    p.add_argument("--pilot-disarm-at", type=float, default=None,
+                   help="the pilot disarms T seconds after start (no landed check)")
     p.add_argument("--state", default=None,
                    help="JSON file rewritten (atomically) at 5 Hz with the vehicle's true state: "
                         "armed, mode, position/velocity NED, current item, stored mission")
@@ -141,6 +146,29 @@ def parse_args(argv):
         p.error("--nack-uploads-after must be >= 0")
     if not (0 <= a.nack_result <= 15):
         p.error("--nack-result must be a MAV_MISSION_RESULT, 0..15")
+    a.pilot_modes = []
+    if a.pilot_mode_at.strip():
+        for part in a.pilot_mode_at.split(","):
+            try:
+                t, mode = part.split(":", 1)
+                t = float(t)
+                if t < 0:
+                    raise ValueError
+                if a.personality == "ardupilot":
+                    m = (int(mode), 0)
+                    if m[0] not in AP_MODE_NAMES:
+                        raise ValueError
+                else:
+                    main, sub = mode.split(".")
+                    m = (int(main), int(sub))
+                a.pilot_modes.append((t, m))
+            except ValueError:
+                want = "MODE (an ArduCopter mode number)" if a.personality == "ardupilot" \
+                    else "MAIN.SUB (PX4 main and sub mode numbers)"
+                p.error(f"--pilot-mode-at entries must be T:{want} with T >= 0, got {part!r}")
+        a.pilot_modes.sort()
+    if a.pilot_disarm_at is not None and a.pilot_disarm_at < 0:
+        p.error("--pilot-disarm-at must be >= 0")
     a.schedule = []
     if a.estimates.strip():
         for part in a.estimates.split(","):

@@ -160,7 +160,7 @@ class MissionProtocol:
             it = self.home_item()  # ArduPilot reads seq 0 back as the current home
         else:
             it = dict(self.mission[m.seq])
-        it["current"] = 1 if m.seq == self.current else 0
+        it["current"] = 1 if m.seq == self.nav_index() else 0
         return it
 
     def on_MISSION_REQUEST_INT(self, m, addr):
@@ -223,11 +223,21 @@ class MissionProtocol:
 
     def on_MISSION_SET_CURRENT(self, m, addr):
         if self.set_current(m.seq):
-            self.send_mission_current()
+            # ArduPilot echoes the requested seq once (GCSs take it as the ACK); the stream
+            # then reports the NAV command
+            self.send_mission_current(echo=m.seq if self.ap else None)
         elif not self.ap:
             self.mission_ack(m.get_srcSystem(), m.get_srcComponent(), MAV_MISSION_ERROR, addr)
 
-    def mission_current_msg(self):
+    def nav_index(self):
+        """The seq MISSION_CURRENT reports: the current NAV command (both stacks skip a DO item
+        made current to the NAV command after it)."""
+        for i in range(self.current, len(self.mission)):
+            if self.mission[i]["command"] < 100:
+                return i
+        return self.current
+
+    def mission_current_msg(self, echo=None):
         n = len(self.mission)
         real = n - 1 if self.ap else n
         total = real if real > 0 else 0xFFFF
@@ -242,15 +252,15 @@ class MissionProtocol:
         else:
             state = 2  # ArduCopter: NOT_STARTED outside AUTO, even after a paused mission
         mode = 1 if self.behaviour == AUTO else (0 if self.ap else 2)
-        seq = self.current
+        seq = self.nav_index() if echo is None else echo
         if not self.ap and not self.a.px4_opaque_id:
             total = state = mode = 0  # PX4 1.14 fills in only seq
         msg = self.tx.mission_current_encode(seq, total, state, mode)
         payload = struct.pack("<HHBBIII", seq, total, state, mode, self.opaque_id(), 0, 0)
         return msg, payload
 
-    def send_mission_current(self, addr=None):
-        msg, payload = self.mission_current_msg()
+    def send_mission_current(self, addr=None, echo=None):
+        msg, payload = self.mission_current_msg(echo)
         self.send(msg, addr, payload=payload)
 
     def opaque_id(self):

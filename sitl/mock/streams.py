@@ -94,6 +94,7 @@ class Streams:
               "current": self.current, "mission_state": self.mission_state,
               "uploading": self.up is not None, "uploads_accepted": self.uploads_accepted,
               "opaque_id": self.opaque_id(), "wp_speed": self.wp_speed,
+              "pilot_events": self.pilot_events,
               "mission": [dict(it, seq=i) for i, it in enumerate(self.mission)]}
         tmp = self.a.state + ".tmp"
         with open(tmp, "w") as f:

@@ -20,11 +20,13 @@ from .commands import Commands
 from .flight import FlightModel
 from .link import Link
 from .mission import MissionProtocol
+from .pilot import Pilot
 from .px4 import Px4Personality
 from .streams import Streams
 
 
-class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands, FlightModel, Streams):
+class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands, FlightModel, Streams,
+           Pilot):
     def __init__(self, a):
         self.a = a
         self.rng = random.Random(a.seed)
@@ -51,6 +53,9 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.items_stored_total = 0
         self.uploads_accepted = 0
         self.state_due = 0.0
+        self.pilot_next = 0  # next --pilot-mode-at entry
+        self.pilot_disarmed = False
+        self.pilot_events = []
         self.open_socket()
         self.reset_state(first=True)
 
@@ -116,6 +121,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
             if t < self.rebooting_until:
                 continue
             self.upload_update()
+            self.pilot_update()
             if t >= next_sim:
                 self.sim_step()
                 next_sim = max(next_sim + sim_dt, t)
