@@ -15,4 +15,5 @@ pub mod link;
 pub mod mavlink;
 pub mod mission;
 pub mod plan;
+pub mod record;
 pub mod trajectory;

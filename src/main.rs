@@ -29,6 +29,8 @@ enum Cmd {
     Upload(cli::upload::Args),
     /// Download the mission a vehicle holds into a QGC WPL 110 file.
     Download(cli::download::Args),
+    /// Score a recorded track (flight record, CSV or .tlog) against a mission: flown vs planned.
+    Score(cli::score::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Cmd::Run(a) => cli::run::run(a),
         Cmd::Upload(a) => cli::upload::run(a),
         Cmd::Download(a) => cli::download::run(a),
+        Cmd::Score(a) => cli::score::run(a),
     };
     match result {
         Ok(code) => code,

@@ -3,4 +3,5 @@
 pub mod download;
 pub mod plan;
 pub mod run;
+pub mod score;
 pub mod upload;

@@ -54,6 +54,27 @@ pub fn score(p: &Problem, traj: &Trajectory, masks: Option<Masks>) -> Result<Sco
     let r_rf: Vec<f64> = (0..n + 2)
         .map(|k| p.links.r_rf(traj.x[k], traj.y[k]))
         .collect();
+    score_rates(p, r_fso, r_rf, masks)
+}
+
+/// Scores fixed per-slot exact link rates (bit/s, slots 0..N+1; entries 0 and N+1 are not
+/// used): the LP of [`score`] without the geometry, for rates that `p.links` alone does not
+/// give (a flown track at its own altitude, link estimates that change during the flight).
+pub fn score_rates(
+    p: &Problem,
+    r_fso: Vec<f64>,
+    r_rf: Vec<f64>,
+    masks: Option<Masks>,
+) -> Result<Score, PlanError> {
+    let n = p.n;
+    if r_fso.len() != n + 2 || r_rf.len() != n + 2 {
+        return Err(PlanError::Solver(format!(
+            "rates for {} / {} slots, expected N+2 = {}",
+            r_fso.len(),
+            r_rf.len(),
+            n + 2
+        )));
+    }
     let allow_sr = |k: usize| masks.as_ref().is_none_or(|m| m.sr.get(k) == Some(&true));
     let allow_rd = |k: usize| masks.as_ref().is_none_or(|m| m.rd.get(k) == Some(&true));
 
