@@ -1079,6 +1079,8 @@ pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Optio
 
 struct RelayInner {
     from_daemon: Mutex<Vec<Rec>>,
+    /// (arrival, armed, custom_mode) of each vehicle HEARTBEAT passed to the daemon.
+    vehicle_heartbeats: Mutex<Vec<(Instant, bool, u32)>>,
     vehicle_addr: Mutex<Option<SocketAddr>>,
     stop: AtomicBool,
     seq: AtomicU8,
@@ -1104,6 +1106,7 @@ impl Relay {
         }
         let inner = Arc::new(RelayInner {
             from_daemon: Mutex::new(vec![]),
+            vehicle_heartbeats: Mutex::new(vec![]),
             vehicle_addr: Mutex::new(None),
             stop: AtomicBool::new(false),
             seq: AtomicU8::new(0),
@@ -1120,6 +1123,19 @@ impl Relay {
                     if let Ok((n, from)) = v.recv_from(&mut buf) {
                         *inner.vehicle_addr.lock().unwrap() = Some(from);
                         let _ = d.send_to(&buf[..n], to_daemon);
+                        let t = Instant::now();
+                        for (h, m) in parse_datagram(&buf[..n]) {
+                            if let MavMessage::HEARTBEAT(hb) = m {
+                                if h.component_id == 1 {
+                                    inner.vehicle_heartbeats.lock().unwrap().push((
+                                        t,
+                                        hb.base_mode
+                                            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                                        hb.custom_mode,
+                                    ));
+                                }
+                            }
+                        }
                     }
                 }
             }));
@@ -1169,6 +1185,17 @@ impl Relay {
     /// Everything the daemon sent so far.
     pub fn daemon_sent(&self) -> Vec<Rec> {
         self.inner.from_daemon.lock().unwrap().clone()
+    }
+
+    /// When the daemon was first passed a vehicle HEARTBEAT with `custom_mode`, at or after `t0`.
+    pub fn daemon_saw_mode(&self, custom_mode: u32, t0: Instant) -> Option<Instant> {
+        self.inner
+            .vehicle_heartbeats
+            .lock()
+            .unwrap()
+            .iter()
+            .find(|(t, _, m)| *t >= t0 && *m == custom_mode)
+            .map(|x| x.0)
     }
 
     /// Commanding messages (anything but HEARTBEAT, TIMESYNC, SYSTEM_TIME)
@@ -1294,6 +1321,21 @@ impl Daemon {
 
     pub fn stderr(&self) -> String {
         std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    /// The latest plan time in the status lines.
+    pub fn plan_time(&self) -> Option<f64> {
+        self.status()
+            .last()
+            .and_then(|(_, v)| v["plan_time_s"].as_f64())
+    }
+
+    /// Waits (bounded) until the status lines show plan time >= `t_s`.
+    pub fn wait_plan_time(&self, t_s: f64, timeout: Duration) -> bool {
+        wait_for(timeout, || {
+            self.plan_time().filter(|t| *t >= t_s).map(|_| ())
+        })
+        .is_some()
     }
 
     /// Exit code when it has exited (None while running, or killed by a signal).
