@@ -80,3 +80,54 @@ fn sitl_arducopter_upload_waypoints_verified() {
 fn sitl_px4_upload_waypoints_verified() {
     upload_waypoints(Stack::Px4, "sitl_px4_upload_waypoints_verified");
 }
+
+/// `skyrelay upload MISSION.toml`: the planned mission (NAV_TAKEOFF, DO_CHANGE_SPEED and
+/// timed NAV_WAYPOINTs), verified by skyrelay's read-back; the vehicle, asked on the test's
+/// link, holds as many items as skyrelay reports.
+fn upload_planned(stack: Stack, test: &str) {
+    let mission_file = short_mission_file();
+    let mission = load_mission(&mission_file);
+    let Some(sitl) = Sitl::start(stack, mission.site.source, test) else {
+        return;
+    };
+    let link = sitl.link(skyrelay::mission::geo::LocalFrame::from_mission(&mission));
+    link.wait_ready(&sitl);
+    let url = sitl.daemon_url();
+    let out = common::run_skyrelay(
+        &["upload", &mission_file, "--connect", &url, "--json"],
+        Duration::from_secs(90),
+    );
+    assert!(
+        out.success(),
+        "{test}: upload failed: {out:?}\n{}",
+        sitl.log_tail(20)
+    );
+    let j: serde_json::Value = serde_json::from_str(out.stdout.trim()).expect("one JSON object");
+    assert_eq!(j["ok"], true, "{j}");
+    assert_eq!(j["verified"], true, "{j}");
+    let items = j["items"].as_u64().expect("items") as u16;
+    assert!(items >= 5, "{j}");
+    println!(
+        "SITL-UPLOAD stack={} mission=daemon-short items={items} seconds={}",
+        stack.name(),
+        j["seconds"]
+    );
+    assert_eq!(
+        link.mission_count(),
+        Some(items),
+        "{test}: the vehicle's MISSION_COUNT"
+    );
+}
+
+#[test]
+fn sitl_arducopter_upload_planned_mission_verified() {
+    upload_planned(
+        Stack::ArduCopter,
+        "sitl_arducopter_upload_planned_mission_verified",
+    );
+}
+
+#[test]
+fn sitl_px4_upload_planned_mission_verified() {
+    upload_planned(Stack::Px4, "sitl_px4_upload_planned_mission_verified");
+}
