@@ -156,7 +156,11 @@ pub fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
 pub const TYPE_MASK_PVA: u16 = 3072;
 
 /// One SET_POSITION_TARGET_LOCAL_NED setpoint in MAV_FRAME_LOCAL_NED (relative to the EKF
-/// origin): position, velocity and acceleration feed-forward (type_mask 3072).
+/// origin): position, velocity and acceleration feed-forward (type_mask 3072). Accepted as
+/// position + velocity + acceleration by ArduCopter 4.5 (GUIDED) and PX4 1.14 (OFFBOARD; its
+/// POSITION_TARGET_LOCAL_NED echo shows all three used); both SITLs flown with it.
+/// Drag compensation, where the airframe's drag is known, goes into `acc_ned` before this
+/// ([`crate::mission::setpoints::feed_forward_accel`]).
 pub fn setpoint(
     target: (u8, u8),
     time_boot_ms: u32,

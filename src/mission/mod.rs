@@ -3,6 +3,7 @@
 
 pub mod export;
 pub mod geo;
+pub mod limits;
 pub mod setpoints;
 pub mod synthetic;
 pub mod waypoints;

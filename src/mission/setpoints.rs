@@ -93,6 +93,24 @@ pub fn setpoint_at(plan: &Plan, frame: &LocalFrame, t_s: f64, offset_ned: [f64; 
     }
 }
 
+/// The acceleration to feed forward with a setpoint: the plan's, plus the drag the vehicle must
+/// overcome at the plan's velocity, horizontally (f = a + k·v, k = drag / mass in 1/s; 0 when
+/// the airframe's drag is unknown). PX4's position controller models no drag: without this
+/// term its velocity integrator carries the drag, and the vehicle lags the plan (PX4 SIH:
+/// k = SIH_KDV / SIH_MASS = 1 /s; measured 1.02 / 3.55 m mean / max without, 0.53 / 1.04 m with).
+pub fn feed_forward_accel(acc_ned: [f64; 3], vel_ned: [f64; 3], drag_per_s: f64) -> [f64; 3] {
+    let k = if drag_per_s.is_finite() && drag_per_s > 0.0 {
+        drag_per_s
+    } else {
+        0.0
+    };
+    [
+        acc_ned[0] + k * vel_ned[0],
+        acc_ned[1] + k * vel_ned[1],
+        acc_ned[2],
+    ]
+}
+
 /// Setpoint times from `from_s` to the plan's end at `hz` (k/hz steps, no accumulated drift).
 pub fn setpoint_times(plan: &Plan, from_s: f64, hz: f64) -> impl Iterator<Item = f64> {
     let end = plan.end_time_s();
@@ -290,6 +308,19 @@ scheme = "static"
         let plan =
             plan_from_accelerations(&m, 0.0, [0.0, 0.0], [50.0 * (1.0 + 5e-7), 0.0], &acc[..3]);
         assert!(check_plan_limits(&plan).is_ok());
+    }
+
+    #[test]
+    fn drag_feed_forward_adds_k_times_velocity_horizontally() {
+        let f = feed_forward_accel([0.5, -0.5, 0.1], [10.0, 2.0, -1.0], 1.0);
+        assert_eq!(f, [10.5, 1.5, 0.1]);
+        // Unknown or bad drag: the plan's acceleration unchanged.
+        for k in [0.0, -1.0, f64::NAN] {
+            assert_eq!(
+                feed_forward_accel([0.5, -0.5, 0.1], [10.0, 2.0, -1.0], k),
+                [0.5, -0.5, 0.1]
+            );
+        }
     }
 
     #[test]

@@ -1,0 +1,650 @@
+//! The vehicle's own limits and fence, read from its parameters, against a plan.
+//!
+//! [`VehicleLimits::from_params`] turns the autopilot's parameters (names and units as each
+//! autopilot keeps them) into SI limits that remember where they came from; [`check_plan`]
+//! refuses a plan beyond them, naming the parameter, its raw value and the slot; [`clamp`]
+//! lowers V_max / A_max to what the vehicle allows (for a mission file asking
+//! `vehicle.limits = "clamp"`, or `--vehicle-limits clamp`). A fence is never clamped: a plan
+//! that leaves it is refused.
+//!
+//! | limit | ArduCopter 4.5 | PX4 1.14 |
+//! |---|---|---|
+//! | horizontal speed | WPNAV_SPEED (cm/s) | MPC_XY_VEL_MAX (m/s) |
+//! | horizontal acceleration | WPNAV_ACCEL (cm/s²) | MPC_ACC_HOR (m/s²) |
+//! | climb / descent | WPNAV_SPEED_UP / WPNAV_SPEED_DN (cm/s) | MPC_Z_VEL_MAX_UP / MPC_Z_VEL_MAX_DN (m/s) |
+//! | tilt | ANGLE_MAX (centidegrees) | MPC_TILTMAX_AIR (degrees) |
+//! | fence | FENCE_ENABLE, FENCE_TYPE (1 altitude, 2 circle), FENCE_RADIUS (m), FENCE_ALT_MAX (m) | GF_ACTION (0 = none), GF_MAX_HOR_DIST (m, 0 = off), GF_MAX_VER_DIST (m, 0 = off) |
+//! | airframe drag (simulators only) | — | SIH_KDV (N/(m/s)) / SIH_MASS (kg) |
+//!
+//! Tilt: a multirotor makes a horizontal specific force f = a + k·v (the plan's acceleration
+//! plus the drag k·v it must overcome, k = drag / mass) by tilting atan(|f| / g); the plan is
+//! refused where that exceeds the tilt limit. Without a known drag k = 0. Pure: no I/O.
+
+use crate::config::Autopilot;
+use crate::trajectory::Plan;
+use std::collections::BTreeMap;
+use std::fmt;
+
+/// Standard gravity, m/s².
+pub const G: f64 = 9.80665;
+
+/// The parameters [`VehicleLimits::from_params`] reads, per autopilot.
+pub fn param_names(ap: Autopilot) -> &'static [&'static str] {
+    match ap {
+        Autopilot::Ardupilot => &[
+            "WPNAV_SPEED",
+            "WPNAV_ACCEL",
+            "WPNAV_SPEED_UP",
+            "WPNAV_SPEED_DN",
+            "ANGLE_MAX",
+            "FENCE_ENABLE",
+            "FENCE_TYPE",
+            "FENCE_RADIUS",
+            "FENCE_ALT_MAX",
+        ],
+        Autopilot::Px4 => &[
+            "MPC_XY_VEL_MAX",
+            "MPC_ACC_HOR",
+            "MPC_Z_VEL_MAX_UP",
+            "MPC_Z_VEL_MAX_DN",
+            "MPC_TILTMAX_AIR",
+            "GF_ACTION",
+            "GF_MAX_HOR_DIST",
+            "GF_MAX_VER_DIST",
+            "SIH_KDV",
+            "SIH_MASS",
+        ],
+    }
+}
+
+/// One limit in SI units, with the parameter it came from and its raw value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limit {
+    pub param: &'static str,
+    pub raw: f64,
+    pub si: f64,
+}
+
+impl fmt::Display for Limit {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}", self.param, self.raw)
+    }
+}
+
+/// The vehicle's fence as far as a plan can leave it (a circle about home and a ceiling).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Fence {
+    /// Largest horizontal distance from home, metres (None: no circular fence active).
+    pub radius: Option<Limit>,
+    /// Largest height above home, metres (None: no ceiling active).
+    pub alt_max: Option<Limit>,
+    /// What enables it, e.g. "FENCE_ENABLE = 1, FENCE_TYPE = 7" or "GF_ACTION = 2".
+    pub enabled_by: Option<String>,
+}
+
+/// The limits read from a vehicle (None where the parameter was not answered or is off).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleLimits {
+    pub autopilot: Autopilot,
+    /// Horizontal speed, m/s.
+    pub speed_xy: Option<Limit>,
+    /// Horizontal acceleration, m/s².
+    pub accel_xy: Option<Limit>,
+    /// Climb speed, m/s.
+    pub speed_up: Option<Limit>,
+    /// Descent speed, m/s.
+    pub speed_down: Option<Limit>,
+    /// Largest lean angle, degrees.
+    pub tilt_max: Option<Limit>,
+    /// Linear drag per unit mass k, 1/s (PX4 SIH: SIH_KDV / SIH_MASS); 0 when unknown.
+    pub drag_per_s: f64,
+    pub fence: Fence,
+}
+
+impl VehicleLimits {
+    /// From the parameters read (name → value, integers already decoded).
+    pub fn from_params(ap: Autopilot, p: &BTreeMap<String, f64>) -> Self {
+        let lim = |name: &'static str, scale: f64| {
+            p.get(name)
+                .filter(|v| v.is_finite() && **v > 0.0)
+                .map(|&raw| Limit {
+                    param: name,
+                    raw,
+                    si: raw * scale,
+                })
+        };
+        match ap {
+            Autopilot::Ardupilot => {
+                let enable = p.get("FENCE_ENABLE").copied().unwrap_or(0.0);
+                // Copter's FENCE_TYPE default is 7 (altitude, circle, polygon).
+                let ty = p.get("FENCE_TYPE").copied().unwrap_or(7.0) as i64;
+                let on = enable >= 1.0;
+                let fence = Fence {
+                    radius: lim("FENCE_RADIUS", 1.0).filter(|_| on && ty & 2 != 0),
+                    alt_max: lim("FENCE_ALT_MAX", 1.0).filter(|_| on && ty & 1 != 0),
+                    enabled_by: on.then(|| format!("FENCE_ENABLE = {enable}, FENCE_TYPE = {ty}")),
+                };
+                VehicleLimits {
+                    autopilot: ap,
+                    speed_xy: lim("WPNAV_SPEED", 0.01),
+                    accel_xy: lim("WPNAV_ACCEL", 0.01),
+                    speed_up: lim("WPNAV_SPEED_UP", 0.01),
+                    speed_down: lim("WPNAV_SPEED_DN", 0.01),
+                    tilt_max: lim("ANGLE_MAX", 0.01),
+                    drag_per_s: 0.0,
+                    fence,
+                }
+            }
+            Autopilot::Px4 => {
+                let action = p.get("GF_ACTION").copied().unwrap_or(0.0);
+                let on = action >= 1.0;
+                let fence = Fence {
+                    radius: lim("GF_MAX_HOR_DIST", 1.0).filter(|_| on),
+                    alt_max: lim("GF_MAX_VER_DIST", 1.0).filter(|_| on),
+                    enabled_by: on.then(|| format!("GF_ACTION = {action}")),
+                };
+                let drag = match (p.get("SIH_KDV"), p.get("SIH_MASS")) {
+                    (Some(&k), Some(&m)) if k >= 0.0 && m > 0.0 => k / m,
+                    _ => 0.0,
+                };
+                VehicleLimits {
+                    autopilot: ap,
+                    speed_xy: lim("MPC_XY_VEL_MAX", 1.0),
+                    accel_xy: lim("MPC_ACC_HOR", 1.0),
+                    speed_up: lim("MPC_Z_VEL_MAX_UP", 1.0),
+                    speed_down: lim("MPC_Z_VEL_MAX_DN", 1.0),
+                    tilt_max: lim("MPC_TILTMAX_AIR", 1.0),
+                    drag_per_s: drag,
+                    fence,
+                }
+            }
+        }
+    }
+
+    /// Largest horizontal specific force the tilt limit allows, m/s² (g·tan θ_max).
+    pub fn max_specific_force_mps2(&self) -> Option<f64> {
+        self.tilt_max
+            .filter(|t| t.si < 89.0)
+            .map(|t| G * t.si.to_radians().tan())
+    }
+
+    /// Level-flight top speed the tilt limit allows against the drag, m/s (None without drag).
+    pub fn top_speed_mps(&self) -> Option<f64> {
+        let f = self.max_specific_force_mps2()?;
+        (self.drag_per_s > 0.0).then(|| f / self.drag_per_s)
+    }
+
+    /// Seconds to climb `height_m` at the vehicle's climb speed (None if unknown).
+    pub fn climb_time_s(&self, height_m: f64) -> Option<f64> {
+        self.speed_up.map(|v| height_m.max(0.0) / v.si)
+    }
+}
+
+/// One way a plan breaks the vehicle's limits: the worst slot for that limit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Violation {
+    /// "speed", "acceleration", "tilt", "fence radius", "fence altitude".
+    pub what: &'static str,
+    pub slot: usize,
+    pub t_s: f64,
+    /// What the plan needs, in `unit`.
+    pub needed: f64,
+    pub unit: &'static str,
+    /// The limit in `unit`.
+    pub allowed: f64,
+    /// Where the limit comes from, e.g. "MPC_XY_VEL_MAX = 12" or
+    /// "MPC_TILTMAX_AIR = 45 with SIH_KDV / SIH_MASS = 1 /s".
+    pub source: String,
+}
+
+impl fmt::Display for Violation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} {:.3} {} at slot {} (t = {:.1} s) exceeds the vehicle's {:.3} {} ({})",
+            self.what,
+            self.needed,
+            self.unit,
+            self.slot,
+            self.t_s,
+            self.allowed,
+            self.unit,
+            self.source
+        )
+    }
+}
+
+/// The plan breaks the vehicle's limits; every limit broken is listed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct LimitsError {
+    pub violations: Vec<Violation>,
+}
+
+impl fmt::Display for LimitsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "the plan exceeds the vehicle's limits: ")?;
+        for (i, v) in self.violations.iter().enumerate() {
+            if i > 0 {
+                write!(f, "; ")?;
+            }
+            write!(f, "{v}")?;
+        }
+        write!(
+            f,
+            " (lower vehicle.v_max_mps / vehicle.a_max_mps2, or ask for clamping to the vehicle's limits)"
+        )
+    }
+}
+
+/// Where the vehicle's home is, seen from the plan: its position in the plan's local frame
+/// (x, y from S, metres) and the flight height above it (metres).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HomeInPlan {
+    pub xy_m: [f64; 2],
+    pub flight_height_m: f64,
+}
+
+/// What the plan uses of the vehicle's limits (its peaks).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LimitsUsed {
+    pub speed_mps: f64,
+    pub accel_mps2: f64,
+    pub tilt_deg: f64,
+    pub home_distance_m: f64,
+}
+
+/// Keeps the largest value of one quantity with its slot and time.
+#[derive(Clone, Copy, Default)]
+struct Peak {
+    v: f64,
+    slot: usize,
+    t: f64,
+}
+
+impl Peak {
+    fn feed(&mut self, v: f64, slot: usize, t: f64) {
+        if v > self.v {
+            *self = Peak { v, slot, t };
+        }
+    }
+}
+
+/// Slack on every comparison (relative): the planner keeps its own 1e-4 margin inside V_max.
+const SLACK: f64 = 1e-6;
+
+/// Checks the plan against the vehicle's limits and fence. Within a slot the velocity is linear
+/// and the acceleration constant, so speed and specific force peak at slot ends: both ends of
+/// every slot are checked; distances from home are checked at every slot.
+pub fn check_plan(
+    plan: &Plan,
+    limits: &VehicleLimits,
+    home: Option<HomeInPlan>,
+) -> Result<LimitsUsed, LimitsError> {
+    let k = limits.drag_per_s;
+    let (mut speed, mut accel, mut force, mut dist) = (
+        Peak::default(),
+        Peak::default(),
+        Peak::default(),
+        Peak::default(),
+    );
+    let slots = &plan.slots;
+    for (i, s) in slots.iter().enumerate() {
+        speed.feed(s.vx_mps.hypot(s.vy_mps), s.n, s.t_s);
+        if let Some(h) = home {
+            dist.feed((s.x_m - h.xy_m[0]).hypot(s.y_m - h.xy_m[1]), s.n, s.t_s);
+        }
+        // The last slot's acceleration is never applied.
+        if i + 1 == slots.len() {
+            continue;
+        }
+        let (ax, ay) = (s.ax_mps2, s.ay_mps2);
+        accel.feed(ax.hypot(ay), s.n, s.t_s);
+        let next = &slots[i + 1];
+        for (vx, vy) in [(s.vx_mps, s.vy_mps), (next.vx_mps, next.vy_mps)] {
+            // Specific force the tilt must make: f = a + k·v.
+            force.feed((ax + k * vx).hypot(ay + k * vy), s.n, s.t_s);
+        }
+    }
+    let mut out = Vec::new();
+    let mut over = |what, p: Peak, unit, allowed: f64, source: String| {
+        if p.v.is_nan() || p.v > allowed * (1.0 + SLACK) {
+            out.push(Violation {
+                what,
+                slot: p.slot,
+                t_s: p.t,
+                needed: p.v,
+                unit,
+                allowed,
+                source,
+            });
+        }
+    };
+    if let Some(l) = limits.speed_xy {
+        over("speed", speed, "m/s", l.si, l.to_string());
+    }
+    if let Some(l) = limits.accel_xy {
+        over("acceleration", accel, "m/s²", l.si, l.to_string());
+    }
+    let tilt_deg = (force.v / G).atan().to_degrees();
+    if let Some(l) = limits.tilt_max {
+        let src = if k > 0.0 {
+            format!("{l}, with the airframe's drag SIH_KDV / SIH_MASS = {k} /s")
+        } else {
+            l.to_string()
+        };
+        let p = Peak {
+            v: tilt_deg,
+            ..force
+        };
+        over("tilt", p, "°", l.si, src);
+    }
+    if let Some(h) = home {
+        let fence_src = |l: &Limit| match &limits.fence.enabled_by {
+            Some(e) => format!("{l}, {e}"),
+            None => l.to_string(),
+        };
+        if let Some(l) = limits.fence.radius {
+            over(
+                "fence radius: distance from home",
+                dist,
+                "m",
+                l.si,
+                fence_src(&l),
+            );
+        }
+        if let Some(l) = limits.fence.alt_max {
+            let p = Peak {
+                v: h.flight_height_m,
+                slot: slots.first().map_or(0, |s| s.n),
+                t: slots.first().map_or(0.0, |s| s.t_s),
+            };
+            over(
+                "fence altitude: height above home",
+                p,
+                "m",
+                l.si,
+                fence_src(&l),
+            );
+        }
+    }
+    if out.is_empty() {
+        Ok(LimitsUsed {
+            speed_mps: speed.v,
+            accel_mps2: accel.v,
+            tilt_deg,
+            home_distance_m: dist.v,
+        })
+    } else {
+        Err(LimitsError { violations: out })
+    }
+}
+
+/// V_max / A_max lowered to the vehicle's limits, and what was lowered (for the log).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clamped {
+    pub v_max_mps: f64,
+    pub a_max_mps2: f64,
+    /// One line per change, naming the parameter.
+    pub changes: Vec<String>,
+}
+
+/// Lowers the mission's V_max / A_max to the vehicle's speed and acceleration limits, then V_max
+/// so that A_max + k·V_max fits under the tilt limit (the conservative bound of |a + k·v|).
+/// Never raises them. The fence is not clamped: [`check_plan`] refuses a plan leaving it.
+pub fn clamp(v_max_mps: f64, a_max_mps2: f64, limits: &VehicleLimits) -> Clamped {
+    let mut c = Clamped {
+        v_max_mps,
+        a_max_mps2,
+        changes: Vec::new(),
+    };
+    if let Some(l) = limits.speed_xy.filter(|l| l.si < c.v_max_mps) {
+        c.changes.push(format!(
+            "vehicle.v_max_mps {} -> {} m/s ({l})",
+            c.v_max_mps, l.si
+        ));
+        c.v_max_mps = l.si;
+    }
+    if let Some(l) = limits.accel_xy.filter(|l| l.si < c.a_max_mps2) {
+        c.changes.push(format!(
+            "vehicle.a_max_mps2 {} -> {} m/s² ({l})",
+            c.a_max_mps2, l.si
+        ));
+        c.a_max_mps2 = l.si;
+    }
+    if let (Some(f), Some(t)) = (limits.max_specific_force_mps2(), limits.tilt_max) {
+        if c.a_max_mps2 > f {
+            c.changes.push(format!(
+                "vehicle.a_max_mps2 {} -> {f:.3} m/s² ({t})",
+                c.a_max_mps2
+            ));
+            c.a_max_mps2 = f;
+        }
+        let k = limits.drag_per_s;
+        if k > 0.0 {
+            let v = (f - c.a_max_mps2) / k;
+            if v < c.v_max_mps {
+                c.changes.push(format!(
+                    "vehicle.v_max_mps {} -> {v:.3} m/s ({t}: A_max + drag {k} /s × V_max within g·tan)",
+                    c.v_max_mps
+                ));
+                c.v_max_mps = v;
+            }
+        }
+    }
+    c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Mission;
+    use crate::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
+
+    fn mission() -> Mission {
+        Mission::from_toml_str(
+            r#"
+name = "t"
+[site]
+source = { lat_deg = -35.363262, lon_deg = 149.165237, alt_m = 584.0 }
+destination = { distance_m = 600.0, bearing_deg = 90.0 }
+altitude_m = 20.0
+[vehicle]
+v_max_mps = 10.0
+a_max_mps2 = 2.0
+[planner]
+scheme = "static"
+"#,
+        )
+        .unwrap()
+    }
+
+    /// 0 → 10 m/s at 2 m/s², cruise, 10 → 0: ends ~ 350 m out.
+    fn plan(m: &Mission) -> Plan {
+        let acc = transfer_accelerations(350.0, 10.0, 2.0, 1.0, 45, 0);
+        plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
+    }
+
+    fn params(kv: &[(&str, f64)]) -> BTreeMap<String, f64> {
+        kv.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    }
+
+    /// PX4 1.14 SIH defaults as read from the SITL (GF_ACTION decoded from its bytewise INT32).
+    fn px4_sih() -> VehicleLimits {
+        VehicleLimits::from_params(
+            Autopilot::Px4,
+            &params(&[
+                ("MPC_XY_VEL_MAX", 12.0),
+                ("MPC_ACC_HOR", 3.0),
+                ("MPC_Z_VEL_MAX_UP", 3.0),
+                ("MPC_TILTMAX_AIR", 45.0),
+                ("GF_ACTION", 2.0),
+                ("GF_MAX_HOR_DIST", 0.0),
+                ("GF_MAX_VER_DIST", 0.0),
+                ("SIH_KDV", 1.0),
+                ("SIH_MASS", 1.0),
+            ]),
+        )
+    }
+
+    #[test]
+    fn units_and_sources_per_autopilot() {
+        let ap = VehicleLimits::from_params(
+            Autopilot::Ardupilot,
+            &params(&[
+                ("WPNAV_SPEED", 1000.0),
+                ("WPNAV_ACCEL", 250.0),
+                ("WPNAV_SPEED_UP", 250.0),
+                ("WPNAV_SPEED_DN", 150.0),
+                ("ANGLE_MAX", 3000.0),
+                ("FENCE_ENABLE", 1.0),
+                ("FENCE_TYPE", 3.0),
+                ("FENCE_RADIUS", 300.0),
+                ("FENCE_ALT_MAX", 100.0),
+            ]),
+        );
+        assert_eq!(ap.speed_xy.unwrap().si, 10.0);
+        assert_eq!(ap.accel_xy.unwrap().si, 2.5);
+        assert_eq!(ap.speed_down.unwrap().si, 1.5);
+        assert_eq!(ap.tilt_max.unwrap().si, 30.0);
+        assert_eq!(ap.fence.radius.unwrap().si, 300.0);
+        assert_eq!(ap.climb_time_s(20.0), Some(8.0));
+        // FENCE_TYPE 1: altitude only; disabled fence: nothing.
+        let alt_only = VehicleLimits::from_params(
+            Autopilot::Ardupilot,
+            &params(&[
+                ("FENCE_ENABLE", 1.0),
+                ("FENCE_TYPE", 1.0),
+                ("FENCE_RADIUS", 300.0),
+                ("FENCE_ALT_MAX", 100.0),
+            ]),
+        );
+        assert!(alt_only.fence.radius.is_none() && alt_only.fence.alt_max.is_some());
+        let off = VehicleLimits::from_params(
+            Autopilot::Ardupilot,
+            &params(&[("FENCE_ENABLE", 0.0), ("FENCE_RADIUS", 300.0)]),
+        );
+        assert_eq!(off.fence, Fence::default());
+
+        let px = px4_sih();
+        assert_eq!(px.speed_xy.unwrap().param, "MPC_XY_VEL_MAX");
+        assert_eq!(px.drag_per_s, 1.0);
+        // GF_MAX_* = 0 means off even with GF_ACTION set.
+        assert!(px.fence.radius.is_none() && px.fence.alt_max.is_none());
+        // SIH at 45°: top speed g·tan45 / 1 = 9.81 m/s.
+        assert!((px.top_speed_mps().unwrap() - G).abs() < 1e-9);
+        // Unanswered parameters: no limit.
+        let none = VehicleLimits::from_params(Autopilot::Px4, &BTreeMap::new());
+        assert!(none.speed_xy.is_none() && none.tilt_max.is_none() && none.drag_per_s == 0.0);
+    }
+
+    #[test]
+    fn within_limits_passes_and_reports_peaks() {
+        let m = mission();
+        let p = plan(&m);
+        let mut l = px4_sih();
+        l.drag_per_s = 0.0; // no drag: 2 m/s² needs 11.5° of tilt
+        let used = check_plan(&p, &l, None).unwrap();
+        assert!((used.speed_mps - 10.0).abs() < 1e-6, "{used:?}");
+        assert!((used.accel_mps2 - 2.0).abs() < 1e-6);
+        assert!((used.tilt_deg - (2.0 / G).atan().to_degrees()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn speed_accel_and_tilt_violations_name_the_parameters() {
+        let m = mission();
+        let p = plan(&m);
+        let ap = VehicleLimits::from_params(
+            Autopilot::Ardupilot,
+            &params(&[
+                ("WPNAV_SPEED", 500.0),
+                ("WPNAV_ACCEL", 100.0),
+                ("ANGLE_MAX", 3000.0),
+            ]),
+        );
+        let e = check_plan(&p, &ap, None).unwrap_err();
+        let whats: Vec<_> = e.violations.iter().map(|v| v.what).collect();
+        assert_eq!(whats, ["speed", "acceleration"], "{e}");
+        let s = e.to_string();
+        assert!(
+            s.contains("WPNAV_SPEED = 500") && s.contains("10.000 m/s"),
+            "{s}"
+        );
+        assert!(
+            s.contains("WPNAV_ACCEL = 100") && s.contains("1.000 m/s²"),
+            "{s}"
+        );
+        // The SIH airframe: 10 m/s against 1 /s of drag plus 2 m/s² needs atan(12/g) = 50.7°.
+        let e = check_plan(&p, &px4_sih(), None).unwrap_err();
+        assert_eq!(e.violations.len(), 1, "{e}");
+        let v = &e.violations[0];
+        assert_eq!(v.what, "tilt");
+        assert!(
+            (v.needed - (12.0 / G).atan().to_degrees()).abs() < 0.05,
+            "{v}"
+        );
+        assert!(
+            v.source.contains("MPC_TILTMAX_AIR = 45") && v.source.contains("SIH_KDV"),
+            "{v}"
+        );
+    }
+
+    #[test]
+    fn fence_radius_and_ceiling() {
+        let m = mission();
+        let p = plan(&m);
+        let px = VehicleLimits::from_params(
+            Autopilot::Px4,
+            &params(&[
+                ("GF_ACTION", 1.0),
+                ("GF_MAX_HOR_DIST", 200.0),
+                ("GF_MAX_VER_DIST", 15.0),
+            ]),
+        );
+        let home = HomeInPlan {
+            xy_m: [0.0, 0.0],
+            flight_height_m: 20.0,
+        };
+        let e = check_plan(&p, &px, Some(home)).unwrap_err();
+        assert_eq!(e.violations.len(), 2, "{e}");
+        let r = &e.violations[0];
+        assert!(r.needed > 340.0 && r.allowed == 200.0, "{r}");
+        assert!(r.source.contains("GF_MAX_HOR_DIST = 200") && r.source.contains("GF_ACTION = 1"));
+        assert!(e.violations[1].to_string().contains("GF_MAX_VER_DIST = 15"));
+        // Home half-way along the path: the farthest slot is ~175 m away, inside 200 m.
+        let mid = HomeInPlan {
+            xy_m: [175.0, 0.0],
+            flight_height_m: 10.0,
+        };
+        let used = check_plan(&p, &px, Some(mid)).unwrap();
+        assert!(used.home_distance_m < 200.0, "{used:?}");
+        // Without a home the fence is not checked.
+        assert!(check_plan(&p, &px, None).is_ok());
+    }
+
+    #[test]
+    fn clamp_lowers_to_the_vehicle_and_the_clamped_plan_passes() {
+        let c = clamp(10.0, 2.0, &px4_sih());
+        // 45° at 1 /s of drag: V_max ≤ (g − 2) / 1.
+        assert!((c.v_max_mps - (G - 2.0)).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.a_max_mps2, 2.0);
+        assert_eq!(c.changes.len(), 1);
+        assert!(
+            c.changes[0].contains("MPC_TILTMAX_AIR = 45"),
+            "{:?}",
+            c.changes
+        );
+        // A plan at the clamped limits passes the check.
+        let m = mission();
+        let acc = transfer_accelerations(300.0, c.v_max_mps, c.a_max_mps2, 1.0, 45, 0);
+        let p = plan_from_accelerations(&m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc);
+        check_plan(&p, &px4_sih(), None).unwrap();
+        // ArduCopter: WPNAV_SPEED / WPNAV_ACCEL lower; never raised.
+        let ap = VehicleLimits::from_params(
+            Autopilot::Ardupilot,
+            &params(&[("WPNAV_SPEED", 500.0), ("WPNAV_ACCEL", 250.0)]),
+        );
+        let c = clamp(10.0, 2.0, &ap);
+        assert_eq!((c.v_max_mps, c.a_max_mps2), (5.0, 2.0));
+        assert!(c.changes[0].contains("WPNAV_SPEED = 500"));
+    }
+}
