@@ -11,6 +11,12 @@
    in both personalities; prints how many were verified. The pymavlink uploader is run the same
    way for comparison.
 
+3. Lossy links to the real vehicle (set SITL_UDP=PORT, the UDP port a running ArduCopter SITL
+   sends to, e.g. 14590 for `start-arducopter 4`): LOSS_RUNS uploads of LOSS_ITEMS items by
+   skyrelay (verified by read-back) through sitl/lossy_relay.py at each of SITL_LOSSES (default
+   0.1,0.3) each way, relay seeded per run; prints verified counts and the median wall time
+   (upload + verification). SITL_ONLY=1 skips 1 and 2.
+
 Each tool gets a fresh vehicle per N; every process is bounded by a timeout.
 """
 
@@ -228,15 +234,61 @@ def loss():
                 print("        failure:", json.dumps(r)[:300])
 
 
+SITL_UDP = os.environ.get("SITL_UDP")
+SITL_LOSSES = [float(x) for x in os.environ.get("SITL_LOSSES", "0.1,0.3").split(",")]
+SITL_DUP = float(os.environ.get("SITL_DUP", "0"))
+
+
+def relay(vehicle_port, client_port, loss, dup, seed):
+    return Peer([PY, os.path.join(HERE, "lossy_relay.py"), "--vehicle-listen",
+                 f"127.0.0.1:{vehicle_port}", "--client", f"127.0.0.1:{client_port}", "--loss",
+                 str(loss), "--dup", str(dup), "--seed", str(seed), "--duration", "300"],
+                f"relay-{client_port}")
+
+
+def sitl_loss():
+    print(f"== lossy link to the real ArduCopter SITL (UDP {SITL_UDP}): {LOSS_RUNS} uploads of "
+          f"{LOSS_ITEMS} items per case through sitl/lossy_relay.py, verified by read-back")
+    items = make_items(LOSS_ITEMS, home_item=True)
+    wpl = os.path.join(TMP, "sitl-loss.waypoints")
+    write_wpl(items, wpl)
+    for loss_p in SITL_LOSSES:
+        verified, secs, fails = 0, [], []
+        for run in range(LOSS_RUNS):
+            cport = free_port()
+            peer = relay(SITL_UDP, cport, loss_p, SITL_DUP, 1000 + run)
+            try:
+                argv = [SKYRELAY, "upload", "--waypoints", wpl, "--connect",
+                        f"udpin:127.0.0.1:{cport}", "--json"]
+                r = run_json(argv, 240)[-1]
+            finally:
+                peer.stop()
+            if r.get("ok") and r.get("verified"):
+                verified += 1
+                secs.append(r.get("seconds", 0.0))
+            else:
+                fails.append(r)
+        med = f", median {statistics.median(secs):.2f} s" if secs else ""
+        rng = f" (min {min(secs):.2f}, max {max(secs):.2f})" if secs else ""
+        dup = f" + {SITL_DUP:.0%} duplicates" if SITL_DUP else ""
+        print(f"loss {loss_p:.0%} each way{dup}: skyrelay {verified}/{LOSS_RUNS} verified{med}{rng}",
+              flush=True)
+        for r in fails[:2]:
+            print("        failure:", json.dumps(r)[:300])
+
+
 def main():
     if not os.path.exists(SKYRELAY):
         print(f"no skyrelay binary at {SKYRELAY} (cargo build --release)")
         return 2
     t0 = time.time()
-    if os.environ.get("SKIP_SPEED") != "1":
+    sitl_only = os.environ.get("SITL_ONLY") == "1"
+    if os.environ.get("SKIP_SPEED") != "1" and not sitl_only:
         speed()
-    if os.environ.get("SKIP_LOSS") != "1" and LOSS_RUNS > 0:
+    if os.environ.get("SKIP_LOSS") != "1" and LOSS_RUNS > 0 and not sitl_only:
         loss()
+    if SITL_UDP:
+        sitl_loss()
     print(f"(bench took {time.time() - t0:.0f} s; scratch files in {TMP})")
     return 0
 

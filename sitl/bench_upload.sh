@@ -5,6 +5,8 @@
 #   bash sitl/bench_upload.sh
 # Knobs (env): RUNS=5 SIZES=100,500 LOSS=0.3 LOSS_RUNS=8 LOSS_ITEMS=100 SKIP_SPEED=1 SKIP_LOSS=1
 #   LOSS_TOOLS=skyrelay,pymavlink LOSS_PERSONALITIES=ardupilot,px4
+# Real ArduCopter SITL through sitl/lossy_relay.py: SITL_UDP=PORT (the UDP port the SITL sends
+#   to, 14590 for `start-arducopter 4`) SITL_LOSSES=0.1,0.3 SITL_DUP=0 SITL_ONLY=1
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=sitl/.venv

@@ -2,6 +2,7 @@
 //! MISSION_REQUEST_INT, MISSION_ACK. Pure: no socket, no clock.
 
 use super::error::{MissionError, PreviousMission, Step};
+use super::rtt::{RttEstimator, SendTimes};
 use super::{Action, Event, UploadConfig};
 use ::mavlink::dialects::common::{
     MavMessage, MavMissionResult, MISSION_ACK_DATA, MISSION_ITEM_INT_DATA,
@@ -42,6 +43,11 @@ pub struct DownloadMachine {
     armed: Duration,
     resends: u32,
     last_nack: Option<MavMissionResult>,
+    clock: Option<Duration>,
+    rtt: RttEstimator,
+    sends: SendTimes,
+    /// Timeouts in a row without a new item (doubles the adaptive timer).
+    backoff: u32,
 }
 
 impl DownloadMachine {
@@ -60,11 +66,39 @@ impl DownloadMachine {
             armed: Duration::ZERO,
             resends: 0,
             last_nack: None,
+            clock: None,
+            rtt: RttEstimator::default(),
+            sends: SendTimes::default(),
+            backoff: 0,
         })
     }
 
     pub fn is_done(&self) -> bool {
         self.state == DownState::Done
+    }
+
+    /// Starts from the round trip measured by the upload before it.
+    pub fn seed_rtt(&mut self, rtt: RttEstimator) {
+        self.rtt = rtt;
+    }
+
+    fn item_timer(&self) -> Duration {
+        if self.cfg.adaptive_timeout {
+            self.rtt.timer(
+                self.cfg.min_item_timeout,
+                self.cfg.item_timeout,
+                self.backoff,
+            )
+        } else {
+            self.cfg.item_timeout
+        }
+    }
+
+    /// Advances the machine by one event that happened at `now` (see
+    /// [`super::UploadMachine::step_at`]).
+    pub fn step_at(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<Downloaded>> {
+        self.clock = Some(now);
+        self.step(ev)
     }
 
     pub fn deadline_error(&self, deadline: Duration) -> MissionError {
@@ -90,7 +124,10 @@ impl DownloadMachine {
         })
     }
 
-    fn req_msg(&self, seq: u16) -> MavMessage {
+    fn req_msg(&mut self, seq: u16) -> MavMessage {
+        if let Some(now) = self.clock {
+            self.sends.sent(seq, now);
+        }
         MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
             seq,
             target_system: self.target.0,
@@ -140,7 +177,8 @@ impl DownloadMachine {
         let window = usize::from(self.cfg.download_window);
         let mut outstanding = self.outstanding();
         while outstanding < window && self.next_new < self.count {
-            out.push(Action::Send(self.req_msg(self.next_new)));
+            let m = self.req_msg(self.next_new);
+            out.push(Action::Send(m));
             self.next_new += 1;
             outstanding += 1;
         }
@@ -207,10 +245,12 @@ impl DownloadMachine {
                         .take(window)
                         .collect();
                     for s in missing {
-                        out.push(Action::Send(self.req_msg(s)));
+                        let m = self.req_msg(s);
+                        out.push(Action::Send(m));
                     }
                     self.fill_window(&mut out);
-                    let t = self.cfg.item_timeout;
+                    self.backoff += 1;
+                    let t = self.item_timer();
                     self.arm(&mut out, t);
                 }
             }
@@ -233,9 +273,10 @@ impl DownloadMachine {
                     return self.complete(out);
                 }
                 self.got = vec![None; usize::from(c.count)];
+                self.sends = SendTimes::new(usize::from(c.count));
                 self.state = DownState::Items;
                 self.fill_window(out);
-                let t = self.cfg.item_timeout;
+                let t = self.item_timer();
                 self.arm(out, t);
             }
             MavMessage::MISSION_ITEM_INT(it) if it.mission_type == mt => {
@@ -247,12 +288,16 @@ impl DownloadMachine {
                 if slot.is_none() {
                     *slot = Some(it.clone());
                     self.received += 1;
+                    self.backoff = 0;
+                    if let Some(r) = self.clock.and_then(|now| self.sends.answered(it.seq, now)) {
+                        self.rtt.sample(r);
+                    }
                 }
                 if self.received == usize::from(self.count) {
                     return self.complete(out);
                 }
                 self.fill_window(out);
-                let t = self.cfg.item_timeout;
+                let t = self.item_timer();
                 self.arm(out, t);
             }
             MavMessage::MISSION_ACK(a) if a.mission_type == mt => {

@@ -34,15 +34,15 @@ impl RebootWatch {
 
 pub(crate) trait Machine {
     type Output;
-    fn step(&mut self, ev: Event<'_>) -> Vec<Action<Self::Output>>;
+    fn step_at(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<Self::Output>>;
     fn deadline_error(&self, deadline: Duration) -> MissionError;
     fn step_name_for_link(&self) -> Step;
 }
 
 impl Machine for UploadMachine {
     type Output = UploadOutcome;
-    fn step(&mut self, ev: Event<'_>) -> Vec<Action<UploadOutcome>> {
-        UploadMachine::step(self, ev)
+    fn step_at(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<UploadOutcome>> {
+        UploadMachine::step_at(self, now, ev)
     }
     fn deadline_error(&self, d: Duration) -> MissionError {
         UploadMachine::deadline_error(self, d)
@@ -54,8 +54,8 @@ impl Machine for UploadMachine {
 
 impl Machine for DownloadMachine {
     type Output = Downloaded;
-    fn step(&mut self, ev: Event<'_>) -> Vec<Action<Downloaded>> {
-        DownloadMachine::step(self, ev)
+    fn step_at(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<Downloaded>> {
+        DownloadMachine::step_at(self, now, ev)
     }
     fn deadline_error(&self, d: Duration) -> MissionError {
         DownloadMachine::deadline_error(self, d)
@@ -95,7 +95,7 @@ pub(crate) async fn drive<M: Machine>(
     let end = started + deadline;
     let mut timer: Option<tokio::time::Instant> = None;
     let mut reboot = RebootWatch::default();
-    let mut actions = machine.step(Event::Start);
+    let mut actions = machine.step_at(started.elapsed(), Event::Start);
     loop {
         for a in actions.drain(..) {
             match a {
@@ -124,7 +124,7 @@ pub(crate) async fn drive<M: Machine>(
                 }
                 timer = None;
                 tracing::trace!("mission timeout");
-                actions = machine.step(Event::Timeout);
+                actions = machine.step_at(started.elapsed(), Event::Timeout);
             }
             r = rx.recv() => match r {
                 Ok(msg) => {
@@ -133,10 +133,10 @@ pub(crate) async fn drive<M: Machine>(
                         && reboot.observe(&msg.1)
                     {
                         tracing::warn!("vehicle reboot detected (time_boot_ms went backwards)");
-                        actions = machine.step(Event::Rebooted);
+                        actions = machine.step_at(started.elapsed(), Event::Rebooted);
                     } else if relevant(link, target, &msg) {
                         tracing::trace!("mission recv {:?}", msg.1);
-                        actions = machine.step(Event::Message(&msg.1));
+                        actions = machine.step_at(started.elapsed(), Event::Message(&msg.1));
                     }
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {

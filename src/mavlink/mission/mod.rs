@@ -39,11 +39,13 @@
 mod download;
 mod driver;
 mod error;
+mod rtt;
 mod upload;
 mod verify;
 
 pub use download::{DownloadMachine, Downloaded};
 pub use error::{MissionError, PreviousMission, Step};
+pub use rtt::RttEstimator;
 pub use upload::{AckState, UploadMachine, UploadOutcome, SILENT_BURST, SPECULATION_WINDOW};
 pub use verify::{compare_missions, confirms_current, next_nav};
 
@@ -68,8 +70,14 @@ pub struct UploadConfig {
     /// flow. Spec default 1500 ms.
     pub ack_timeout: Duration,
     /// Resend period of the pending item (upload) or of outstanding requests (download).
-    /// Spec default 250 ms.
+    /// Spec default 250 ms. With `adaptive_timeout`, the ceiling of the measured timeout.
     pub item_timeout: Duration,
+    /// Resend on the measured round trip instead of the fixed `item_timeout`: smoothed RTT +
+    /// 4 x its variation (TCP's RTO, from request/response pairs sent once), at least
+    /// `min_item_timeout`, doubled per timeout in a row, at most `item_timeout`.
+    pub adaptive_timeout: bool,
+    /// Floor of the adaptive item timeout. Default 20 ms.
+    pub min_item_timeout: Duration,
     /// A step fails after `(retries + 1)` passive timeouts without any message of this transfer
     /// from the vehicle. Spec default 5.
     pub retries: u32,
@@ -96,6 +104,8 @@ impl Default for UploadConfig {
             count_timeout: Duration::from_millis(1500),
             ack_timeout: Duration::from_millis(1500),
             item_timeout: Duration::from_millis(250),
+            adaptive_timeout: true,
+            min_item_timeout: Duration::from_millis(20),
             retries: 5,
             deadline: None,
             verify: true,
@@ -125,6 +135,15 @@ impl UploadConfig {
         check("count_timeout", self.count_timeout)?;
         check("ack_timeout", self.ack_timeout)?;
         check("item_timeout", self.item_timeout)?;
+        if self.min_item_timeout < Duration::from_millis(1)
+            || self.min_item_timeout > self.item_timeout
+        {
+            return Err(MissionError::BadConfig {
+                field: "min_item_timeout",
+                value: format!("{:?}", self.min_item_timeout),
+                allowed: "1 ms ..= item_timeout",
+            });
+        }
         check("target_timeout", self.target_timeout)?;
         if let Some(d) = self.deadline {
             if d < Duration::from_millis(10) || d > Duration::from_secs(86_400) {
@@ -239,6 +258,7 @@ pub async fn upload(
     let mut verified = false;
     if cfg.verify || outcome.ack == AckState::Missing || outcome.verify_required {
         let mut dm = DownloadMachine::new(tgt, cfg)?;
+        dm.seed_rtt(machine.rtt());
         // After an ACCEPTED the vehicle holds the new mission; after a lost ACK, who knows.
         let after = if outcome.ack == AckState::Accepted {
             PreviousMission::Replaced

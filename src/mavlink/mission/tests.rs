@@ -314,6 +314,19 @@ fn simulate<T>(
     link: &mut Link2,
     limit_ms: u64,
 ) -> SimResult<T> {
+    simulate_at(|_, e| step(e), vehicle, link, limit_ms)
+}
+
+/// As [`simulate`], the machine told the simulated time of every event (`step_at`).
+fn simulate_at<T>(
+    mut step_at: impl FnMut(Duration, Event<'_>) -> Vec<Action<T>>,
+    vehicle: &mut Vehicle,
+    link: &mut Link2,
+    limit_ms: u64,
+) -> SimResult<T> {
+    let ms = Duration::from_millis;
+    let clock = std::cell::Cell::new(0u64);
+    let mut step = |e: Event<'_>| step_at(ms(clock.get()), e);
     let mut timer: Option<u64> = None;
     let mut to_vehicle: Vec<MavMessage> = vec![];
     let mut to_gcs: Vec<MavMessage> = vec![];
@@ -321,6 +334,7 @@ fn simulate<T>(
     let mut pending = step(Event::Start);
     let mut rebooted_seen = false;
     for now in 0..limit_ms {
+        clock.set(now);
         // gcs actions
         loop {
             let mut more = vec![];
@@ -1322,4 +1336,115 @@ fn ardupilot_no_space_while_booting_is_retried_a_real_one_is_not() {
     );
     // fast_cfg: 300 ms count timeout x 6, resent every 50 ms.
     assert!((30..=40).contains(&i), "{i}");
+}
+
+#[test]
+fn item_timer_follows_the_measured_round_trip() {
+    let ms = Duration::from_millis;
+    let req = |seq| {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 1,
+            target_component: 191,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        })
+    };
+    let arm_of = |a: &[Action<UploadOutcome>]| {
+        a.iter().find_map(|x| match x {
+            Action::Arm(d) => Some(*d),
+            _ => None,
+        })
+    };
+    let cfg = UploadConfig::default();
+    for (answer_ms, lo, hi) in [(3u64, 20u64, 20u64), (100, 100, 250)] {
+        let mut m = UploadMachine::new(&mission(50), TGT, Some(Autopilot::Px4), &cfg).unwrap();
+        m.step_at(ms(0), Event::Start);
+        let mut t = 0;
+        let mut last = None;
+        for seq in 0..40u16 {
+            t += answer_ms;
+            last = arm_of(&m.step_at(ms(t), Event::Message(&req(seq))));
+        }
+        let armed = last.unwrap();
+        assert!(
+            armed >= ms(lo) && armed <= ms(hi),
+            "{answer_ms} ms answers: {armed:?}"
+        );
+        assert_eq!(m.rtt().samples(), 40);
+        // Timeouts in a row double it, up to the fixed timeout.
+        let a1 = arm_of(&m.step_at(ms(t) + armed, Event::Timeout)).unwrap();
+        assert_eq!(a1, (armed * 2).min(cfg.item_timeout));
+        let mut a = a1;
+        for _ in 0..6 {
+            a = arm_of(&m.step_at(ms(t), Event::Timeout)).unwrap();
+        }
+        assert_eq!(a, cfg.item_timeout);
+    }
+    // A resent item gives no sample (Karn): the vehicle's answer may be to either copy.
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Px4), &cfg).unwrap();
+    m.step_at(ms(0), Event::Start);
+    m.step_at(ms(3), Event::Message(&req(0)));
+    m.step_at(ms(300), Event::Timeout); // item 0 (and 1) resent
+    m.step_at(ms(305), Event::Message(&req(1)));
+    assert_eq!(m.rtt().samples(), 1, "only COUNT -> request 0");
+    // Fixed timer when asked.
+    let fixed = UploadConfig {
+        adaptive_timeout: false,
+        ..UploadConfig::default()
+    };
+    let mut m = UploadMachine::new(&mission(5), TGT, Some(Autopilot::Px4), &fixed).unwrap();
+    m.step_at(ms(0), Event::Start);
+    assert_eq!(
+        arm_of(&m.step_at(ms(3), Event::Message(&req(0)))),
+        Some(ms(250))
+    );
+}
+
+#[test]
+fn adaptive_timer_speeds_up_lossy_uploads_and_downloads() {
+    // The simulated vehicles answer within the millisecond: the measured timer sits at its
+    // 20 ms floor instead of the fixed 250 ms.
+    for kind in [Kind::ArduPilot, Kind::Px4] {
+        let mut elapsed = vec![];
+        for adaptive in [false, true] {
+            let cfg = UploadConfig {
+                adaptive_timeout: adaptive,
+                ..UploadConfig::default()
+            };
+            let mut total = 0;
+            for seed in 1..=4 {
+                let mut v = Vehicle::new(kind);
+                let items = mission(100);
+                let ap = match kind {
+                    Kind::ArduPilot => Autopilot::Ardupilot,
+                    Kind::Px4 => Autopilot::Px4,
+                };
+                let mut m = UploadMachine::new(&items, TGT, Some(ap), &cfg).unwrap();
+                let r = simulate_at(
+                    |t, e| m.step_at(t, e),
+                    &mut v,
+                    &mut lossy(0.3, 0.0, seed),
+                    600_000,
+                );
+                r.result.expect("upload");
+                let mut d = DownloadMachine::new(TGT, &cfg).unwrap();
+                d.seed_rtt(m.rtt());
+                let got = simulate_at(
+                    |t, e| d.step_at(t, e),
+                    &mut v,
+                    &mut lossy(0.3, 0.0, seed + 100),
+                    600_000,
+                );
+                assert_eq!(got.result.expect("download").items.len(), 100);
+                total += r.elapsed_ms + got.elapsed_ms;
+            }
+            elapsed.push(total);
+        }
+        assert!(
+            elapsed[1] * 2 < elapsed[0],
+            "{kind:?}: fixed {} ms, adaptive {} ms (4 uploads + downloads at 30 % loss)",
+            elapsed[0],
+            elapsed[1]
+        );
+    }
 }

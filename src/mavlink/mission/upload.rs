@@ -2,6 +2,7 @@
 //! bursts on our own short timer), the final MISSION_ACK. Pure: no socket, no clock.
 
 use super::error::{MissionError, PreviousMission, Step};
+use super::rtt::{RttEstimator, SendTimes};
 use super::{Action, Event, UploadConfig};
 use crate::autopilot::Autopilot;
 use ::mavlink::dialects::common::{
@@ -75,6 +76,15 @@ pub struct UploadMachine {
     burst: u16,
     /// A message of this transfer arrived since the last timeout.
     heard: bool,
+    /// The time of the event being handled (see [`UploadMachine::step_at`]).
+    clock: Option<Duration>,
+    rtt: RttEstimator,
+    sends: SendTimes,
+    /// When MISSION_COUNT first went out in this attempt, and whether it was resent.
+    count_at: Option<Duration>,
+    count_resent: bool,
+    /// Timeouts in a row without progress (doubles the adaptive timer).
+    backoff: u32,
     /// ArduPilot answered MISSION_COUNT with NO_SPACE since the last timeout.
     no_space: bool,
     /// ArduPilot said "Only 0 items are supported" since the last timeout: it is still booting
@@ -144,6 +154,12 @@ impl UploadMachine {
             heard: false,
             no_space: false,
             booting: false,
+            clock: None,
+            rtt: RttEstimator::default(),
+            sends: SendTimes::new(items.len()),
+            count_at: None,
+            count_resent: false,
+            backoff: 0,
         })
     }
 
@@ -200,7 +216,28 @@ impl UploadMachine {
         })
     }
 
+    /// The round-trip estimate so far.
+    pub fn rtt(&self) -> RttEstimator {
+        self.rtt
+    }
+
+    /// The item timer: measured (see [`UploadConfig::adaptive_timeout`]) or fixed.
+    fn item_timer(&self) -> Duration {
+        if self.cfg.adaptive_timeout {
+            self.rtt.timer(
+                self.cfg.min_item_timeout,
+                self.cfg.item_timeout,
+                self.backoff,
+            )
+        } else {
+            self.cfg.item_timeout
+        }
+    }
+
     fn item_msg(&mut self, seq: u16) -> MavMessage {
+        if let Some(now) = self.clock {
+            self.sends.sent(seq, now);
+        }
         self.sent_max = Some(self.sent_max.map_or(seq, |m| m.max(seq)));
         MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone())
     }
@@ -239,12 +276,23 @@ impl UploadMachine {
         self.final_resent = false;
         self.count_sent = true;
         self.count_nack = None;
+        self.sends.clear();
+        self.count_at = self.clock;
+        self.count_resent = false;
+        self.backoff = 0;
         out.push(Action::Send(self.count_msg()));
         let t = self.cfg.resend_period();
         self.arm(out, t);
     }
 
-    /// Advances the machine by one event.
+    /// Advances the machine by one event that happened at `now` (time since any fixed
+    /// instant): the times give the round-trip samples of the adaptive timer.
+    pub fn step_at(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<UploadOutcome>> {
+        self.clock = Some(now);
+        self.step(ev)
+    }
+
+    /// Advances the machine by one event (at the time of the last [`Self::step_at`], if any).
     pub fn step(&mut self, ev: Event<'_>) -> Vec<Action<UploadOutcome>> {
         let mut out = Vec::new();
         if self.state == UpState::Done {
@@ -312,6 +360,7 @@ impl UploadMachine {
                     return self.finish(out, Err(e));
                 }
                 self.resends += 1;
+                self.count_resent = true;
                 out.push(Action::Send(self.count_msg()));
                 let t = self.cfg.resend_period();
                 self.arm(out, t);
@@ -372,7 +421,8 @@ impl UploadMachine {
                     self.burst += 1;
                 }
                 self.heard = false;
-                let t = self.cfg.item_timeout;
+                self.backoff += 1;
+                let t = self.item_timer();
                 self.arm(out, t);
             }
             UpState::FinalAck => {
@@ -388,7 +438,8 @@ impl UploadMachine {
                 let last = self.count() - 1;
                 let m = self.item_msg(last);
                 out.push(Action::Send(m));
-                let t = self.cfg.item_timeout.min(self.cfg.ack_timeout);
+                self.backoff += 1;
+                let t = self.item_timer().min(self.cfg.ack_timeout);
                 self.arm(out, t);
             }
         }
@@ -409,6 +460,19 @@ impl UploadMachine {
                 self.silent = Duration::ZERO;
             }
             _ => {
+                // A round-trip sample: the item this request follows (or COUNT, for the
+                // first), if it went out once.
+                if let Some(now) = self.clock {
+                    let sample = match (self.requested_max, seq) {
+                        (None, 0) if !self.count_resent => self.count_at.map(|t| now - t),
+                        (_, 0) => None,
+                        (_, s) => self.sends.answered(s - 1, now),
+                    };
+                    if let Some(r) = sample {
+                        self.rtt.sample(r);
+                    }
+                }
+                self.backoff = 0;
                 self.requested_max = Some(seq);
                 self.silent = Duration::ZERO;
                 self.burst = 2;
@@ -422,11 +486,11 @@ impl UploadMachine {
                 self.state = UpState::FinalAck;
                 self.in_final = Duration::ZERO;
             }
-            let t = self.cfg.item_timeout.min(self.cfg.ack_timeout);
+            let t = self.item_timer().min(self.cfg.ack_timeout);
             self.arm(out, t);
         } else {
             self.state = UpState::Items;
-            let t = self.cfg.item_timeout;
+            let t = self.item_timer();
             self.arm(out, t);
         }
     }
