@@ -40,7 +40,12 @@ fn main() {
         .map(|v| v.split(',').filter_map(|n| n.trim().parse().ok()).collect());
     let reps = if quick { 3 } else { 7 };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    println!("skyrelay planner benchmark ({cores} cores available, release build)\n");
+    println!("skyrelay planner benchmark ({cores} cores available, release build)");
+    println!(
+        "machine-speed reference: {:.1} ms (6 SCA iterations, paper default P1, one thread; \
+         quiet machine ≈ 64 ms)\n",
+        skyrelay::plan::sweep::machine_reference_ms()
+    );
     if only.is_none() {
         whole_plans(reps);
     }
@@ -53,9 +58,9 @@ fn main() {
 }
 
 fn whole_plans(reps: usize) {
-    println!("Whole plan, paper default N = 200, all starts ({reps} runs; goal < 300 ms each)");
+    println!("Whole plan, paper default N = 200, all starts ({reps} runs; goal ≤ 150 ms each)");
     println!(
-        "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8}  starts (SCA its, x = pruned)",
+        "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8}  starts (SCA its, x = pruned, ! = unconverged)",
         "case", "exact bit/s", "median ms", "min ms", "max ms", "CPU ms", "SCA its", "IPM its",
     );
     let cases = [
@@ -94,7 +99,8 @@ fn whole_plans(reps: usize) {
             .iter()
             .map(|s| {
                 let tag = if s.pruned { "x" } else { "" };
-                format!("{}{tag}({})", &s.name[..3], s.convergence.len())
+                let conv = if s.converged || s.pruned { "" } else { "!" };
+                format!("{}{tag}({}{conv})", &s.name[..3], s.convergence.len())
             })
             .collect();
         let (lo, hi) = (

@@ -48,6 +48,34 @@ pub struct Summary {
     pub iterations: u32,
     /// Wall-clock planning time, milliseconds.
     pub solve_ms: f64,
+    /// Whether the kept SCA start, and every other start that was not stopped early, stopped
+    /// on the tolerance (false: one ended at `planner.max_iterations` or on a solver failure
+    /// while still improving). True for the baselines, which do not iterate.
+    #[serde(default = "converged_default")]
+    pub converged: bool,
+    /// One record per SCA start (empty for the baselines).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub starts: Vec<StartRecord>,
+}
+
+fn converged_default() -> bool {
+    true
+}
+
+/// What one SCA start of a plan did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartRecord {
+    pub name: String,
+    /// SCA iterations the start ran.
+    pub iterations: u32,
+    /// Exact score of its final trajectory, bit/s (`None` when stopped early or failed).
+    pub exact_bps: Option<f64>,
+    /// Stopped early (its iterate coincided with a better run's).
+    pub pruned: bool,
+    /// Stopped on the tolerance.
+    pub converged: bool,
+    /// The kept start.
+    pub best: bool,
 }
 
 /// A complete plan: parameters, summary, convergence record and the slot states.
@@ -153,6 +181,8 @@ scheme = "static"
                 avg_delay_slots: 0.0,
                 iterations: 0,
                 solve_ms: 0.0,
+                converged: true,
+                starts: vec![],
             },
             convergence: vec![],
             slots,

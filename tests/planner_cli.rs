@@ -36,11 +36,13 @@ fn plan_json_summary_and_plan_file() {
         [
             "avg_delay_slots",
             "avg_throughput_bps",
+            "converged",
             "iterations",
             "scheme",
             "solve_ms"
         ]
     );
+    assert_eq!(obj["converged"], true);
     assert_eq!(obj["scheme"], "static");
     let thr = obj["avg_throughput_bps"].as_f64().unwrap();
     assert!((thr / 2.0203e7 - 1.0).abs() < 5e-3, "{thr}");
@@ -87,10 +89,91 @@ fn plan_text_summary_for_the_sca() {
         "bit/s",
         "avg delay",
         "SCA iterations",
+        "converged           yes",
         "solve time",
     ] {
         assert!(text.contains(k), "{k} missing in:\n{text}");
     }
+}
+
+/// `--json --verbose` lists every SCA start (name, iterations, exact score, pruned, converged,
+/// best) and plan.json carries the same records; exactly one start is the kept one and its
+/// score is the plan's.
+#[test]
+fn plan_json_verbose_lists_every_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("plan.json");
+    let o = skyrelay()
+        .args(["plan", &mission_path(), "--json", "--verbose", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s["converged"], true);
+    let starts = s["starts"].as_array().expect("starts");
+    assert!(starts.len() >= 4, "{starts:?}");
+    let mut names = Vec::new();
+    for r in starts {
+        for k in [
+            "name",
+            "iterations",
+            "exact_bps",
+            "pruned",
+            "converged",
+            "best",
+        ] {
+            assert!(r.get(k).is_some(), "start key {k} in {r}");
+        }
+        names.push(r["name"].as_str().unwrap().to_string());
+        // A start stopped early has no exact score and did not converge.
+        if r["pruned"] == true {
+            assert!(r["exact_bps"].is_null() && r["converged"] == false, "{r}");
+        }
+    }
+    assert!(names.iter().any(|n| n == "hover"), "{names:?}");
+    let best: Vec<_> = starts.iter().filter(|r| r["best"] == true).collect();
+    assert_eq!(best.len(), 1);
+    assert_eq!(best[0]["exact_bps"], s["avg_throughput_bps"]);
+    assert_eq!(best[0]["iterations"], s["iterations"]);
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(plan["summary"]["starts"], s["starts"]);
+    assert_eq!(plan["summary"]["converged"], true);
+}
+
+/// A plan cut off at max_iterations while still improving says so: `converged` false in the
+/// JSON summary and plan.json, "converged NO" in the text, and a warning on stderr.
+#[test]
+fn unconverged_plan_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = dir.path().join("m.toml");
+    let text = std::fs::read_to_string(mission_path())
+        .unwrap()
+        .replace("max_iterations = 100", "max_iterations = 2");
+    std::fs::write(&m, text).unwrap();
+    let out = dir.path().join("plan.json");
+    let o = skyrelay()
+        .arg("plan")
+        .arg(&m)
+        .args(["--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s["converged"], false);
+    assert_eq!(s["iterations"], 2);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("did not converge") && err.contains("planner.max_iterations"),
+        "{err}"
+    );
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(plan["summary"]["converged"], false);
+    let o = skyrelay().arg("plan").arg(&m).output().unwrap();
+    assert!(String::from_utf8_lossy(&o.stdout).contains("converged           NO"));
 }
 
 #[test]

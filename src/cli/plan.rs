@@ -1,5 +1,7 @@
-//! `skyrelay plan MISSION.toml [--scheme S] [--out plan.json] [--json]`: plan a mission and
-//! print its summary (or the summary as one JSON object); optionally write the whole plan.
+//! `skyrelay plan MISSION.toml [--scheme S] [--out plan.json] [--json] [--verbose]`: plan a
+//! mission and print its summary (or the summary as one JSON object); optionally write the
+//! whole plan. `--verbose` adds one record per SCA start. A plan whose SCA stopped before
+//! converging says so in the summary (`converged`) and with a warning on stderr.
 
 use anyhow::Context;
 use skyrelay::config::{Mission, Scheme};
@@ -19,6 +21,9 @@ pub struct Args {
     /// Print the summary as one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Also print one record per SCA start (name, iterations, exact score, pruned, converged).
+    #[arg(long, short)]
+    verbose: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -36,14 +41,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
     }
     let s = &plan.summary;
+    if !s.converged {
+        eprintln!(
+            "warning: the plan did not converge: its SCA stopped after {} iterations \
+             (planner.max_iterations = {}) while still improving by more than planner.tolerance \
+             = {:e}; raise planner.max_iterations",
+            s.iterations, mission.planner.max_iterations, mission.planner.tolerance
+        );
+    }
     if args.json {
-        let obj = serde_json::json!({
+        let mut obj = serde_json::json!({
             "scheme": s.scheme.as_str(),
             "avg_throughput_bps": s.avg_throughput_bps,
             "avg_delay_slots": s.avg_delay_slots,
             "iterations": s.iterations,
             "solve_ms": s.solve_ms,
+            "converged": s.converged,
         });
+        if args.verbose {
+            obj["starts"] = serde_json::to_value(&s.starts)?;
+        }
         println!("{obj}");
     } else {
         println!("scheme              {}", s.scheme);
@@ -53,7 +70,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         println!("avg delay           {:.3} slots", s.avg_delay_slots);
         println!("SCA iterations      {}", s.iterations);
+        println!(
+            "converged           {}",
+            if s.converged { "yes" } else { "NO" }
+        );
         println!("solve time          {:.1} ms", s.solve_ms);
+        if args.verbose && !s.starts.is_empty() {
+            println!("starts              name, SCA iterations, exact bit/s, pruned, converged");
+            for r in &s.starts {
+                let exact = r.exact_bps.map_or("-".into(), |b| format!("{b:.6e}"));
+                println!(
+                    "  {}{:<18} {:>5} {:>14} {:>6} {:>9}",
+                    if r.best { "*" } else { " " },
+                    r.name,
+                    r.iterations,
+                    exact,
+                    if r.pruned { "pruned" } else { "-" },
+                    if r.converged { "yes" } else { "no" }
+                );
+            }
+        }
         if let Some(out) = &args.out {
             println!("plan written to     {}", out.display());
         }

@@ -224,6 +224,8 @@ size_bits = 1e9
                 avg_delay_slots: 0.0,
                 iterations: 0,
                 solve_ms: 0.0,
+                converged: true,
+                starts: vec![],
             },
             convergence: vec![],
             slots,

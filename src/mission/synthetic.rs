@@ -65,6 +65,8 @@ pub fn plan_from_accelerations(
             avg_delay_slots: 0.0,
             iterations: 0,
             solve_ms: 0.0,
+            converged: true,
+            starts: vec![],
         },
         convergence: vec![],
         slots,

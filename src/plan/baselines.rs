@@ -138,6 +138,27 @@ pub fn shuttle(p: &Problem, x1: f64, x2: f64) -> Vec<(f64, f64)> {
     t.x.into_iter().map(|x| (x, 0.0)).collect()
 }
 
+/// Ferry cycles: hover at x1 for `load` slots, move rest-to-rest at V_max/A_max to x2, hover
+/// there for `unload` slots, move back, and so on over the horizon (positions only: an SCA start
+/// whose cycle period matches the buffer's fill and drain times).
+pub fn ferry_cycles(p: &Problem, x1: f64, x2: f64, load: usize, unload: usize) -> Vec<(f64, f64)> {
+    let vmax = p.vmax * 1e3 / p.dt;
+    let amax = p.amax * 1e3 / (p.dt * p.dt);
+    let there = rest_to_rest_move(x2 - x1, vmax, amax, p.dt);
+    let back: Vec<f64> = there.iter().map(|a| -a).collect();
+    let mut ax = Vec::with_capacity(p.n + 1);
+    while ax.len() < p.n + 1 {
+        ax.extend(std::iter::repeat_n(0.0, load.max(1)));
+        ax.extend_from_slice(&there);
+        ax.extend(std::iter::repeat_n(0.0, unload.max(1)));
+        ax.extend_from_slice(&back);
+    }
+    ax.truncate(p.n + 1);
+    let ay = vec![0.0; p.n + 1];
+    let t = Trajectory::integrate([x1, 0.0, 0.0, 0.0], &ax, &ay, p.dt);
+    t.x.into_iter().map(|x| (x, 0.0)).collect()
+}
+
 /// An oscillation x(t) = x_c + A·sin(ω·t) within V_max/A_max (positions only: an SCA start).
 pub fn oscillation(p: &Problem, x_c: f64, amp: f64) -> Vec<(f64, f64)> {
     let vmax = p.vmax * 1e3 / p.dt;

@@ -9,9 +9,10 @@ pub mod baselines;
 pub mod problem;
 pub mod sca;
 pub mod score;
+pub mod sweep;
 
 use crate::config::{ConfigError, Mission, Scheme};
-use crate::trajectory::{Plan, Slot, Summary};
+use crate::trajectory::{Plan, Slot, StartRecord, Summary};
 use problem::{Problem, Trajectory};
 use score::{Masks, Score};
 use std::time::Instant;
@@ -55,6 +56,44 @@ pub struct StartReport {
     pub exact_bps: Option<f64>,
     /// Dropped early as dominated by another start.
     pub pruned: bool,
+    /// Stopped on the tolerance (not on the iteration limit, a failure or a prune).
+    pub converged: bool,
+}
+
+/// How hard the planner searches: the production settings come from the mission's
+/// `[planner]`; [`Search::reference`] is the exhaustive mode the sweep compares against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Search {
+    /// SCA iterations per start at most.
+    pub max_iterations: u32,
+    /// Relative improvement of the SCA objective below which a start has converged.
+    pub tolerance: f64,
+    /// Stop a start whose iterate coincides with a better run's (see [`COINCIDE_M`]).
+    pub prune: bool,
+    /// Extrapolated linearisation points (see [`sca::ScaState`]); off: plain Algorithm 1.
+    pub extrapolate: bool,
+}
+
+impl Search {
+    /// The mission's own `planner.max_iterations` / `planner.tolerance`, with pruning.
+    pub fn production(m: &Mission) -> Search {
+        Search {
+            max_iterations: m.planner.max_iterations,
+            tolerance: m.planner.tolerance,
+            prune: true,
+            extrapolate: std::env::var_os("SKYRELAY_PLAIN_SCA").is_none(),
+        }
+    }
+
+    /// Every start to convergence: no pruning, 1000 iterations, tolerance 1e-7.
+    pub fn reference() -> Search {
+        Search {
+            max_iterations: 1000,
+            tolerance: 1e-7,
+            prune: false,
+            extrapolate: true,
+        }
+    }
 }
 
 /// What [`make_plan_report`] measured besides the plan.
@@ -72,10 +111,19 @@ pub fn make_plan(mission: &Mission) -> Result<Plan, PlanError> {
 
 /// [`make_plan`] with the per-start SCA record (for benchmarks and diagnostics).
 pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanError> {
+    make_plan_search(mission, Search::production(mission))
+}
+
+/// [`make_plan_report`] with explicit search settings (e.g. [`Search::reference`]).
+pub fn make_plan_search(
+    mission: &Mission,
+    search: Search,
+) -> Result<(Plan, PlanReport), PlanError> {
     let t0 = Instant::now();
     let scheme = mission.planner.scheme;
     let p = Problem::new(mission, scheme)?;
     let mut report = PlanReport::default();
+    let mut converged = true;
     let (traj, score, convergence, iterations) = match scheme {
         Scheme::Static | Scheme::Ferry => {
             no_fixed_states(mission, scheme)?;
@@ -102,9 +150,16 @@ pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanErr
             }
         }
         Scheme::DelayLimited | Scheme::DelayTolerant => {
-            let (t, s, rep) = best_of_starts(&p, mission)?;
+            let (t, s, rep) = best_of(&p, starts(&p, mission), search)?;
             let conv = rep.convergence.clone();
             let it = conv.len() as u32;
+            // Converged only when every start that ran to its end stopped on the tolerance: a
+            // start cut off at max_iterations while still climbing might have won.
+            converged = rep.converged
+                && rep
+                    .all
+                    .iter()
+                    .all(|r| r.pruned || r.converged || r.exact_bps.is_none());
             report.best = Some(rep.name);
             report.starts = rep.all;
             (t, s, conv, it)
@@ -117,18 +172,53 @@ pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanErr
         effective.buffer.size_bits = f64::INFINITY;
         effective.buffer.delay_limit_slots = None;
     }
-    Ok((
-        build_plan(
-            &effective,
-            &p,
-            &traj,
-            &score,
+    let plan = build_plan(
+        &effective,
+        &p,
+        &traj,
+        &score,
+        Record {
             convergence,
             iterations,
-            solve_ms,
-        ),
-        report,
-    ))
+            converged,
+            starts: records(&report.starts, report.best),
+        },
+        solve_ms,
+    );
+    warn_unconverged(&plan);
+    Ok((plan, report))
+}
+
+/// The per-start records of a plan's summary.
+fn records(all: &[StartReport], best: Option<&'static str>) -> Vec<StartRecord> {
+    all.iter()
+        .map(|s| StartRecord {
+            name: s.name.to_string(),
+            iterations: s.convergence.len() as u32,
+            exact_bps: s.exact_bps,
+            pruned: s.pruned,
+            converged: s.converged,
+            best: Some(s.name) == best,
+        })
+        .collect()
+}
+
+/// Logs a warning when the kept start stopped before converging.
+fn warn_unconverged(plan: &Plan) {
+    let s = &plan.summary;
+    if !s.converged {
+        let c = &plan.convergence;
+        let gain = match c.as_slice() {
+            [.., a, b] if b.abs() > 0.0 => (b - a) / b.abs(),
+            _ => f64::NAN,
+        };
+        tracing::warn!(
+            "the plan did not converge: its SCA stopped after {} iterations (planner.max_iterations              = {}) still improving by {gain:.2e} per iteration (planner.tolerance = {:e})",
+            s.iterations,
+            plan.parameters.planner.max_iterations,
+            plan.parameters.planner.tolerance
+        );
+    }
 }
 
 /// Re-plans warm: the SCA runs from the previous plan's own trajectory instead of the cold
@@ -168,7 +258,8 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
     if guard {
         set.push(("hover", vec![(p.links.balance_point_m(), 0.0); p.n + 2]));
     }
-    let (traj, score, best) = match best_of(&p, mission, set) {
+    let search = Search::production(mission);
+    let (traj, score, best) = match best_of(&p, set, search) {
         Ok((t, s, b)) if b.name == "hover" && hover_beats_warm(&s, &b) => {
             // The previous plan is no longer a good start: the rest of the cold set, against
             // the hover run already in hand.
@@ -177,7 +268,7 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
                 .into_iter()
                 .filter(|s| s.0 != "hover")
                 .collect();
-            match best_of(&p, mission, rest) {
+            match best_of(&p, rest, search) {
                 Ok(c) if c.1.avg_throughput_bps > s.avg_throughput_bps => c,
                 _ => (t, s, b),
             }
@@ -190,15 +281,21 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
     };
     let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
     let it = best.convergence.len() as u32;
-    Ok(build_plan(
+    let plan = build_plan(
         mission,
         &p,
         &traj,
         &score,
-        best.convergence,
-        it,
+        Record {
+            convergence: best.convergence,
+            iterations: it,
+            converged: best.converged && best.all.iter().all(|r| r.pruned || r.converged),
+            starts: records(&best.all, Some(best.name)),
+        },
         solve_ms,
-    ))
+    );
+    warn_unconverged(&plan);
+    Ok(plan)
 }
 
 /// Slots over which the warm start blends from the measured position onto the previous plan.
@@ -271,11 +368,26 @@ fn no_fixed_states(m: &Mission, scheme: Scheme) -> Result<(), PlanError> {
 struct Best {
     name: &'static str,
     convergence: Vec<f64>,
+    converged: bool,
     all: Vec<StartReport>,
 }
 
+/// The SCA record a plan carries.
+struct Record {
+    convergence: Vec<f64>,
+    iterations: u32,
+    converged: bool,
+    starts: Vec<StartRecord>,
+}
+
 /// The SCA's initial trajectories (positions, metres): hover at the balance point, the
-/// ferry-like sweep, and oscillations of two amplitudes about the balance point.
+/// ferry-like sweep, oscillations about the balance point, and with a finite buffer or a delay
+/// limit a full-length shuttle and ferry cycles at the buffer's period.
+///
+/// Ferry cycles (what wins on long horizons with a binding buffer): load over S until the
+/// buffer is full, carry it to D, unload it, come back. The load time is the buffer's fill time
+/// L_Q/R_FSO(0), capped by a delay limit at L_req slots (an average delay of L_req slots allows
+/// about that much loading per cycle), and the unload time is that data over R_RF(L).
 fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
     let l = p.links.l_m;
     let xb = p.links.balance_point_m();
@@ -286,18 +398,36 @@ fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
     }
     let amp = xb.min(l - xb).max(0.25 * l);
     out.push(("oscillation", baselines::oscillation(p, xb, amp)));
-    if p.lq.is_some() {
+    if p.lq.is_some() || p.lreq.is_some() {
         out.push(("shuttle", baselines::shuttle(p, 0.0, l)));
+    }
+    if let Some(c) = ferry_cycle_start(p) {
+        out.push(("ferry-cycles", c));
     }
     out
 }
 
-/// A start is dropped when, after [`PRUNE_AFTER`] iterations, even [`PRUNE_HORIZON`] more
-/// iterations at its current rate of improvement would not lift it above the leading start by
-/// [`PRUNE_MARGIN`] (relative). The starts advance in lock-step, so this is deterministic.
-const PRUNE_AFTER: usize = 3;
-const PRUNE_HORIZON: f64 = 5.0;
-const PRUNE_MARGIN: f64 = 1e-4;
+/// The ferry-cycle start (see [`starts`]), when a cycle is shorter than the horizon.
+fn ferry_cycle_start(p: &Problem) -> Option<Vec<(f64, f64)>> {
+    let l = p.links.l_m;
+    let (r_load, r_unload) = (p.links.r_fso(0.0, 0.0), p.links.r_rf(l, 0.0));
+    let mut bits = p.lq.map(|b| b * 1e6)?;
+    if let Some(lreq) = p.lreq {
+        bits = bits.min(r_load * lreq * p.dt);
+    }
+    let load = (bits / (r_load * p.dt)).ceil().max(1.0) as usize;
+    let unload = (bits / (r_unload * p.dt)).ceil().max(1.0) as usize;
+    let (vmax, amax) = (p.vmax * 1e3 / p.dt, p.amax * 1e3 / (p.dt * p.dt));
+    let transit = baselines::rest_to_rest_move(l, vmax, amax, p.dt).len();
+    (load + unload + 2 * transit < p.n).then(|| baselines::ferry_cycles(p, 0.0, l, load, unload))
+}
+
+/// No start is dropped on its trend (a start that climbs slowly early may still win on a long
+/// horizon): a start only stops early when its iterate has come within [`COINCIDE_M`] of a
+/// better run's everywhere, after at least [`COINCIDE_AFTER`] iterations, i.e. both are
+/// converging to the same fixed point. The starts advance in lock-step, so this is
+/// deterministic.
+const COINCIDE_AFTER: usize = 3;
 
 /// Two iterates closer than this everywhere (metres) are taken to converge to the same point.
 const COINCIDE_M: f64 = 10.0;
@@ -309,24 +439,28 @@ fn max_deviation_m(a: &Trajectory, b: &Trajectory) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn best_of_starts(p: &Problem, m: &Mission) -> Result<(Trajectory, Score, Best), PlanError> {
-    best_of(p, m, starts(p, m))
-}
-
 /// Runs the SCA from each of `starts` in lock-step (one thread per live start), prunes the
 /// dominated ones, scores the survivors exactly and keeps the best.
 fn best_of(
     p: &Problem,
-    m: &Mission,
     starts: Vec<(&'static str, Vec<(f64, f64)>)>,
+    search: Search,
 ) -> Result<(Trajectory, Score, Best), PlanError> {
-    let max_it = m.planner.max_iterations;
-    let tol = m.planner.tolerance;
+    let max_it = search.max_iterations;
+    let tol = search.tolerance;
     let names: Vec<&'static str> = starts.iter().map(|s| s.0).collect();
     let mut states: Vec<sca::ScaState> = starts
         .into_iter()
-        .map(|(_, init)| sca::ScaState::new(p, init, max_it, tol))
+        .map(|(_, init)| {
+            let st = sca::ScaState::new(p, init, max_it, tol);
+            if search.extrapolate {
+                st
+            } else {
+                st.without_extrapolation()
+            }
+        })
         .collect();
+    let prune = search.prune;
     let mut pruned = vec![false; states.len()];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     while states.iter().any(|s| !s.done()) {
@@ -340,25 +474,9 @@ fn best_of(
                 sc.spawn(move || chunk.iter_mut().for_each(|st| st.step()));
             }
         });
-        let lead = states
-            .iter()
-            .filter_map(|s| s.objective())
-            .fold(f64::MIN, f64::max);
-        for (i, st) in states.iter_mut().enumerate() {
-            let r = &st.iterations;
-            if st.done() || r.len() < PRUNE_AFTER {
-                continue;
-            }
-            let (last, prev) = (r[r.len() - 1].objective_bps, r[r.len() - 2].objective_bps);
-            let projected = last + PRUNE_HORIZON * (last - prev).max(0.0);
-            if projected < lead + PRUNE_MARGIN * lead.abs() && last < lead {
-                st.stop();
-                pruned[i] = true;
-            }
-        }
         // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
         // converging to the same fixed point: the one behind in objective (the later one on a
-        // tie) stops, once it has run PRUNE_AFTER iterations. Its partner is either converged
+        // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged
         // or still running, so one run always carries on to the common point.
         let snapshot: Vec<Option<(f64, Trajectory)>> = states
             .iter()
@@ -373,7 +491,7 @@ fn best_of(
         let mut stopped = vec![false; states.len()];
         for i in 0..states.len() {
             let st = &states[i];
-            if st.done() || st.iterations.len() < PRUNE_AFTER {
+            if !prune || st.done() || st.iterations.len() < COINCIDE_AFTER {
                 continue;
             }
             let Some((obj, t)) = &snapshot[i] else {
@@ -399,7 +517,7 @@ fn best_of(
         }
     }
     let mut all = Vec::new();
-    let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>)> = None;
+    let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
     // The error reported when no start succeeds: the first infeasibility if any start proved
     // one (a numerical failure of another start says less), else the first error.
     let mut first_err: Option<PlanError> = None;
@@ -410,6 +528,7 @@ fn best_of(
         }
     };
     for ((st, name), was_pruned) in states.into_iter().zip(names).zip(pruned) {
+        let converged = st.converged();
         let run = match st.finish() {
             Ok(r) => r,
             Err(e) => {
@@ -427,6 +546,7 @@ fn best_of(
             setup_ms: run.setup_ms,
             exact_bps: None,
             pruned: was_pruned,
+            converged,
         };
         if !was_pruned {
             match score::score(p, &run.trajectory, None) {
@@ -436,7 +556,7 @@ fn best_of(
                         .as_ref()
                         .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
                     {
-                        best = Some((run.trajectory, sc, name, conv));
+                        best = Some((run.trajectory, sc, name, conv, converged));
                     }
                 }
                 Err(e) => note(e, &mut first_err),
@@ -445,12 +565,13 @@ fn best_of(
         all.push(rep);
     }
     match best {
-        Some((t, s, name, convergence)) => Ok((
+        Some((t, s, name, convergence, converged)) => Ok((
             t,
             s,
             Best {
                 name,
                 convergence,
+                converged,
                 all,
             },
         )),
@@ -498,8 +619,7 @@ fn build_plan(
     p: &Problem,
     t: &Trajectory,
     s: &Score,
-    convergence: Vec<f64>,
-    iterations: u32,
+    rec: Record,
     solve_ms: f64,
 ) -> Plan {
     let slots = (0..p.n + 2)
@@ -525,10 +645,12 @@ fn build_plan(
             scheme: m.planner.scheme,
             avg_throughput_bps: s.avg_throughput_bps,
             avg_delay_slots: s.avg_delay_slots,
-            iterations,
+            iterations: rec.iterations,
             solve_ms,
+            converged: rec.converged,
+            starts: rec.starts,
         },
-        convergence,
+        convergence: rec.convergence,
         slots,
     }
 }
@@ -584,22 +706,27 @@ mod tests {
     }
 
     /// Two runs from the same start coincide from their first iterate: the later one stops
-    /// after PRUNE_AFTER iterations and the earlier one reaches exactly what it reaches alone.
+    /// after COINCIDE_AFTER iterations and the earlier one reaches exactly what it reaches alone.
     #[test]
     fn coinciding_starts_stop_early() {
         let mut m = paper_default();
         m.horizon.duration_s = 60.0;
         let p = Problem::new(&m, Scheme::DelayLimited).unwrap();
         let init = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
-        let (_, alone, a) = best_of(&p, &m, vec![("a", init.clone())]).unwrap();
-        let (_, both, b) = best_of(&p, &m, vec![("a", init.clone()), ("b", init)]).unwrap();
+        let s = Search::production(&m);
+        let (_, alone, a) = best_of(&p, vec![("a", init.clone())], s).unwrap();
+        let (_, both, b) = best_of(&p, vec![("a", init.clone()), ("b", init)], s).unwrap();
         assert_eq!(b.name, "a");
         assert_eq!(both.avg_throughput_bps, alone.avg_throughput_bps);
         assert_eq!(b.convergence, a.convergence);
         let second = &b.all[1];
         assert!(second.pruned && second.exact_bps.is_none());
-        assert!(a.convergence.len() > PRUNE_AFTER, "{}", a.convergence.len());
-        assert_eq!(second.convergence.len(), PRUNE_AFTER);
+        assert!(
+            a.convergence.len() > COINCIDE_AFTER,
+            "{}",
+            a.convergence.len()
+        );
+        assert_eq!(second.convergence.len(), COINCIDE_AFTER);
     }
 
     #[test]

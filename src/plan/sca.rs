@@ -539,12 +539,25 @@ impl<'a> Subproblem<'a> {
 
 /// Algorithm 1 from one start, advanced one SCA iteration at a time (so several starts can run
 /// in lock-step and be compared deterministically).
+///
+/// Extrapolated linearisation: after an improving iteration the next subproblem is linearised
+/// at x_k + β·(x_k − x_{k−1}) instead of x_k. The bounds are global under-estimators wherever
+/// they are linearised, so the extrapolated solution is feasible for the true problem and its
+/// objective is still a certified lower bound; it is kept only when it beats the last iterate's
+/// objective, otherwise the plain step at x_k is solved (and β halved). A kept step grows β
+/// (to at most [`BETA_MAX`]). On long horizons, where plain SCA creeps by ~1e-4 per iteration,
+/// this cuts the iterations to convergence several-fold; the record stays monotone.
 pub struct ScaState<'a> {
     p: &'a Problem,
     init: Vec<(f64, f64)>,
     sub: Option<Subproblem<'a>>,
     pub iterations: Vec<IterationRecord>,
     best: Option<Trajectory>,
+    /// The iterate before `best` (for the extrapolation).
+    prev: Option<Trajectory>,
+    /// Extrapolation factor β; 0 turns the extrapolation off.
+    beta: f64,
+    extrapolate: bool,
     error: Option<PlanError>,
     done: bool,
     max_iter: u32,
@@ -552,6 +565,11 @@ pub struct ScaState<'a> {
     setup_ms: f64,
     converged: bool,
 }
+
+/// First extrapolation factor, its growth per kept step and its cap.
+const BETA_START: f64 = 1.0;
+const BETA_GROWTH: f64 = 1.5;
+pub const BETA_MAX: f64 = 8.0;
 
 impl<'a> ScaState<'a> {
     pub fn new(p: &'a Problem, init: Vec<(f64, f64)>, max_iter: u32, tol: f64) -> ScaState<'a> {
@@ -561,6 +579,9 @@ impl<'a> ScaState<'a> {
             sub: None,
             iterations: Vec::new(),
             best: None,
+            prev: None,
+            beta: BETA_START,
+            extrapolate: true,
             error: None,
             done: max_iter == 0,
             max_iter,
@@ -568,6 +589,12 @@ impl<'a> ScaState<'a> {
             setup_ms: 0.0,
             converged: false,
         }
+    }
+
+    /// Plain Algorithm 1 (every subproblem linearised at the last iterate).
+    pub fn without_extrapolation(mut self) -> Self {
+        self.extrapolate = false;
+        self
     }
 
     /// Whether the run stopped on the relative-improvement tolerance (not on the iteration
@@ -596,8 +623,9 @@ impl<'a> ScaState<'a> {
         self.iterations.last().map(|r| r.objective_bps)
     }
 
-    /// One SCA iteration: (re-)linearise at the last iterate, solve, record, test convergence.
-    /// A numerical failure after the first iteration keeps the last good iterate and stops.
+    /// One SCA iteration: (re-)linearise at the last iterate (or at the extrapolated point),
+    /// solve, record, test convergence. A numerical failure after the first iteration keeps
+    /// the last good iterate and stops.
     pub fn step(&mut self) {
         if self.done {
             return;
@@ -605,16 +633,46 @@ impl<'a> ScaState<'a> {
         let t = Instant::now();
         // A panic inside the solver must not take the caller (the daemon) down: it becomes an
         // error of this start.
-        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step_inner()))
-            .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())));
+        let guarded = |st: &mut Self, at: Option<Vec<(f64, f64)>>| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| st.step_inner(at)))
+                .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())))
+        };
+        let last = self.objective();
+        let mut wasted = 0;
+        let mut r = None;
+        if let (Some(x), Some(x0), Some(last)) = (&self.best, &self.prev, last) {
+            if self.extrapolate && self.beta > 0.0 {
+                let b = self.beta;
+                let y: Vec<(f64, f64)> = (0..x.len())
+                    .map(|k| {
+                        (
+                            x.x[k] + b * (x.x[k] - x0.x[k]),
+                            x.y[k] + b * (x.y[k] - x0.y[k]),
+                        )
+                    })
+                    .collect();
+                match guarded(self, Some(y)) {
+                    Ok((traj, obj, ipm)) if obj > last => {
+                        self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);
+                        r = Some(Ok((traj, obj, ipm)));
+                    }
+                    Ok((_, _, ipm)) => {
+                        wasted = ipm;
+                        self.beta *= 0.5;
+                    }
+                    Err(_) => self.beta = 0.0,
+                }
+            }
+        }
+        let r = r.unwrap_or_else(|| guarded(self, None));
         match r {
             Ok((traj, obj, ipm)) => {
                 self.iterations.push(IterationRecord {
                     objective_bps: obj,
-                    ipm_iterations: ipm,
+                    ipm_iterations: ipm + wasted,
                     ms: t.elapsed().as_secs_f64() * 1e3,
                 });
-                self.best = Some(traj);
+                self.prev = self.best.replace(traj);
                 let k = self.iterations.len();
                 if k as u32 >= self.max_iter {
                     self.done = true;
@@ -641,7 +699,12 @@ impl<'a> ScaState<'a> {
         }
     }
 
-    fn step_inner(&mut self) -> Result<(Trajectory, f64, u32), PlanError> {
+    /// Solves the subproblem linearised at `at` (default: the last iterate; the start on the
+    /// first call).
+    fn step_inner(
+        &mut self,
+        at: Option<Vec<(f64, f64)>>,
+    ) -> Result<(Trajectory, f64, u32), PlanError> {
         match (&mut self.sub, &self.best) {
             (None, _) => {
                 let t0 = Instant::now();
@@ -649,8 +712,9 @@ impl<'a> ScaState<'a> {
                 self.setup_ms = t0.elapsed().as_secs_f64() * 1e3;
             }
             (Some(sub), Some(traj)) => {
-                let pos: Vec<(f64, f64)> =
-                    traj.x.iter().copied().zip(traj.y.iter().copied()).collect();
+                let pos: Vec<(f64, f64)> = at.unwrap_or_else(|| {
+                    traj.x.iter().copied().zip(traj.y.iter().copied()).collect()
+                });
                 sub.relinearize(&pos)?;
             }
             (Some(_), None) => return Err(PlanError::Solver("no iterate".into())),
@@ -678,11 +742,11 @@ impl<'a> ScaState<'a> {
     }
 }
 
-/// Runs Algorithm 1 from the initial positions `init` (metres, slots 0..N+1): solve, re-linearise
-/// at the solution, repeat until the objective's relative improvement is below `tol` or after
-/// `max_iter` iterations.
+/// Runs plain Algorithm 1 (no extrapolation: a fixed workload, for benchmarks) from the initial
+/// positions `init` (metres, slots 0..N+1): solve, re-linearise at the solution, repeat until the
+/// objective's relative improvement is below `tol` or after `max_iter` iterations.
 pub fn run(p: &Problem, init: &[(f64, f64)], max_iter: u32, tol: f64) -> Result<ScaRun, PlanError> {
-    let mut st = ScaState::new(p, init.to_vec(), max_iter, tol);
+    let mut st = ScaState::new(p, init.to_vec(), max_iter, tol).without_extrapolation();
     while !st.done() {
         st.step();
     }

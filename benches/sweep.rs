@@ -1,0 +1,122 @@
+//! The reference sweep (issue 11; harness = false): seeded random missions over the planner's
+//! parameter space (`plan::sweep`), each planned by the production planner and by the
+//! exhaustive reference mode of the same code (every start, no pruning, 1000 iterations,
+//! tolerance 1e-7); prints one row per mission and the worst ratio.
+//!
+//! Run: `cargo bench --bench sweep` (seeds 1..=32); `-- --count=N` for seeds 1..=N,
+//! `-- --seeds=3,17` for given seeds, `-- --list` to print the missions without planning.
+
+use skyrelay::config::Scheme;
+use skyrelay::plan::sweep::{machine_reference_ms, random_mission, run_case};
+
+fn main() {
+    let arg = |k: &str| std::env::args().find_map(|a| a.strip_prefix(k).map(String::from));
+    let count: u64 = arg("--count=").and_then(|v| v.parse().ok()).unwrap_or(32);
+    let seeds: Vec<u64> = arg("--seeds=")
+        .map(|v| v.split(',').filter_map(|s| s.trim().parse().ok()).collect())
+        .unwrap_or_else(|| (1..=count).collect());
+    let list = std::env::args().any(|a| a == "--list");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!("skyrelay reference sweep ({cores} cores, release build)");
+    println!(
+        "machine-speed reference: {:.1} ms (6 SCA iterations, paper default P1, one thread)\n",
+        machine_reference_ms()
+    );
+    println!(
+        "{:>4} {:>2} {:>5} {:>4} {:>5} {:>4} {:>4} {:>4} {:>5} {:>8} {:>5} {:>11} {:>11} {:>8} {:>5} {:>5} {:>4} {:>9} {:>9} {}",
+        "seed", "P", "N", "dt", "L m", "H m", "V", "A", "vis", "L_Q", "L_req", "prod bit/s",
+        "ref bit/s", "ratio", "p its", "r its", "conv", "prod ms", "ref ms", "feasible / starts"
+    );
+    let mut worst: Option<(f64, u64)> = None;
+    let mut bad = 0;
+    let mut unconverged = 0;
+    for &seed in &seeds {
+        let m = random_mission(seed);
+        let head = format!(
+            "{:>4} {:>2} {:>5} {:>4} {:>5} {:>4} {:>4} {:>4} {:>5} {:>8} {:>5}",
+            seed,
+            if m.planner.scheme == Scheme::DelayLimited {
+                "P1"
+            } else {
+                "P2"
+            },
+            m.slots(),
+            m.horizon.slot_s,
+            m.destination_distance_m(),
+            m.site.altitude_m,
+            m.vehicle.v_max_mps,
+            m.vehicle.a_max_mps2,
+            m.fso.visibility_km,
+            if m.buffer.size_bits.is_finite() {
+                format!("{:.2e}", m.buffer.size_bits)
+            } else {
+                "inf".into()
+            },
+            m.buffer
+                .delay_limit_slots
+                .map_or("-".into(), |l| format!("{l}")),
+        );
+        if list {
+            println!("{head}");
+            continue;
+        }
+        match run_case(&m) {
+            Ok(c) => {
+                if worst.is_none_or(|w| c.ratio < w.0) {
+                    worst = Some((c.ratio, seed));
+                }
+                if c.ratio < 0.995 || c.feasible.is_err() {
+                    bad += 1;
+                }
+                if !c.production.summary.converged {
+                    unconverged += 1;
+                }
+                let starts: Vec<String> = c
+                    .production
+                    .summary
+                    .starts
+                    .iter()
+                    .map(|s| {
+                        let tag = if s.best {
+                            "*"
+                        } else if s.pruned {
+                            "x"
+                        } else {
+                            ""
+                        };
+                        format!("{}{tag}{}", &s.name[..3.min(s.name.len())], s.iterations)
+                    })
+                    .collect();
+                let best_ref = c.reference.summary.starts.iter().find(|s| s.best);
+                println!(
+                    "{head} {:>11.4e} {:>11.4e} {:>8.5} {:>5} {:>5} {:>4} {:>9.0} {:>9.0} {} | {} | ref best {}",
+                    c.production.summary.avg_throughput_bps,
+                    c.reference.summary.avg_throughput_bps,
+                    c.ratio,
+                    c.production_iterations,
+                    c.reference_iterations,
+                    if c.production.summary.converged { "yes" } else { "NO" },
+                    c.production_ms,
+                    c.reference_ms,
+                    match &c.feasible {
+                        Ok(()) => "ok".to_string(),
+                        Err(e) => e.clone(),
+                    },
+                    starts.join(" "),
+                    best_ref.map_or("-".to_string(), |s| format!("{} ({} its)", s.name, s.iterations)),
+                );
+            }
+            Err(e) => {
+                bad += 1;
+                println!("{head} failed: {e}");
+            }
+        }
+    }
+    if let Some((r, s)) = worst {
+        println!(
+            "\n{} missions: worst ratio {r:.5} (seed {s}); {bad} below 0.995 or infeasible or failed; \
+             {unconverged} production plans unconverged",
+            seeds.len()
+        );
+    }
+}

@@ -1,0 +1,67 @@
+//! The reference sweep's CI subset (issue 11): seeded random missions from `plan::sweep`, each
+//! planned by the production planner and by the exhaustive reference mode of the same code
+//! (every start, no pruning, 1000 iterations, tolerance 1e-7). Every production plan must reach
+//! ≥ 99.5 % of its reference, pass the independent feasibility check and report convergence.
+//! The whole table (32 missions) is `cargo bench --bench sweep`.
+
+use skyrelay::plan::sweep::{random_mission, run_case};
+
+/// Short missions (N < 200) from the sweep's seeds, both schemes.
+const SHORT: &[u64] = &[32, 33, 44, 6, 53];
+/// Missions of at least 1000 slots.
+const LONG: &[u64] = &[24, 38];
+
+fn check(seed: u64) {
+    let m = random_mission(seed);
+    let c = run_case(&m).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+    println!(
+        "seed {seed}: {} N = {}: production {:.6e} bit/s ({} its, {:.0} ms), reference {:.6e} \
+         ({} its, {:.0} ms), ratio {:.5}",
+        m.planner.scheme,
+        m.slots(),
+        c.production.summary.avg_throughput_bps,
+        c.production_iterations,
+        c.production_ms,
+        c.reference.summary.avg_throughput_bps,
+        c.reference_iterations,
+        c.reference_ms,
+        c.ratio
+    );
+    assert!(c.feasible.is_ok(), "seed {seed}: {:?}", c.feasible);
+    assert!(c.ratio >= 0.995, "seed {seed}: ratio {}", c.ratio);
+    assert!(c.production.summary.converged, "seed {seed}: not converged");
+    // Every start has its record, and the kept one is the best exact score among them.
+    let s = &c.production.summary;
+    assert!(
+        s.starts.len() >= 3,
+        "seed {seed}: {} starts",
+        s.starts.len()
+    );
+    let best = s
+        .starts
+        .iter()
+        .filter_map(|r| r.exact_bps)
+        .fold(0.0, f64::max);
+    assert_eq!(best, s.avg_throughput_bps, "seed {seed}");
+    assert_eq!(s.starts.iter().filter(|r| r.best).count(), 1, "seed {seed}");
+}
+
+#[test]
+fn sweep_short_missions_reach_the_reference() {
+    for &seed in SHORT {
+        assert!(random_mission(seed).slots() < 200, "seed {seed}");
+        check(seed);
+    }
+}
+
+/// Ignored in CI for now: seed 24 alone took 452 s (production) + 497 s (reference) on this
+/// machine at a load average of ~18 (machine-speed reference 2.7 s against ≈ 64 ms quiet).
+/// Run it with `cargo test --release --test planner_sweep -- --ignored`.
+#[test]
+#[ignore = "minutes on a loaded 2-core machine; run with --ignored"]
+fn sweep_long_missions_reach_the_reference() {
+    for &seed in LONG {
+        assert!(random_mission(seed).slots() >= 1000, "seed {seed}");
+        check(seed);
+    }
+}
