@@ -23,9 +23,9 @@ fn main() {
         machine_reference_ms()
     );
     println!(
-        "{:>4} {:>2} {:>5} {:>4} {:>5} {:>4} {:>4} {:>4} {:>5} {:>8} {:>5} {:>11} {:>11} {:>8} {:>5} {:>5} {:>4} {:>9} {:>9} {}",
+        "{:>4} {:>2} {:>5} {:>4} {:>5} {:>4} {:>4} {:>4} {:>5} {:>8} {:>5} {:>11} {:>11} {:>8} {:>5} {:>5} {:>4} {:>9} {:>9} feasible / starts",
         "seed", "P", "N", "dt", "L m", "H m", "V", "A", "vis", "L_Q", "L_req", "prod bit/s",
-        "ref bit/s", "ratio", "p its", "r its", "conv", "prod ms", "ref ms", "feasible / starts"
+        "ref bit/s", "ratio", "p its", "r its", "conv", "prod ms", "ref ms"
     );
     let mut worst: Option<(f64, u64)> = None;
     let mut bad = 0;
