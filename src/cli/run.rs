@@ -3,9 +3,7 @@
 
 use anyhow::Context as _;
 use skyrelay::config::{Autopilot, Mission};
-use skyrelay::daemon::run::StatusLine;
-use skyrelay::daemon::status::Outcome;
-use skyrelay::daemon::{RunConfig, RunMode};
+use skyrelay::daemon::{shutdown, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -31,7 +29,7 @@ pub struct Args {
     /// How the vehicle follows the plan: an uploaded mission (AUTO / MISSION) or a setpoint
     /// stream (GUIDED / OFFBOARD).
     #[arg(long, value_enum, default_value = "mission")]
-    pub mode: RunMode,
+    pub mode: Mode,
     /// Arm, take off and change modes ourselves (otherwise wait for the pilot to do it).
     #[arg(long)]
     pub arm: bool,
@@ -50,6 +48,24 @@ pub struct Args {
     /// Seconds to wait for the flight to start (pilot arming, takeoff, reaching the start).
     #[arg(long, default_value_t = 300.0)]
     pub start_timeout_s: f64,
+}
+
+/// `--mode`: the CLI's names for [`RunMode`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Upload a time-stamped mission and fly it in AUTO (ArduPilot) / MISSION (PX4).
+    Mission,
+    /// Stream SET_POSITION_TARGET_LOCAL_NED in GUIDED (ArduPilot) / OFFBOARD (PX4).
+    Guided,
+}
+
+impl From<Mode> for RunMode {
+    fn from(m: Mode) -> RunMode {
+        match m {
+            Mode::Mission => RunMode::Mission,
+            Mode::Guided => RunMode::Guided,
+        }
+    }
 }
 
 fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
@@ -96,7 +112,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     if let Some(k) = &args.signing_key {
         link.signing_key = Some(read_signing_key(k)?);
     }
-    let mut cfg = RunConfig::new(mission, link, args.mode);
+    let mut cfg = RunConfig::new(mission, link, args.mode.into());
     cfg.arm = args.arm;
     cfg.status_json = args.status_json;
     cfg.estimates = args
@@ -117,11 +133,24 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         .enable_all()
         .build()
         .context("tokio runtime")?;
-    let summary = rt.block_on(skyrelay::daemon::run(cfg, shutdown_signal()))?;
+    // Signals from here on: the first triggers the shutdown every step of the run selects on
+    // (connect, planning, upload, arming, flight, stop), the second ends the process at once.
+    let (trigger, token) = shutdown::channel();
+    rt.spawn(handle_signals(trigger));
+    let result = rt.block_on(skyrelay::daemon::run(cfg, token));
+    // A solve still running on a blocking thread must not hold the exit.
+    rt.shutdown_timeout(Duration::from_secs(1));
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("skyrelay: error: {e}");
+            return Ok(ExitCode::from(e.exit_code()));
+        }
+    };
     println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
     eprintln!(
         "skyrelay run: {:?} after {:.1} s ({} mode): {} re-plan(s), {} failed re-plan(s), \
-         {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es)",
+         {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es){}{}",
         summary.outcome,
         summary.flown_s,
         summary.mode,
@@ -130,33 +159,54 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         summary.upload_failures,
         summary.tracking_error_mean_m,
         summary.tracking_error_max_m,
-        summary.heartbeat_losses
+        summary.heartbeat_losses,
+        summary
+            .takeover
+            .as_deref()
+            .map(|t| format!("; control taken over: {t}"))
+            .unwrap_or_default(),
+        summary
+            .vehicle_mission
+            .as_deref()
+            .map(|t| format!("; the vehicle holds {t}"))
+            .unwrap_or_default(),
     );
-    Ok(match summary.outcome {
-        Outcome::HorizonEnd | Outcome::Signal => ExitCode::SUCCESS,
-        Outcome::HeartbeatLost => ExitCode::from(3),
-    })
+    Ok(ExitCode::from(summary.outcome.exit_code()))
 }
 
-/// Resolves on SIGINT or SIGTERM.
-async fn shutdown_signal() {
+/// Exit status of a second signal: the process ends at once (130 = 128 + SIGINT).
+const SECOND_SIGNAL_EXIT: i32 = 130;
+
+/// First SIGINT/SIGTERM: trigger the shutdown. Second: exit at once. The listeners are
+/// installed once, before the run starts, so no signal between the two is lost.
+async fn handle_signals(trigger: shutdown::ShutdownTrigger) {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
+        let (Ok(mut int), Ok(mut term)) = (
+            signal(SignalKind::interrupt()),
+            signal(SignalKind::terminate()),
+        ) else {
+            tracing::error!("cannot install the SIGINT/SIGTERM handlers");
+            return;
+        };
+        let mut next = async || {
+            tokio::select! {
+                _ = int.recv() => {}
+                _ = term.recv() => {}
             }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
+        };
+        next().await;
+        tracing::warn!("signal: stopping (a second signal exits at once)");
+        trigger.trigger();
+        next().await;
     }
     #[cfg(not(unix))]
     {
         let _ = tokio::signal::ctrl_c().await;
+        trigger.trigger();
+        let _ = tokio::signal::ctrl_c().await;
     }
+    eprintln!("skyrelay: second signal: exiting at once");
+    std::process::exit(SECOND_SIGNAL_EXIT);
 }

@@ -1,15 +1,151 @@
 //! The daemon: fly the plan, watch telemetry, re-plan on drift and on new link estimates.
 //!
-//! Parts: [`policy`] (when to re-plan), [`replan`] (the plan clock, tracking error and the
-//! re-plan Mission), [`estimates`] (NAMED_VALUE_FLOAT and JSON-line link estimates),
-//! [`status`] (status lines and summary). The run loop wires the planner, the mission
-//! builder and the MAVLink link; it owns time.
+//! A run goes startup → takeoff → flight loop → stop, with one cancellation token
+//! ([`shutdown::Shutdown`]) through every wait and every task owned by the run:
+//! - [`startup`]: connect, discover the autopilot, telemetry rates, estimates listener, the
+//!   initial plan, position and home, the initial mission upload (mission mode);
+//! - [`takeoff`]: the per-autopilot sequences that get the vehicle to the plan's start (with
+//!   `--arm`), or the wait for a pilot to hand over;
+//! - [`flight`]: the loop that owns time: plan clock, drift, estimates, control authority,
+//!   heartbeat loss, and the stop;
+//! - [`replan_task`]: one owned re-plan task at a time (solve, build, upload, set current), its
+//!   typed errors carrying what the vehicle now holds;
+//! - [`stream`]: the guided-mode setpoint source (plan, switch, brake, hold);
+//! - [`authority`]: who controls the vehicle (pure); [`policy`]: when to re-plan (pure);
+//!   [`replan`]: the plan clock, tracking error and the re-plan Mission (pure);
+//!   [`estimates`]: link estimates; [`status`]: status lines and the summary;
+//!   [`wiring`]: the daemon's calls into the mission builder and the mission protocol.
 
+pub mod authority;
+pub mod error;
 pub mod estimates;
+mod flight;
 pub mod policy;
 pub mod replan;
-pub mod run;
+mod replan_task;
+pub mod shutdown;
+mod startup;
 pub mod status;
+mod stream;
+mod takeoff;
 pub mod wiring;
 
-pub use run::{run, DaemonError, RunConfig, RunMode};
+pub use error::DaemonError;
+pub use flight::StatusLine;
+pub use shutdown::Shutdown;
+
+use crate::config::Mission;
+use crate::mavlink::transport::LinkConfig;
+use crate::trajectory::Plan;
+use status::RunSummary;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// How the vehicle is made to follow the plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunMode {
+    /// Upload a time-stamped mission and fly it in AUTO (ArduPilot) / MISSION (PX4).
+    Mission,
+    /// Stream SET_POSITION_TARGET_LOCAL_NED in GUIDED (ArduPilot) / OFFBOARD (PX4).
+    Guided,
+}
+
+impl RunMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunMode::Mission => "mission",
+            RunMode::Guided => "guided",
+        }
+    }
+}
+
+/// The planner the daemon calls: the mission to solve and, for a re-plan, the plan flying now
+/// with the time of the new plan's slot 0 on that plan's clock (for a warm start).
+pub type Planner =
+    Arc<dyn Fn(&Mission, Option<(&Plan, f64)>) -> Result<Plan, String> + Send + Sync>;
+
+/// skyrelay's planner: `plan::make_plan` for the first plan, `plan::make_plan_warm` (warm
+/// start from the plan flying now, cold fallback) for a re-plan.
+pub fn default_planner() -> Planner {
+    Arc::new(|m: &Mission, warm: Option<(&Plan, f64)>| {
+        match warm {
+            Some((prev, t_now_s)) => crate::plan::make_plan_warm(m, prev, t_now_s),
+            None => crate::plan::make_plan(m),
+        }
+        .map_err(|e| e.to_string())
+    })
+}
+
+/// Everything a run needs.
+#[derive(Clone)]
+pub struct RunConfig {
+    pub mission: Mission,
+    pub link: LinkConfig,
+    pub mode: RunMode,
+    /// Arm, take off and switch modes ourselves (otherwise wait for the pilot).
+    pub arm: bool,
+    pub estimates: Option<SocketAddr>,
+    pub status_json: bool,
+    /// Bound on waiting for the autopilot's first HEARTBEAT.
+    pub target_timeout: Duration,
+    /// Bound on waiting for the flight to start (pilot, takeoff, reaching the start point).
+    pub start_timeout: Duration,
+    /// The planner (default: [`default_planner`]).
+    pub planner: Planner,
+}
+
+impl std::fmt::Debug for RunConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunConfig")
+            .field("mission", &self.mission.name)
+            .field("url", &self.link.url)
+            .field("mode", &self.mode)
+            .field("arm", &self.arm)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RunConfig {
+    pub fn new(mission: Mission, link: LinkConfig, mode: RunMode) -> Self {
+        RunConfig {
+            mission,
+            link,
+            mode,
+            arm: false,
+            estimates: None,
+            status_json: false,
+            target_timeout: Duration::from_secs(30),
+            start_timeout: Duration::from_secs(300),
+            planner: default_planner(),
+        }
+    }
+}
+
+/// Runs the daemon until the horizon ends, the pilot takes over, or `shutdown` triggers.
+/// A shutdown during any step (connect, planning, upload, arming, flight) ends the run with
+/// outcome `Signal` and a summary; errors before the flight starts are `Err`.
+pub async fn run(cfg: RunConfig, mut shutdown: Shutdown) -> Result<RunSummary, DaemonError> {
+    let mode = cfg.mode;
+    let Some(started) = shutdown.or_cancel(startup::start(cfg)).await else {
+        tracing::info!("signal received during start-up: stopping (nothing was commanded)");
+        return Ok(RunSummary::not_flown(status::Outcome::Signal, mode.as_str()));
+    };
+    let (mut f, mut rx, mut est_rx) = started?;
+    if let Err(e) = f.upload_initial(&mut shutdown).await {
+        f.stop().await;
+        return Err(e);
+    }
+    if shutdown.is_triggered() {
+        return Ok(f.finish(status::Outcome::Signal).await);
+    }
+    let outcome = match f.start_flight(&mut rx, &mut shutdown).await {
+        Err(e) => {
+            f.stop().await;
+            return Err(e);
+        }
+        Ok(Some(o)) => o,
+        Ok(None) => f.fly(&mut rx, &mut est_rx, &mut shutdown).await,
+    };
+    Ok(f.finish(outcome).await)
+}

@@ -110,6 +110,9 @@ pub struct Policy {
     drift_armed: bool,
     /// Since when the error has been above drift_m continuously.
     above_since: Option<f64>,
+    /// Drift re-plans in a row after which the error never fell below the hysteresis (a
+    /// drift that persists: each re-triggers after a doubled hold, so it is never ignored).
+    persisting: u32,
     last_replan: Option<f64>,
     /// Values the flying plan was made for.
     basis_vis_km: f64,
@@ -129,6 +132,7 @@ impl Policy {
             cfg,
             drift_armed: true,
             above_since: None,
+            persisting: 0,
             last_replan: None,
             basis_vis_km: vis_km,
             basis_snr_db: snr_db,
@@ -152,6 +156,19 @@ impl Policy {
         }
         if err_m < self.cfg.hysteresis * self.cfg.drift_m {
             self.drift_armed = true;
+            self.persisting = 0;
+        }
+    }
+
+    /// How long a drift must be held to trigger: `drift_hold_s` when armed; for a drift that
+    /// persists after a drift re-plan, max(drift_hold_s, min_interval_s) doubled per re-plan
+    /// in a row (up to 16x).
+    fn drift_hold_needed_s(&self) -> f64 {
+        if self.drift_armed {
+            self.cfg.drift_hold_s
+        } else {
+            let base = self.cfg.drift_hold_s.max(self.cfg.min_interval_s);
+            base * f64::from(1u32 << self.persisting.saturating_sub(1).min(4))
         }
     }
 
@@ -178,10 +195,8 @@ impl Policy {
 
     /// Which conditions hold at `t`, ignoring the interval and backoff gates.
     pub fn conditions(&self, t: f64) -> Reasons {
-        let drift = self.drift_armed
-            && self
-                .above_since
-                .is_some_and(|t0| t - t0 >= self.cfg.drift_hold_s);
+        let hold = self.drift_hold_needed_s();
+        let drift = self.above_since.is_some_and(|t0| t - t0 >= hold);
         let visibility =
             (self.vis_km - self.basis_vis_km).abs() > self.cfg.visibility_rel * self.basis_vis_km;
         let snr = (self.snr_db - self.basis_snr_db).abs() > self.cfg.snr_db;
@@ -220,6 +235,7 @@ impl Policy {
         self.basis_snr_db = snr_db;
         if reasons.drift {
             self.drift_armed = false;
+            self.persisting += 1;
         }
         self.above_since = None;
         self.resume = false;
@@ -367,6 +383,42 @@ mod tests {
             p.on_tracking_error(14.1 + i as f64 * 0.1, 40.0);
         }
         assert!(p.poll(17.2).unwrap().drift);
+    }
+
+    #[test]
+    fn a_drift_that_persists_after_a_replan_triggers_again_with_a_doubling_hold() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        let hold = cfg().drift_hold_s.max(cfg().min_interval_s);
+        let mut t = 0.0;
+        let mut fired = vec![];
+        while t < 60.0 {
+            // The vehicle cannot keep up: the error never falls below drift_m.
+            p.on_tracking_error(t, 40.0);
+            if let Some(r) = p.poll(t) {
+                assert!(r.drift);
+                fired.push(t);
+                p.replanned(t, r, 0.8, 6.0);
+            }
+            t += 0.1;
+        }
+        assert!(fired.len() >= 3, "{fired:?}");
+        // First after drift_hold_s, then after `hold`, then after 2 * hold.
+        assert!((fired[0] - cfg().drift_hold_s).abs() < 0.25, "{fired:?}");
+        assert!((fired[1] - fired[0] - hold).abs() < 0.25, "{fired:?}");
+        assert!((fired[2] - fired[1] - 2.0 * hold).abs() < 0.25, "{fired:?}");
+        // Falling below the hysteresis resets it: the next drift needs drift_hold_s again.
+        p.on_tracking_error(t, 1.0);
+        let t1 = t + 0.1;
+        let mut t2 = t1;
+        loop {
+            p.on_tracking_error(t2, 40.0);
+            if p.poll(t2).is_some() {
+                break;
+            }
+            t2 += 0.1;
+            assert!(t2 < t1 + 60.0);
+        }
+        assert!((t2 - t1 - cfg().drift_hold_s).abs() < 0.25, "{t1} {t2}");
     }
 
     #[test]

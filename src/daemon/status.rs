@@ -12,8 +12,10 @@ pub enum FlightState {
     /// Waiting for the pilot (no `--arm`) or the takeoff to finish.
     WaitingForStart,
     Flying,
-    /// Zero-velocity hold after a lost heartbeat.
+    /// The vehicle's HEARTBEAT is lost: nothing is commanded, the vehicle's own failsafe acts.
     Holding,
+    /// Someone else changed the mode, disarmed or landed the vehicle: nothing more is commanded.
+    PilotInControl,
     Finished,
     Stopped,
 }
@@ -49,6 +51,8 @@ pub struct Status {
     pub plan_generation: u32,
     pub last_estimate: Option<LastEstimate>,
     pub heartbeat_age_s: Option<f64>,
+    /// Whether the daemon holds control authority (it commands nothing without it).
+    pub authority: &'static str,
 }
 
 /// Accumulates tracking-error statistics over a flight.
@@ -86,6 +90,23 @@ pub enum Outcome {
     Signal,
     /// The vehicle's heartbeat never came back before the horizon ended.
     HeartbeatLost,
+    /// Someone else (a pilot, a ground station, a failsafe) changed the mode, disarmed or
+    /// landed the vehicle: the daemon stopped commanding at once.
+    PilotTookOver,
+    /// A command or an upload the flight needed failed after the flight had begun.
+    Fault,
+}
+
+impl Outcome {
+    /// The process exit code of `skyrelay run` for this outcome (the table in `--help`).
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Outcome::HorizonEnd | Outcome::Signal => 0,
+            Outcome::PilotTookOver => 4,
+            Outcome::HeartbeatLost => 5,
+            Outcome::Fault => 6,
+        }
+    }
 }
 
 /// One re-plan, as recorded in the summary.
@@ -128,6 +149,37 @@ pub struct RunSummary {
     pub refinements_rejected: u32,
     /// Guided mode: setpoints sent.
     pub setpoints_sent: u64,
+    /// Why the daemon stopped commanding, when someone else took control.
+    pub takeover: Option<String>,
+    /// What the vehicle holds at the end, when an upload did not complete cleanly.
+    pub vehicle_mission: Option<String>,
+    /// The last error, for `Fault`.
+    pub error: Option<String>,
+}
+
+impl RunSummary {
+    /// The summary of a run that ended before its flight started (nothing was flown).
+    pub fn not_flown(outcome: Outcome, mode: &'static str) -> RunSummary {
+        RunSummary {
+            outcome,
+            mode,
+            flown_s: 0.0,
+            replans: vec![],
+            replan_failures: 0,
+            upload_failures: 0,
+            tracking_error_mean_m: 0.0,
+            tracking_error_max_m: 0.0,
+            heartbeat_losses: 0,
+            final_plan_avg_throughput_bps: f64::NAN,
+            estimates_received: 0,
+            estimates_rejected: 0,
+            refinements_rejected: 0,
+            setpoints_sent: 0,
+            takeover: None,
+            vehicle_mission: None,
+            error: None,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -160,6 +212,7 @@ mod tests {
                 age_s: 0.5,
             }),
             heartbeat_age_s: Some(0.2),
+            authority: "held",
         };
         let line = serde_json::to_string(&st).unwrap();
         assert!(!line.contains('\n'));

@@ -16,6 +16,8 @@ pub struct MissionItems {
     pub t0_s: f64,
     /// Seq of the NAV_TAKEOFF item, if the mission has one.
     pub takeoff_seq: Option<u16>,
+    /// Seq of the start waypoint (the plan's position at its time 0, the first NAV_WAYPOINT).
+    pub start_seq: Option<u16>,
 }
 
 impl MissionItems {
@@ -51,6 +53,8 @@ pub fn build_items(
         start_s: (from_tau - plan.t0_s).max(0.0),
     };
     let mp = build_mission(&plan.plan, &opts).map_err(|e| e.to_string())?;
+    crate::mission::wpl::check_items(&mp.items).map_err(|e| e.to_string())?;
+    let start_seq = mp.waypoints.first().map(|w| w.seq);
     let takeoff_seq = mp
         .items
         .iter()
@@ -60,6 +64,7 @@ pub fn build_items(
         mission: mp,
         t0_s: plan.t0_s,
         takeoff_seq,
+        start_seq,
     })
 }
 
@@ -81,11 +86,29 @@ pub fn upload_config(verify: bool) -> UploadConfig {
     }
 }
 
+/// The checks every plan passes before it is flown (initial plan, re-plan, mission or stream):
+/// the dry run's own — V_max / A_max at every slot and setpoint, the dynamics residual.
+pub fn check_plan(plan: &crate::trajectory::Plan) -> Result<(), String> {
+    crate::mission::export::check_flyable(plan)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
+/// What the vehicle may hold after an upload was cut midway (by a stop or a takeover).
+pub fn held_after_cut(fw: Firmware) -> String {
+    match fw {
+        Firmware::Px4 => "its previous mission (PX4 keeps it until an upload completes)".into(),
+        Firmware::ArduCopter => "possibly a mix of the previous and the new mission (ArduPilot writes items in place)".into(),
+    }
+}
+
 /// Uploads a whole mission (and verifies it by reading it back if `verify`).
-pub async fn upload(link: &Link, items: &MissionItems, verify: bool) -> Result<Uploaded, String> {
-    let r = mission_upload::upload(link, &items.mission.items, &upload_config(verify))
-        .await
-        .map_err(|e| e.to_string())?;
+pub async fn upload(
+    link: &Link,
+    items: &MissionItems,
+    verify: bool,
+) -> Result<Uploaded, mission_upload::MissionError> {
+    let r = mission_upload::upload(link, &items.mission.items, &upload_config(verify)).await?;
     Ok(Uploaded {
         items: r.items,
         seconds: r.seconds,
@@ -94,8 +117,6 @@ pub async fn upload(link: &Link, items: &MissionItems, verify: bool) -> Result<U
 }
 
 /// Makes `seq` current (MAV_CMD_DO_SET_MISSION_CURRENT, confirmed by MISSION_CURRENT).
-pub async fn set_current(link: &Link, seq: u16) -> Result<(), String> {
-    mission_upload::set_current(link, seq, &upload_config(false))
-        .await
-        .map_err(|e| e.to_string())
+pub async fn set_current(link: &Link, seq: u16) -> Result<(), mission_upload::MissionError> {
+    mission_upload::set_current(link, seq, &upload_config(false)).await
 }

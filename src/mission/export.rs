@@ -72,15 +72,22 @@ pub struct Exports {
 
 /// Checks the plan and builds its mission and setpoint stream (from the plan's start; NED
 /// relative to S). `autopilot` overrides `mission.autopilot`.
-pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, ExportError> {
+/// The checks every plan passes before it is exported or flown (the dry run and the daemon
+/// call this one function): not empty, V_max / A_max at every slot, the dynamics residual.
+pub fn check_flyable(plan: &Plan) -> Result<setpoints::LimitsUsed, ExportError> {
     if plan.slots.is_empty() {
         return Err(ExportError::EmptyPlan);
     }
-    setpoints::check_plan_limits(plan)?;
+    let used = setpoints::check_plan_limits(plan)?;
     let residual = plan.dynamics_residual();
     if residual.is_nan() || residual > MAX_DYNAMICS_RESIDUAL {
         return Err(ExportError::Dynamics { residual });
     }
+    Ok(used)
+}
+
+pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, ExportError> {
+    check_flyable(plan)?;
     let m = &plan.parameters;
     let mut opts = MissionOptions::from_mission(m, plan);
     if let Some(a) = autopilot {

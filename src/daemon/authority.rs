@@ -1,0 +1,170 @@
+//! Control authority: the daemon commands the vehicle only while it is in the mode the daemon
+//! put it in or was handed (GUIDED / AUTO on ArduCopter, OFFBOARD / MISSION on PX4), armed.
+//! The moment anyone else changes the mode or disarms it, authority is lost for good: no mode
+//! command, setpoint or upload follows. Pure: fed HEARTBEATs, it answers what is allowed.
+
+use crate::mavlink::guided::{in_mode, Firmware, FlightMode};
+use crate::mavlink::telemetry::Heartbeat;
+
+/// Why authority was lost.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Lost {
+    /// The vehicle left the daemon's mode (custom_mode as its HEARTBEAT reports it).
+    ModeChanged { custom_mode: u32 },
+    /// The vehicle was disarmed (by a pilot, a failsafe or a landing).
+    Disarmed,
+}
+
+impl std::fmt::Display for Lost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Lost::ModeChanged { custom_mode } => write!(
+                f,
+                "the vehicle left the daemon's mode (HEARTBEAT custom_mode {custom_mode})"
+            ),
+            Lost::Disarmed => f.write_str("the vehicle was disarmed"),
+        }
+    }
+}
+
+/// HEARTBEATs queued before the daemon's own confirmed mode change may still show the old
+/// mode (mode changes wait up to 5 s for confirmation at 1 Hz HEARTBEATs).
+const STALE_HEARTBEATS: u8 = 6;
+
+/// The authority state.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Authority {
+    /// Not (yet) handed control: the daemon only watches.
+    NotYet,
+    /// The vehicle is armed in `mode`: the daemon may command it. `stale` counts the
+    /// HEARTBEATs still allowed to show the previous mode after the daemon's own mode change
+    /// (they were queued before the change was confirmed); 0 once a HEARTBEAT shows `mode`.
+    Held { mode: FlightMode, stale: u8 },
+    /// Someone else took control; the daemon commands nothing more.
+    Lost(Lost),
+}
+
+impl Authority {
+    pub fn holds(&self) -> bool {
+        matches!(self, Authority::Held { .. })
+    }
+
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Authority::NotYet => "not_yet",
+            Authority::Held { .. } => "held",
+            Authority::Lost(_) => "lost",
+        }
+    }
+
+    /// The daemon itself put the vehicle in `mode` (a confirmed mode change of its own).
+    pub fn took(&mut self, mode: FlightMode) {
+        if !matches!(self, Authority::Lost(_)) {
+            *self = Authority::Held {
+                mode,
+                stale: STALE_HEARTBEATS,
+            };
+        }
+    }
+
+    /// Feeds one HEARTBEAT. Without authority yet, a vehicle armed in the daemon's `handed`
+    /// mode hands it over. With authority, any other mode or a disarm loses it. Returns the
+    /// loss when this HEARTBEAT caused it.
+    pub fn on_heartbeat(&mut self, fw: Firmware, hb: &Heartbeat, handed: FlightMode) -> Option<Lost> {
+        match self {
+            Authority::NotYet => {
+                if hb.armed && in_mode(fw, hb, handed) {
+                    *self = Authority::Held {
+                        mode: handed,
+                        stale: 0,
+                    };
+                }
+                None
+            }
+            Authority::Held { mode, stale } => {
+                if hb.armed && in_mode(fw, hb, *mode) {
+                    *stale = 0;
+                    return None;
+                }
+                if *stale > 0 {
+                    *stale -= 1;
+                    return None;
+                }
+                let lost = if !hb.armed {
+                    Lost::Disarmed
+                } else {
+                    Lost::ModeChanged {
+                        custom_mode: hb.custom_mode,
+                    }
+                };
+                *self = Authority::Lost(lost.clone());
+                Some(lost)
+            }
+            Authority::Lost(_) => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mavlink::guided::custom_mode;
+    use mavlink::dialects::common::{MavAutopilot, MavType};
+
+    fn hb(fw: Firmware, mode: FlightMode, armed: bool) -> Heartbeat {
+        Heartbeat {
+            autopilot: match fw {
+                Firmware::ArduCopter => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Firmware::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+            },
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            armed,
+            custom_mode_enabled: true,
+            custom_mode: custom_mode(fw, mode),
+        }
+    }
+
+    #[test]
+    fn handed_only_when_armed_in_the_mode_then_lost_on_any_other_mode() {
+        for fw in [Firmware::ArduCopter, Firmware::Px4] {
+            let mut a = Authority::NotYet;
+            // Disarmed in GUIDED, or armed in LOITER: not handed.
+            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, false), FlightMode::Guided), None);
+            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided), None);
+            assert!(!a.holds());
+            a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided);
+            assert!(a.holds());
+            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided), None);
+            let lost = a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided);
+            assert!(matches!(lost, Some(Lost::ModeChanged { .. })), "{fw:?}");
+            // Lost for good: back in GUIDED does not hand it back, took() does not either.
+            a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided);
+            a.took(FlightMode::Guided);
+            assert!(!a.holds());
+        }
+    }
+
+    #[test]
+    fn a_disarm_loses_authority() {
+        let fw = Firmware::ArduCopter;
+        let mut a = Authority::NotYet;
+        a.took(FlightMode::Mission);
+        a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, true), FlightMode::Mission);
+        let lost = a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, false), FlightMode::Mission);
+        assert_eq!(lost, Some(Lost::Disarmed));
+        assert_eq!(a.as_str(), "lost");
+    }
+
+    #[test]
+    fn the_daemons_own_mode_change_moves_the_held_mode() {
+        // ArduCopter mission mode with --arm: GUIDED to arm, then AUTO.
+        let fw = Firmware::ArduCopter;
+        let mut a = Authority::NotYet;
+        a.took(FlightMode::Guided);
+        a.took(FlightMode::Mission);
+        // A HEARTBEAT queued before the change still shows GUIDED: not a takeover.
+        assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission), None);
+        assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, true), FlightMode::Mission), None);
+        assert!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission).is_some());
+    }
+}

@@ -1,0 +1,52 @@
+//! Why a run could not start or had to stop.
+
+use crate::mavlink::guided::CommandError;
+use crate::mavlink::mission_upload::MissionError;
+use crate::mavlink::transport::LinkError;
+use std::net::SocketAddr;
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error("connect: {0}")]
+    Link(#[from] LinkError),
+    #[error("initial plan: {0}")]
+    Plan(String),
+    #[error("initial mission: {0}")]
+    Mission(String),
+    #[error("initial upload: {0}")]
+    Upload(#[from] MissionError),
+    #[error("{0}")]
+    Command(#[from] CommandError),
+    #[error("{step}: nothing within {timeout:?}")]
+    Timeout {
+        step: &'static str,
+        timeout: Duration,
+    },
+    #[error("estimates socket {addr}: {source}")]
+    Estimates {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("autopilot {0:?} is not one skyrelay flies (ArduPilot or PX4 only)")]
+    Autopilot(mavlink::dialects::common::MavAutopilot),
+    #[error("{0} before the flight started: nothing more is commanded")]
+    TakenOver(String),
+}
+
+impl DaemonError {
+    /// The process exit code (the table in `skyrelay run --help`).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            DaemonError::Link(_) | DaemonError::Timeout { .. } => 2,
+            DaemonError::Upload(_) => 3,
+            DaemonError::TakenOver(_) => 4,
+            DaemonError::Plan(_)
+            | DaemonError::Mission(_)
+            | DaemonError::Estimates { .. }
+            | DaemonError::Autopilot(_) => 1,
+            DaemonError::Command(_) => 6,
+        }
+    }
+}

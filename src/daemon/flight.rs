@@ -1,0 +1,609 @@
+//! The flight loop: owns time (the plan clock), the vehicle's measured state, control
+//! authority, heartbeat loss, the re-plan trigger and the stop. It commands nothing once
+//! authority is lost.
+
+use super::authority::{Authority, Lost};
+use super::estimates::{self, Estimate, EstimateKind};
+use super::policy::Policy;
+use super::replan::{tracking_error_m, ActivePlan};
+use super::replan_task::ReplanTask;
+use super::shutdown::Shutdown;
+use super::status::{
+    ErrorStats, FlightState, LastEstimate, Outcome, ReplanRecord, RunSummary, Status,
+};
+use super::wiring::{self, MissionItems};
+use super::{RunConfig, RunMode};
+use crate::config::Geodetic;
+use crate::mavlink::guided::{Firmware, FlightMode, SetpointSource, StreamStats};
+use crate::mavlink::telemetry::{classify, Heartbeat, Telemetry};
+use crate::mavlink::transport::{Link, Received, Target};
+use crate::mission::geo::LocalFrame;
+use mavlink::dialects::common::MavMessage;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio::time::Instant;
+
+/// The link's telemetry receiver.
+pub(super) type Rx = broadcast::Receiver<Received>;
+
+/// How long without a HEARTBEAT counts as lost.
+pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
+/// Bounds of the lead a re-plan plans ahead by (its expected trigger-to-switch latency), s.
+pub(super) const MIN_LEAD_S: f64 = 0.3;
+pub(super) const MAX_LEAD_S: f64 = 8.0;
+/// Control-loop tick.
+const TICK: Duration = Duration::from_millis(100);
+/// Bound on draining the tasks (estimates listener, stream) at the end.
+const TASK_DRAIN: Duration = Duration::from_secs(2);
+
+/// The vehicle's latest measured state in the plan's local frame.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Measured {
+    pub pos: [f64; 3],
+    pub vel: [f64; 2],
+    /// Vertical speed, up positive, m/s.
+    pub climb_mps: f64,
+    pub at: Instant,
+}
+
+/// Everything the loop owns.
+pub(super) struct Flight {
+    pub cfg: RunConfig,
+    pub link: Link,
+    pub target: Target,
+    pub fw: Firmware,
+    pub frame: LocalFrame,
+    pub active: Arc<ActivePlan>,
+    /// Guided mode: a plan waiting for its switch time.
+    pub pending: Option<Arc<ActivePlan>>,
+    /// Mission mode: the last mission known to be on the vehicle.
+    pub items: Option<MissionItems>,
+    /// The vehicle's home (relative altitudes in missions are relative to it).
+    pub home: Option<Geodetic>,
+    /// Instant of mission time 0 (None until the flight starts).
+    pub epoch: Option<Instant>,
+    pub stream_epoch: Instant,
+    /// NED position of the vehicle's LOCAL_NED origin relative to S (guided mode).
+    pub origin_ned: [f64; 3],
+    pub measured: Option<Measured>,
+    pub last_global: Option<(u32, [f64; 3])>,
+    /// Last fix as geodetic with its relative altitude.
+    pub last_fix: Option<(Geodetic, f64)>,
+    pub current_item: Option<u16>,
+    pub last_hb: Option<Heartbeat>,
+    pub authority: Authority,
+    pub state: FlightState,
+    pub policy: Policy,
+    pub queue_bits: Option<f64>,
+    pub last_estimate: Option<(Estimate, Instant)>,
+    pub errors: ErrorStats,
+    pub records: Vec<ReplanRecord>,
+    pub replan_failures: u32,
+    pub upload_failures: u32,
+    pub hb_losses: u32,
+    pub estimates_received: u32,
+    pub estimates_rejected: u32,
+    /// Expected trigger-to-switch latency, s (the lead a re-plan plans ahead by).
+    pub lead_s: f64,
+    /// The lead of a refinement (a cold multi-start solve, like the first plan's).
+    pub cold_lead_s: f64,
+    /// Refinements that found nothing better than the flying plan.
+    pub refines_rejected: u32,
+    pub stream: Option<watch::Sender<SetpointSource>>,
+    pub stream_task: Option<tokio::task::JoinHandle<()>>,
+    pub stream_stats: Arc<StreamStats>,
+    /// The HEARTBEAT is lost: nothing is commanded until it is back.
+    pub holding: bool,
+    /// The re-plan in flight, if any.
+    pub replan: Option<ReplanTask>,
+    /// Tasks the run owns (estimates listener), drained at the end.
+    pub tasks: tokio::task::JoinSet<()>,
+    /// Mission time at which the loop ended.
+    pub flown_s: f64,
+    pub takeover: Option<String>,
+    pub vehicle_mission: Option<String>,
+    pub error: Option<String>,
+}
+
+pub(super) fn log_state(from: FlightState, to: FlightState) -> FlightState {
+    if from != to {
+        tracing::info!(from = ?from, to = ?to, "state change");
+    }
+    to
+}
+
+impl Flight {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        cfg: RunConfig,
+        link: Link,
+        target: Target,
+        fw: Firmware,
+        frame: LocalFrame,
+        plan: ActivePlan,
+        initial_solve_s: f64,
+        state: FlightState,
+        tasks: tokio::task::JoinSet<()>,
+    ) -> Flight {
+        let policy = Policy::new(
+            cfg.mission.replan.clone(),
+            cfg.mission.fso.visibility_km,
+            cfg.mission.rf.reference_snr_db,
+        );
+        // First guess of a re-plan's latency: the initial solve (a re-plan solves a shorter
+        // horizon) plus room for the upload; then learnt from each re-plan.
+        let lead = (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S);
+        Flight {
+            cfg,
+            link,
+            target,
+            fw,
+            frame,
+            active: Arc::new(plan),
+            pending: None,
+            items: None,
+            home: None,
+            epoch: None,
+            stream_epoch: Instant::now(),
+            origin_ned: [0.0; 3],
+            measured: None,
+            last_global: None,
+            last_fix: None,
+            current_item: None,
+            last_hb: None,
+            authority: Authority::NotYet,
+            state,
+            policy,
+            queue_bits: None,
+            last_estimate: None,
+            errors: ErrorStats::default(),
+            records: vec![],
+            replan_failures: 0,
+            upload_failures: 0,
+            hb_losses: 0,
+            estimates_received: 0,
+            estimates_rejected: 0,
+            lead_s: lead,
+            cold_lead_s: lead,
+            refines_rejected: 0,
+            stream: None,
+            stream_task: None,
+            stream_stats: Arc::new(StreamStats::default()),
+            holding: false,
+            replan: None,
+            tasks,
+            flown_s: 0.0,
+            takeover: None,
+            vehicle_mission: None,
+            error: None,
+        }
+    }
+
+    pub fn tau(&self) -> Option<f64> {
+        self.epoch.map(|e| e.elapsed().as_secs_f64())
+    }
+
+    pub fn set_state(&mut self, s: FlightState) {
+        self.state = log_state(self.state, s);
+    }
+
+    /// The mode the daemon flies in for its run mode.
+    pub fn flight_mode(&self) -> FlightMode {
+        match self.cfg.mode {
+            RunMode::Guided => FlightMode::Guided,
+            RunMode::Mission => FlightMode::Mission,
+        }
+    }
+
+    /// Applies one telemetry event to the state.
+    pub fn on_message(&mut self, m: &(mavlink::MavHeader, MavMessage)) {
+        let Some(ev) = classify(&m.0, &m.1, self.target.system, self.target.component) else {
+            return;
+        };
+        match ev {
+            Telemetry::Heartbeat(hb) => {
+                if self.last_hb.is_none_or(|h| h.armed != hb.armed) {
+                    tracing::info!(armed = hb.armed, "vehicle arming state");
+                }
+                self.last_hb = Some(hb);
+                let handed = self.flight_mode();
+                if let Some(lost) = self.authority.on_heartbeat(self.fw, &hb, handed) {
+                    self.on_authority_lost(lost);
+                }
+            }
+            Telemetry::Global(g) => {
+                let p = self.frame.geodetic_to_local(&Geodetic {
+                    lat_deg: g.lat_deg,
+                    lon_deg: g.lon_deg,
+                    alt_m: g.alt_msl_m,
+                });
+                let v = self.frame.ne_to_xy(g.vel_ned_mps[0], g.vel_ned_mps[1]);
+                let climb = -g.vel_ned_mps[2];
+                if p.iter().chain(&v).all(|x| x.is_finite()) {
+                    self.measured = Some(Measured {
+                        pos: p,
+                        vel: v,
+                        climb_mps: if climb.is_finite() { climb } else { 0.0 },
+                        at: Instant::now(),
+                    });
+                    self.last_global = Some((g.time_boot_ms, p));
+                    self.last_fix = Some((
+                        Geodetic {
+                            lat_deg: g.lat_deg,
+                            lon_deg: g.lon_deg,
+                            alt_m: g.alt_msl_m,
+                        },
+                        g.rel_alt_m,
+                    ));
+                }
+            }
+            Telemetry::MissionCurrent { seq, .. } => {
+                if self.current_item != Some(seq) {
+                    tracing::debug!(seq, "mission current");
+                }
+                self.current_item = Some(seq);
+            }
+            Telemetry::NamedValue {
+                component,
+                name,
+                value,
+            } => match estimates::from_named_value(
+                &name,
+                value,
+                self.target.system,
+                component,
+                self.cfg.mission.buffer.size_bits,
+            ) {
+                Ok(Some(e)) => self.on_estimate(e),
+                Ok(None) => {}
+                Err(e) => {
+                    self.estimates_rejected += 1;
+                    tracing::warn!(error = %e, component, "NAMED_VALUE_FLOAT estimate rejected");
+                }
+            },
+            Telemetry::StatusText { severity, text } => {
+                tracing::info!(severity, text = %text, "vehicle STATUSTEXT");
+            }
+            _ => {}
+        }
+    }
+
+    /// Someone else took control: stop commanding at once (stream, re-plan), say so.
+    pub fn on_authority_lost(&mut self, lost: Lost) {
+        tracing::warn!(reason = %lost, "control authority lost: the daemon stops commanding the vehicle");
+        self.takeover = Some(lost.to_string());
+        if let Some(t) = self.stream_task.take() {
+            t.abort();
+        }
+        self.stream = None;
+        if let Some(r) = self.replan.take() {
+            if let Some(held) = r.abort(self.fw) {
+                self.vehicle_mission = Some(held);
+            }
+        }
+        self.set_state(FlightState::PilotInControl);
+    }
+
+    pub fn on_estimate(&mut self, e: Estimate) {
+        self.estimates_received += 1;
+        tracing::debug!(name = e.kind.wire_name(), value = e.value, source = ?e.source, "estimate");
+        match e.kind {
+            EstimateKind::FsoVisibilityKm => self.policy.on_visibility(e.value),
+            EstimateKind::RfSnrDb => self.policy.on_snr(e.value),
+            EstimateKind::BufferBits => self.queue_bits = Some(e.value),
+        }
+        self.last_estimate = Some((e, Instant::now()));
+    }
+
+    pub async fn recv(rx: &mut Rx) -> Option<Received> {
+        loop {
+            match rx.recv().await {
+                Ok(m) => return Some(m),
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    tracing::warn!(skipped = n, "telemetry lagged");
+                }
+                Err(broadcast::error::RecvError::Closed) => return None,
+            }
+        }
+    }
+
+    pub fn hb_age(&self) -> Option<Duration> {
+        self.link.last_target_heartbeat().map(|t| t.elapsed())
+    }
+
+    /// The main loop, from the start of the plan's clock to the horizon's end.
+    pub async fn fly(
+        &mut self,
+        rx: &mut Rx,
+        est_rx: &mut mpsc::Receiver<Estimate>,
+        shutdown: &mut Shutdown,
+    ) -> Outcome {
+        let mut tick = tokio::time::interval(TICK);
+        let mut status_tick = tokio::time::interval(Duration::from_secs(1));
+        let horizon = self.cfg.mission.horizon.duration_s;
+        let mut est_open = true;
+        loop {
+            if self.authority_lost() {
+                self.flown_s = self.tau().unwrap_or(0.0);
+                return Outcome::PilotTookOver;
+            }
+            tokio::select! {
+                _ = shutdown.wait() => {
+                    self.flown_s = self.tau().unwrap_or(0.0);
+                    tracing::info!("signal received: stopping");
+                    return Outcome::Signal;
+                }
+                m = Self::recv(rx) => match m {
+                    Some(m) => self.on_message(&m),
+                    None => {
+                        tracing::error!("link closed");
+                        self.flown_s = self.tau().unwrap_or(0.0);
+                        return Outcome::HeartbeatLost;
+                    }
+                },
+                e = est_rx.recv(), if est_open => match e {
+                    Some(e) => self.on_estimate(e),
+                    None => est_open = false,
+                },
+                done = async { self.replan.as_mut().expect("guarded").join().await }, if self.replan.is_some() => {
+                    self.replan = None;
+                    match done {
+                        Some(d) => self.finish_replan(d).await,
+                        None => tracing::error!("re-plan task vanished"),
+                    }
+                }
+                _ = status_tick.tick() => self.print_status(),
+                _ = tick.tick() => {
+                    let Some(tau) = self.tau() else { continue };
+                    if tau >= horizon {
+                        self.flown_s = tau;
+                        if self.holding {
+                            tracing::error!(tau, "horizon end with the HEARTBEAT still lost");
+                            return Outcome::HeartbeatLost;
+                        }
+                        tracing::info!(tau, "horizon end");
+                        return Outcome::HorizonEnd;
+                    }
+                    self.on_tick(tau);
+                }
+            }
+        }
+    }
+
+    fn authority_lost(&self) -> bool {
+        matches!(self.authority, Authority::Lost(_))
+    }
+
+    /// One control tick at mission time `tau`: plan switch, heartbeat watch, drift, re-plan.
+    fn on_tick(&mut self, tau: f64) {
+        if let Some(p) = self.pending.clone() {
+            if tau >= p.t0_s {
+                self.active = p;
+                self.pending = None;
+            }
+        }
+        let lost = self.hb_age().is_none_or(|a| a > HEARTBEAT_LOSS);
+        if lost && !self.holding {
+            self.on_heartbeat_lost();
+        } else if !lost && self.holding {
+            self.holding = false;
+            self.set_state(FlightState::Flying);
+            tracing::warn!("HEARTBEAT back: re-planning from the measured position and velocity");
+            self.policy.request_resume();
+        }
+        if self.holding {
+            return;
+        }
+        if let Some(m) = self.measured {
+            let e = tracking_error_m(&self.active, tau, [m.pos[0], m.pos[1]]);
+            self.errors.add(e);
+            self.policy.on_tracking_error(tau, e);
+        }
+        if self.replan.is_none() {
+            if let Some(reasons) = self.policy.poll(tau) {
+                self.replan = self.start_replan(tau, reasons);
+            }
+        }
+    }
+
+    /// The HEARTBEAT stopped: stop streaming and leave the vehicle to its own failsafe
+    /// (ArduCopter: FS_GCS_ENABLE, and in GUIDED the last target holds; GUID_TIMEOUT for
+    /// velocity targets; PX4: COM_OF_LOSS_T then COM_OBL_RC_ACT in OFFBOARD). Never a stale
+    /// hold point to fly back to. Re-plans wait for the HEARTBEAT.
+    fn on_heartbeat_lost(&mut self) {
+        self.holding = true;
+        self.hb_losses += 1;
+        self.set_state(FlightState::Holding);
+        if self.cfg.mode == RunMode::Guided {
+            if let Some(t) = self.stream_task.take() {
+                t.abort();
+            }
+            self.stream = None;
+            tracing::error!("HEARTBEAT lost for more than 3 s: setpoint stream stopped; the vehicle's own failsafe acts (ArduCopter FS_GCS_ENABLE / GUID_TIMEOUT, PX4 COM_OF_LOSS_T / COM_OBL_RC_ACT)");
+        } else {
+            tracing::error!("HEARTBEAT lost for more than 3 s: re-plans suspended (the autopilot keeps flying its mission)");
+        }
+    }
+
+    pub fn print_status(&self) {
+        if !self.cfg.status_json {
+            return;
+        }
+        let tau = self.tau();
+        let err = match (tau, self.measured) {
+            (Some(t), Some(m)) => Some(tracking_error_m(&self.active, t, [m.pos[0], m.pos[1]])),
+            _ => None,
+        };
+        let st = Status {
+            plan_time_s: tau,
+            state: self.state,
+            tracking_error_m: err,
+            current_item: self.current_item,
+            replans: self.records.len() as u32,
+            plan_generation: self.active.generation,
+            last_estimate: self
+                .last_estimate
+                .map(|(e, at)| LastEstimate::new(&e, at.elapsed().as_secs_f64())),
+            heartbeat_age_s: self.hb_age().map(|d| d.as_secs_f64()),
+            authority: self.authority.as_str(),
+        };
+        if let Ok(line) = serde_json::to_string(&StatusLine::Status(&st)) {
+            println!("{line}");
+        }
+    }
+
+    /// Ends the run: drains the re-plan (or cuts it), stops the stream with a hold where
+    /// authority allows, drains the tasks, and returns the summary.
+    pub async fn finish(mut self, outcome: Outcome) -> RunSummary {
+        self.drain_replan().await;
+        self.stop_with_hold(outcome).await;
+        self.state = log_state(
+            self.state,
+            match outcome {
+                Outcome::HorizonEnd => FlightState::Finished,
+                Outcome::PilotTookOver => FlightState::PilotInControl,
+                _ => FlightState::Stopped,
+            },
+        );
+        self.drain_tasks().await;
+        self.summary(outcome)
+    }
+
+    /// Stops without a summary (an error before the flight): no hold unless authority.
+    pub async fn stop(&mut self) {
+        self.drain_replan().await;
+        self.stop_with_hold(Outcome::Fault).await;
+        self.drain_tasks().await;
+    }
+
+    async fn drain_tasks(&mut self) {
+        if let Some(t) = self.stream_task.take() {
+            t.abort();
+        }
+        self.stream = None;
+        self.tasks.abort_all();
+        let _ = tokio::time::timeout(TASK_DRAIN, async {
+            while self.tasks.join_next().await.is_some() {}
+        })
+        .await;
+    }
+
+    /// A re-plan in flight at the end: an upload may complete within the drain bound (then
+    /// the vehicle holds the new mission); else it is cut and the vehicle's holding recorded.
+    async fn drain_replan(&mut self) {
+        let Some(mut r) = self.replan.take() else {
+            return;
+        };
+        if !self.authority.holds() {
+            if let Some(held) = r.abort(self.fw) {
+                self.vehicle_mission = Some(held);
+            }
+            return;
+        }
+        match tokio::time::timeout(super::startup::UPLOAD_DRAIN, r.join()).await {
+            Ok(Some(d)) => self.finish_replan(d).await,
+            Ok(None) => {}
+            Err(_) => {
+                if let Some(held) = r.abort(self.fw) {
+                    tracing::error!(vehicle_holds = %held, "re-plan upload cut at the stop");
+                    self.vehicle_mission = Some(held);
+                }
+            }
+        }
+    }
+
+    pub fn summary(&self, outcome: Outcome) -> RunSummary {
+        RunSummary {
+            outcome,
+            mode: self.cfg.mode.as_str(),
+            flown_s: self.flown_s,
+            replans: self.records.clone(),
+            replan_failures: self.replan_failures,
+            upload_failures: self.upload_failures,
+            tracking_error_mean_m: self.errors.mean_m(),
+            tracking_error_max_m: self.errors.max_m,
+            heartbeat_losses: self.hb_losses,
+            final_plan_avg_throughput_bps: self.active.plan.summary.avg_throughput_bps,
+            estimates_received: self.estimates_received,
+            estimates_rejected: self.estimates_rejected,
+            refinements_rejected: self.refines_rejected,
+            setpoints_sent: self
+                .stream_stats
+                .sent
+                .load(std::sync::atomic::Ordering::Relaxed),
+            takeover: self.takeover.clone(),
+            vehicle_mission: self.vehicle_mission.clone(),
+            error: self.error.clone(),
+        }
+    }
+
+    /// Whether the daemon may command a mode now: asked to (`--arm`) and holding authority.
+    pub fn may_command_modes(&self) -> bool {
+        self.cfg.arm && self.authority.holds()
+    }
+
+    /// Whether the daemon may send setpoints or missions now.
+    pub fn may_command(&self) -> bool {
+        self.authority.holds()
+    }
+
+    /// Re-uploads the last valid mission after a cut or failed upload, where authority allows
+    /// (ArduPilot writes items in place; PX4 keeps its previous mission and needs nothing).
+    pub async fn restore_mission(&mut self) {
+        if self.fw != Firmware::ArduCopter || !self.may_command() {
+            return;
+        }
+        let Some(items) = self.items.clone() else {
+            return;
+        };
+        match tokio::time::timeout(
+            super::startup::UPLOAD_DRAIN,
+            wiring::upload(&self.link, &items, true),
+        )
+        .await
+        {
+            Ok(Ok(up)) => {
+                tracing::warn!(items = up.items, "the last valid mission was restored on the vehicle");
+                self.vehicle_mission = Some("the last valid mission (restored after a failed upload)".into());
+            }
+            Ok(Err(e)) => {
+                tracing::error!(error = %e, "restoring the last valid mission failed");
+                self.vehicle_mission = Some(format!("unknown: restoring the last valid mission failed: {e}"));
+            }
+            Err(_) => {
+                self.vehicle_mission = Some("unknown: restoring the last valid mission timed out".into());
+            }
+        }
+    }
+}
+
+/// A line on stdout: a status line or the final summary.
+#[derive(serde::Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum StatusLine<'a> {
+    Status(&'a Status),
+    Summary(&'a RunSummary),
+}
+
+/// Whether a guided stream may start: never below a vehicle that is still climbing. The vehicle
+/// is armed and either within 10 % of the plan's height `h` or its climb has ended (vertical
+/// speed under 0.3 m/s) above 2 m.
+pub(super) fn climb_done(alt_m: f64, climb_mps: f64, h: f64) -> bool {
+    alt_m >= 0.9 * h || (alt_m > 2.0 && climb_mps.abs() < 0.3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::climb_done;
+
+    #[test]
+    fn the_stream_waits_for_the_climb() {
+        // On the ground, or climbing at 2 m/s through 10 m toward 30 m: wait.
+        assert!(!climb_done(0.1, 0.0, 30.0));
+        assert!(!climb_done(10.0, 2.0, 30.0));
+        // Near the plan's height, or a climb that ended lower (a pilot's takeoff to 10 m).
+        assert!(climb_done(27.5, 1.0, 30.0));
+        assert!(climb_done(10.0, 0.1, 30.0));
+    }
+}

@@ -1,0 +1,433 @@
+//! The re-plan task: one at a time, owned by the flight (never detached): solve on a blocking
+//! thread, check the plan on the dry run's path, build the mission, upload it, make the right
+//! item current. Its typed errors carry what the vehicle holds afterwards.
+
+use super::flight::{Flight, MAX_LEAD_S, MIN_LEAD_S};
+use super::policy::Reasons;
+use super::replan::{self, propagate, ActivePlan, ReplanStart};
+use super::status::ReplanRecord;
+use super::wiring::{self, MissionItems};
+use super::RunMode;
+use crate::config::PlanarState;
+use crate::mavlink::guided::Firmware;
+use crate::mavlink::mission_upload::{MissionError, PreviousMission};
+use crate::trajectory::Plan;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+/// How a re-plan failed.
+#[derive(Debug, thiserror::Error)]
+pub(super) enum ReplanError {
+    #[error("solve: {0}")]
+    Solve(String),
+    #[error("plan refused by the flight checks: {0}")]
+    Check(String),
+    #[error("mission: {0}")]
+    Mission(String),
+    #[error("upload: {0}")]
+    Upload(MissionError),
+    #[error("set current {seq}: {source}")]
+    SetCurrent { seq: u16, source: MissionError },
+}
+
+impl ReplanError {
+    /// Whether the vehicle's mission was touched (an upload or set-current failure).
+    fn is_upload(&self) -> bool {
+        matches!(self, ReplanError::Upload(_) | ReplanError::SetCurrent { .. })
+    }
+    /// What the vehicle holds after this failure.
+    fn previous(&self) -> PreviousMission {
+        match self {
+            ReplanError::Upload(e) => e.previous().unwrap_or(PreviousMission::MaybeChanged),
+            // The upload completed: the vehicle holds the new mission, current item unknown.
+            ReplanError::SetCurrent { .. } => PreviousMission::Replaced,
+            _ => PreviousMission::Intact,
+        }
+    }
+}
+
+/// The result of one re-plan task.
+pub(super) struct ReplanDone {
+    reasons: Reasons,
+    triggered_s: f64,
+    drift_since_s: Option<f64>,
+    started: Instant,
+    start: ReplanStart,
+    result: Result<ReplanOutcome, ReplanError>,
+}
+
+/// A finished re-plan's trigger and start.
+struct DoneInfo {
+    reasons: Reasons,
+    triggered_s: f64,
+    drift_since_s: Option<f64>,
+    start: ReplanStart,
+}
+
+/// A re-plan's new plan.
+struct Planned {
+    ap: ActivePlan,
+    items: Option<MissionItems>,
+    solve_ms: f64,
+    n_items: usize,
+}
+
+/// What a re-plan task that did not fail produced.
+enum ReplanOutcome {
+    /// A new plan, on the vehicle (mission mode, with its items) or ready to stream.
+    Planned(Box<Planned>),
+    /// A refinement that did not beat the flying plan by `replan.refine_gain` over the same
+    /// slots: nothing was uploaded.
+    NotBetter {
+        new_bps: f64,
+        flying_bps: f64,
+        solve_ms: f64,
+    },
+}
+
+/// Phases of the task, for what an abort leaves on the vehicle.
+const PHASE_SOLVING: u8 = 0;
+const PHASE_UPLOADING: u8 = 1;
+const PHASE_DONE: u8 = 2;
+
+/// A running re-plan: its task and its phase.
+pub(super) struct ReplanTask {
+    handle: JoinHandle<ReplanDone>,
+    phase: Arc<AtomicU8>,
+}
+
+impl ReplanTask {
+    /// Waits for the task (None if it panicked or was aborted).
+    pub async fn join(&mut self) -> Option<ReplanDone> {
+        (&mut self.handle).await.ok()
+    }
+
+    /// Cuts the task now. Returns what the vehicle may hold when an upload was in progress.
+    pub fn abort(self, fw: Firmware) -> Option<String> {
+        self.handle.abort();
+        (self.phase.load(Ordering::SeqCst) == PHASE_UPLOADING).then(|| wiring::held_after_cut(fw))
+    }
+}
+
+/// Whether a refinement delivering `new_bps` replaces a flying plan delivering `flying_bps`
+/// over the same slots: only by more than the relative `gain` (never when either is unknown).
+fn refinement_wins(new_bps: f64, flying_bps: f64, gain: f64) -> bool {
+    new_bps.is_finite() && flying_bps.is_finite() && new_bps > flying_bps * (1.0 + gain)
+}
+
+impl Flight {
+    /// The state a re-plan starts from at mission time `tau_s` = now + `lead`.
+    fn replan_state(&self, reasons: Reasons, lead: f64) -> Option<PlanarState> {
+        let guided = self.cfg.mode == RunMode::Guided;
+        let v_max = self.cfg.mission.vehicle.v_max_mps;
+        if guided && !reasons.resume && self.stream.is_some() {
+            // Guided: start from the commanded state at the switch time (no jump).
+            let base = self.pending.clone().unwrap_or_else(|| self.active.clone());
+            let k = base.sample(self.tau()? + lead);
+            return Some(PlanarState {
+                x_m: k.pos[0],
+                y_m: k.pos[1],
+                vx_mps: k.vel[0],
+                vy_mps: k.vel[1],
+            });
+        }
+        // Mission mode, or a resume after a heartbeat loss: the measured position and
+        // velocity, propagated over the lead and the measurement's age.
+        let m = self.measured?;
+        let age = m.at.elapsed().as_secs_f64();
+        Some(propagate(
+            PlanarState {
+                x_m: m.pos[0],
+                y_m: m.pos[1],
+                vx_mps: m.vel[0],
+                vy_mps: m.vel[1],
+            },
+            lead + age,
+            v_max,
+        ))
+    }
+
+    /// The queue a re-plan starts with: a fresh BUF_BITS estimate, else the plan's own.
+    fn replan_queue_bits(&self, tau_s: f64) -> f64 {
+        let base = self.pending.clone().unwrap_or_else(|| self.active.clone());
+        self.queue_bits
+            .unwrap_or_else(|| base.queue_bits_at(tau_s))
+    }
+
+    /// Starts a re-plan task at mission time `tau`, unless the daemon may not command.
+    pub(super) fn start_replan(&mut self, tau: f64, reasons: Reasons) -> Option<ReplanTask> {
+        if !self.may_command() {
+            return None;
+        }
+        let lead = if reasons.refine_only() {
+            self.lead_s.max(self.cold_lead_s)
+        } else {
+            self.lead_s
+        };
+        let tau_s = tau + lead;
+        let state = self.replan_state(reasons, lead)?;
+        let (vis, snr) = self.policy.latest();
+        let start = ReplanStart {
+            tau_s,
+            state,
+            queue_bits: self.replan_queue_bits(tau_s),
+            visibility_km: vis,
+            reference_snr_db: snr,
+        };
+        self.spawn_replan(tau, reasons, start)
+    }
+
+    fn spawn_replan(&mut self, tau: f64, reasons: Reasons, start: ReplanStart) -> Option<ReplanTask> {
+        let mission = match replan::replan_mission(&self.cfg.mission, &start) {
+            Ok(m) => m,
+            Err(e) if reasons.refine_only() => {
+                // Too late to refine (or nothing to refine): the flying plan is valid.
+                tracing::info!(error = %e, "refinement skipped");
+                self.policy.refine_rejected();
+                return None;
+            }
+            Err(e) => {
+                tracing::warn!(reason = %reasons, error = %e, "no re-plan");
+                self.replan_failures += 1;
+                let _ = self.policy.failed(tau, reasons);
+                return None;
+            }
+        };
+        tracing::info!(reason = %reasons, tau, start_s = start.tau_s, x_m = start.state.x_m, y_m = start.state.y_m,
+            queue_bits = start.queue_bits, visibility_km = start.visibility_km, snr_db = start.reference_snr_db, "re-plan started");
+        let drift_since_s = if reasons.drift {
+            self.policy.drift_since()
+        } else {
+            None
+        };
+        let link = self.link.clone();
+        let fw = self.fw;
+        let home = self.home.unwrap_or(self.cfg.mission.site.source);
+        let original = self.cfg.mission.clone();
+        let mission_mode = self.cfg.mode == RunMode::Mission;
+        let generation = self.active.generation + 1;
+        let epoch = self.epoch;
+        let started = Instant::now();
+        let prev = self.active.plan.clone();
+        // The new plan's slot 0 on the flying plan's clock.
+        let t_prev_s = start.tau_s - self.active.t0_s;
+        let planner = self.cfg.planner.clone();
+        // A refinement solves cold (the multi-start set) and must beat what the flying plan
+        // delivers over the same slots.
+        let refine = reasons.refine_only();
+        let flying_bps = self.active.planned_throughput_after(start.tau_s);
+        let gain = self.cfg.mission.replan.refine_gain;
+        let phase = Arc::new(AtomicU8::new(PHASE_SOLVING));
+        let ph = phase.clone();
+        let handle = tokio::spawn(async move {
+            let result = async {
+                let t = std::time::Instant::now();
+                let plan: Plan = tokio::task::spawn_blocking(move || {
+                    planner(&mission, (!refine).then_some((&prev, t_prev_s)))
+                })
+                .await
+                .map_err(|e| ReplanError::Solve(format!("planner task: {e}")))?
+                .map_err(ReplanError::Solve)?;
+                let solve_ms = t.elapsed().as_secs_f64() * 1e3;
+                wiring::check_plan(&plan).map_err(ReplanError::Check)?;
+                let new_bps = plan.summary.avg_throughput_bps;
+                if refine && !refinement_wins(new_bps, flying_bps, gain) {
+                    return Ok(ReplanOutcome::NotBetter {
+                        new_bps,
+                        flying_bps,
+                        solve_ms,
+                    });
+                }
+                let ap = ActivePlan::new(plan, start.tau_s, generation);
+                if !mission_mode {
+                    return Ok(ReplanOutcome::Planned(Box::new(Planned {
+                        ap,
+                        items: None,
+                        solve_ms,
+                        n_items: 0,
+                    })));
+                }
+                let items = wiring::build_items(&ap, &original, fw, home, false, start.tau_s)
+                    .map_err(ReplanError::Mission)?;
+                ph.store(PHASE_UPLOADING, Ordering::SeqCst);
+                let up = wiring::upload(&link, &items, false)
+                    .await
+                    .map_err(ReplanError::Upload)?;
+                let now = epoch.map_or(start.tau_s, |e| e.elapsed().as_secs_f64());
+                let seq = items.item_to_fly_next(now);
+                wiring::set_current(&link, seq)
+                    .await
+                    .map_err(|source| ReplanError::SetCurrent { seq, source })?;
+                Ok(ReplanOutcome::Planned(Box::new(Planned {
+                    ap,
+                    items: Some(items),
+                    solve_ms,
+                    n_items: up.items,
+                })))
+            }
+            .await;
+            ph.store(PHASE_DONE, Ordering::SeqCst);
+            ReplanDone {
+                reasons,
+                triggered_s: tau,
+                drift_since_s,
+                started,
+                start,
+                result,
+            }
+        });
+        Some(ReplanTask { handle, phase })
+    }
+
+    /// Applies a finished re-plan: switches plans, or records the failure (restoring the last
+    /// valid mission where an upload may have left a mix and authority allows).
+    pub(super) async fn finish_replan(&mut self, d: ReplanDone) {
+        let tau = self.tau().unwrap_or(0.0);
+        let latency = d.started.elapsed().as_secs_f64();
+        if !self.may_command() {
+            tracing::warn!("re-plan finished after the daemon lost authority: discarded");
+            return;
+        }
+        let ReplanDone {
+            reasons,
+            triggered_s,
+            drift_since_s,
+            started: _,
+            start,
+            result,
+        } = d;
+        let d = DoneInfo {
+            reasons,
+            triggered_s,
+            drift_since_s,
+            start,
+        };
+        match result {
+            Ok(ReplanOutcome::NotBetter {
+                new_bps,
+                flying_bps,
+                solve_ms,
+            }) => {
+                self.refines_rejected += 1;
+                self.policy.refine_rejected();
+                tracing::info!(
+                    solve_ms,
+                    refined_bps = new_bps,
+                    flying_bps,
+                    gain = self.cfg.mission.replan.refine_gain,
+                    "refinement found no better plan; the flying plan stays"
+                );
+            }
+            Ok(ReplanOutcome::Planned(planned)) => self.switch_to(*planned, &d, tau, latency),
+            Err(e) => {
+                let held = e.previous();
+                if e.is_upload() {
+                    self.upload_failures += 1;
+                } else {
+                    self.replan_failures += 1;
+                }
+                let retry = self.policy.failed(tau, d.reasons);
+                tracing::error!(reason = %d.reasons, error = %e, vehicle_holds = %held, retry_in_s = ?retry,
+                    "re-plan failed; the last valid plan keeps flying");
+                match held {
+                    PreviousMission::Intact => {}
+                    PreviousMission::MaybeChanged => self.restore_mission().await,
+                    PreviousMission::Replaced => {
+                        // Uploaded, but the current item is not confirmed: the vehicle flies
+                        // the new items from an unknown point; the plan clock stays the old
+                        // plan's (the new items follow the same trajectory from tau_s).
+                        self.vehicle_mission = Some(format!(
+                            "the re-planned mission (generation {}), current item unconfirmed",
+                            self.active.generation + 1
+                        ));
+                    }
+                }
+            }
+        }
+    }
+
+    fn switch_to(&mut self, planned: Planned, d: &DoneInfo, tau: f64, latency: f64) {
+        let Planned {
+            ap,
+            items,
+            solve_ms,
+            n_items,
+        } = planned;
+        let guided = self.cfg.mode == RunMode::Guided;
+        if guided && tau > d.start.tau_s - 0.5 / self.cfg.mission.mission.setpoint_hz {
+            // Too late to switch without a jump: retry with a longer lead.
+            self.lead_s = (self.lead_s * 2.0).min(MAX_LEAD_S);
+            self.replan_failures += 1;
+            let _ = self.policy.failed(tau, d.reasons);
+            tracing::warn!(latency_s = latency, new_lead_s = self.lead_s, "re-plan finished after its switch time; discarded, keeping the current plan");
+            return;
+        }
+        let before = self.active.mean_distance_from_source_after(d.start.tau_s);
+        let after = ap.mean_distance_from_source_after(d.start.tau_s);
+        let avg = ap.plan.summary.avg_throughput_bps;
+        let ap = Arc::new(ap);
+        if guided {
+            if self.stream.is_none() {
+                // Resumed after a heartbeat loss: the stream restarts from where the vehicle is.
+                let here = self.measured_ned().unwrap_or(self.plan_start_setpoint().pos);
+                self.start_stream(super::stream::hold_source(here));
+            }
+            let src = self.follow_source(self.active.clone(), Some(ap.clone()));
+            self.set_source(src);
+            self.pending = Some(ap);
+        } else {
+            self.active = ap;
+            self.items = items;
+        }
+        // Keep the lead a bit above what (warm) re-plans take.
+        if d.reasons.refine_only() {
+            self.cold_lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
+        } else {
+            self.lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
+        }
+        self.policy.replanned(
+            tau,
+            d.reasons,
+            d.start.visibility_km,
+            d.start.reference_snr_db,
+        );
+        tracing::info!(
+            reason = %d.reasons,
+            solve_ms,
+            latency_ms = latency * 1e3,
+            avg_throughput_bps = avg,
+            items_uploaded = n_items,
+            mean_distance_before_m = before,
+            mean_distance_after_m = after,
+            "re-plan done"
+        );
+        self.records.push(ReplanRecord {
+            at_s: tau,
+            triggered_s: d.triggered_s,
+            drift_since_s: d.drift_since_s,
+            reason: d.reasons.to_string(),
+            solve_ms,
+            latency_ms: latency * 1e3,
+            avg_throughput_bps: avg,
+            items_uploaded: n_items,
+            mean_distance_before_m: before,
+            mean_distance_after_m: after,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::refinement_wins;
+
+    #[test]
+    fn a_refinement_must_win_by_the_gain() {
+        assert!(refinement_wins(2.02e7, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.009e7, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.0e7, 2.0e7, 0.0));
+        assert!(!refinement_wins(f64::NAN, 2.0e7, 0.005));
+        assert!(!refinement_wins(2.0e7, f64::NAN, 0.005));
+    }
+}

@@ -1,0 +1,325 @@
+//! Start-up: connect, discover the autopilot, telemetry rates, the estimates listener, the
+//! initial plan, a position fix and home, and (mission mode) the initial upload. Every step is
+//! bounded; the caller cancels the whole of it on a signal (nothing here commands the vehicle
+//! but telemetry rates and the upload).
+
+use super::estimates::{self, Estimate};
+use super::flight::{Flight, Rx};
+use super::replan::ActivePlan;
+use super::shutdown::Shutdown;
+use super::status::FlightState;
+use super::{wiring, DaemonError, RunConfig, RunMode};
+use crate::config::{Geodetic, PlanarState};
+use crate::mavlink::guided::{self, Firmware};
+use crate::mavlink::transport::{Link, LinkError};
+use crate::mission::geo::LocalFrame;
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
+use mavlink::MessageData as _;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+/// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (message id, Hz):
+/// GLOBAL_POSITION_INT, LOCAL_POSITION_NED, MISSION_CURRENT, HEARTBEAT.
+const RATES: [(u32, f32); 4] = [
+    (mavlink::dialects::common::GLOBAL_POSITION_INT_DATA::ID, 10.0),
+    (mavlink::dialects::common::LOCAL_POSITION_NED_DATA::ID, 10.0),
+    (mavlink::dialects::common::MISSION_CURRENT_DATA::ID, 2.0),
+    (mavlink::dialects::common::HEARTBEAT_DATA::ID, 1.0),
+];
+/// How long start-up waits for a position fix.
+const POSITION_TIMEOUT: Duration = Duration::from_secs(15);
+/// How long it waits for HOME_POSITION after asking for it.
+const HOME_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long an upload in progress at a signal may take to complete before it is cut.
+pub(super) const UPLOAD_DRAIN: Duration = Duration::from_secs(10);
+
+/// Everything up to the first upload; returns the flight state and its two receivers.
+pub(super) async fn start(
+    cfg: RunConfig,
+) -> Result<(Flight, Rx, mpsc::Receiver<Estimate>), DaemonError> {
+    let mut state = FlightState::Connecting;
+    tracing::info!(url = %cfg.link.url, mode = cfg.mode.as_str(), arm = cfg.arm, "connecting");
+    let link = Link::connect(cfg.link.clone()).await?;
+    let target = link.wait_for_target(cfg.target_timeout).await?;
+    let fw = Firmware::from_autopilot(target.autopilot)
+        .ok_or(DaemonError::Autopilot(target.autopilot))?;
+    tracing::info!(system = target.system, component = target.component, firmware = ?fw, "autopilot found");
+    let want = match cfg.mission.mission.autopilot {
+        crate::config::Autopilot::Ardupilot => Firmware::ArduCopter,
+        crate::config::Autopilot::Px4 => Firmware::Px4,
+    };
+    if want != fw {
+        tracing::warn!(mission_file = ?want, heartbeat = ?fw, "mission.autopilot overridden by the vehicle's HEARTBEAT");
+    }
+    let rx = link.subscribe();
+    request_rates(&link).await;
+
+    let mut tasks = tokio::task::JoinSet::new();
+    let (est_tx, est_rx) = mpsc::channel::<Estimate>(64);
+    if let Some(addr) = cfg.estimates {
+        let sock = tokio::net::UdpSocket::bind(addr)
+            .await
+            .map_err(|source| DaemonError::Estimates { addr, source })?;
+        tracing::info!(%addr, "listening for JSON-line estimates");
+        tasks.spawn(estimates::udp_listener(
+            sock,
+            cfg.mission.buffer.size_bits,
+            est_tx.clone(),
+        ));
+    }
+    drop(est_tx);
+
+    state = super::flight::log_state(state, FlightState::Preparing);
+    let m = cfg.mission.clone();
+    let t = std::time::Instant::now();
+    let planner = cfg.planner.clone();
+    let plan = tokio::task::spawn_blocking(move || planner(&m, None))
+        .await
+        .map_err(|e| DaemonError::Plan(e.to_string()))?
+        .map_err(DaemonError::Plan)?;
+    let initial_solve_s = t.elapsed().as_secs_f64();
+    wiring::check_plan(&plan).map_err(DaemonError::Plan)?;
+    tracing::info!(
+        solve_ms = initial_solve_s * 1e3,
+        avg_throughput_bps = plan.summary.avg_throughput_bps,
+        slots = plan.slots.len(),
+        "initial plan"
+    );
+    let frame = LocalFrame::from_mission(&cfg.mission);
+    let mut f = Flight::new(
+        cfg,
+        link,
+        target,
+        fw,
+        frame,
+        ActivePlan::new(plan, 0.0, 0),
+        initial_solve_s,
+        state,
+        tasks,
+    );
+    let mut rx = rx;
+    f.wait_for_position(&mut rx).await?;
+    f.acquire_home(&mut rx).await;
+    f.plan_from_home().await?;
+    Ok((f, rx, est_rx))
+}
+
+/// Asks for the telemetry rates the loop needs. A refusal is not an error: PX4 answers
+/// MAV_RESULT_FAILED for streams it does not let a link change (seen on PX4 1.14 SITL) and
+/// keeps its own rate, which the loop works with.
+async fn request_rates(link: &Link) {
+    for (id, hz) in RATES {
+        let (cmd, params) = guided::message_interval_params(id, hz);
+        match link
+            .command_long(cmd, params, guided::COMMAND_TIMEOUT, 1)
+            .await
+        {
+            Ok(MavResult::MAV_RESULT_ACCEPTED) => {}
+            other => {
+                tracing::info!(message_id = id, result = ?other, "message rate request not accepted; using the vehicle's own rate")
+            }
+        }
+    }
+}
+
+impl Flight {
+    /// Waits for a position fix (and, in guided mode, the LOCAL_NED origin relative to S).
+    pub(super) async fn wait_for_position(&mut self, rx: &mut Rx) -> Result<(), DaemonError> {
+        let timeout = POSITION_TIMEOUT;
+        let deadline = Instant::now() + timeout;
+        let guided = self.cfg.mode == RunMode::Guided;
+        let mut offsets: Vec<[f64; 3]> = vec![];
+        loop {
+            let m = tokio::time::timeout_at(deadline, Self::recv(rx))
+                .await
+                .map_err(|_| DaemonError::Timeout {
+                    step: if guided {
+                        "GLOBAL_POSITION_INT and LOCAL_POSITION_NED"
+                    } else {
+                        "GLOBAL_POSITION_INT"
+                    },
+                    timeout,
+                })?
+                .ok_or(DaemonError::Link(LinkError::Closed("link dropped".into())))?;
+            self.on_message(&m);
+            if let (MavMessage::LOCAL_POSITION_NED(l), Some((tg, p))) = (&m.1, self.last_global) {
+                if l.time_boot_ms.abs_diff(tg) <= 150 {
+                    let ned_s = self.frame.local_to_ned(p);
+                    offsets.push([
+                        ned_s[0] - l.x as f64,
+                        ned_s[1] - l.y as f64,
+                        ned_s[2] - l.z as f64,
+                    ]);
+                }
+            }
+            let have_pos = self.measured.is_some();
+            if have_pos && (!guided || offsets.len() >= 3) {
+                if guided {
+                    let n = offsets.len() as f64;
+                    self.origin_ned =
+                        [0, 1, 2].map(|i| offsets.iter().map(|o| o[i]).sum::<f64>() / n);
+                    tracing::info!(origin_ned_m = ?self.origin_ned, "vehicle LOCAL_NED origin relative to S");
+                }
+                return Ok(());
+            }
+        }
+    }
+
+    /// Home from HOME_POSITION (requested with MAV_CMD_REQUEST_MESSAGE); else the first fix
+    /// with its relative altitude taken off (the vehicle is assumed to sit at home).
+    pub(super) async fn acquire_home(&mut self, rx: &mut Rx) {
+        let req = self
+            .link
+            .command_long(
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [
+                    mavlink::dialects::common::HOME_POSITION_DATA::ID as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+                guided::COMMAND_TIMEOUT,
+                1,
+            )
+            .await;
+        let deadline = Instant::now() + HOME_TIMEOUT;
+        if matches!(req, Ok(MavResult::MAV_RESULT_ACCEPTED)) {
+            while let Ok(Some(m)) = tokio::time::timeout_at(deadline, Self::recv(rx)).await {
+                self.on_message(&m);
+                if let MavMessage::HOME_POSITION(h) = &m.1 {
+                    let g = Geodetic {
+                        lat_deg: h.latitude as f64 * 1e-7,
+                        lon_deg: h.longitude as f64 * 1e-7,
+                        alt_m: h.altitude as f64 * 1e-3,
+                    };
+                    if g.lat_deg.abs() <= 90.0
+                        && g.lon_deg.abs() <= 180.0
+                        && (h.latitude, h.longitude) != (0, 0)
+                    {
+                        tracing::info!(
+                            lat = g.lat_deg,
+                            lon = g.lon_deg,
+                            alt_m = g.alt_m,
+                            "home from HOME_POSITION"
+                        );
+                        self.home = Some(g);
+                        return;
+                    }
+                }
+            }
+        }
+        if let Some((g, rel)) = self.last_fix {
+            let h = Geodetic {
+                alt_m: g.alt_m - rel,
+                ..g
+            };
+            tracing::warn!(
+                lat = h.lat_deg,
+                lon = h.lon_deg,
+                alt_m = h.alt_m,
+                "no HOME_POSITION: home taken from the current fix"
+            );
+            self.home = Some(h);
+        }
+    }
+
+    /// A mission file without `vehicle.start` leaves the start to the planner (the paper's
+    /// free initial state), but a vehicle takes off from its home: plan again from home at
+    /// rest, so the plan covers the transit and its clock starts where the vehicle is.
+    pub(super) async fn plan_from_home(&mut self) -> Result<(), DaemonError> {
+        if self.cfg.mission.vehicle.start.is_some() {
+            return Ok(());
+        }
+        let Some(home) = self.home else {
+            return Ok(());
+        };
+        let p = self.frame.geodetic_to_local(&home);
+        let mut m = self.cfg.mission.clone();
+        m.vehicle.start = Some(PlanarState {
+            x_m: p[0],
+            y_m: p[1],
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+        });
+        let planner = self.cfg.planner.clone();
+        let m2 = m.clone();
+        let plan = tokio::task::spawn_blocking(move || planner(&m2, None))
+            .await
+            .map_err(|e| DaemonError::Plan(e.to_string()))?;
+        match plan.and_then(|p| wiring::check_plan(&p).map(|()| p)) {
+            Ok(plan) => {
+                tracing::info!(
+                    x_m = p[0],
+                    y_m = p[1],
+                    avg_throughput_bps = plan.summary.avg_throughput_bps,
+                    "no vehicle.start in the mission file: planned again from the vehicle's \
+                     home at rest"
+                );
+                self.cfg.mission = m;
+                self.active = Arc::new(ActivePlan::new(plan, 0.0, 0));
+            }
+            Err(e) => tracing::warn!(
+                x_m = p[0],
+                y_m = p[1],
+                error = %e,
+                "no plan from the vehicle's home; flying the plan from the planner's own start \
+                 (the vehicle first flies there at the autopilot's speed)"
+            ),
+        }
+        Ok(())
+    }
+
+    /// Mission mode: builds, checks and uploads the whole mission (verified by read-back).
+    /// A signal during the upload lets it complete for up to [`UPLOAD_DRAIN`]; a cut upload
+    /// is recorded in the summary with what the vehicle may hold.
+    pub(super) async fn upload_initial(&mut self, shutdown: &mut Shutdown) -> Result<(), DaemonError> {
+        if self.cfg.mode != RunMode::Mission {
+            return Ok(());
+        }
+        let home = self
+            .home
+            .ok_or(DaemonError::Mission("no home position".into()))?;
+        let items = wiring::build_items(
+            &self.active,
+            &self.cfg.mission,
+            self.fw,
+            home,
+            self.cfg.mission.mission.takeoff,
+            0.0,
+        )
+        .map_err(DaemonError::Mission)?;
+        let link = self.link.clone();
+        let up_items = items.clone();
+        let up = wiring::upload(&link, &up_items, true);
+        tokio::pin!(up);
+        let r = match shutdown.or_cancel(&mut up).await {
+            Some(r) => r,
+            None => {
+                tracing::info!(drain_s = UPLOAD_DRAIN.as_secs_f64(), "signal during the initial upload: letting it complete");
+                match tokio::time::timeout(UPLOAD_DRAIN, &mut up).await {
+                    Ok(r) => r,
+                    Err(_) => {
+                        let held = wiring::held_after_cut(self.fw);
+                        tracing::error!(vehicle_holds = %held, "initial upload cut at the signal");
+                        self.vehicle_mission = Some(held);
+                        return Ok(());
+                    }
+                }
+            }
+        };
+        let up = r?;
+        tracing::info!(
+            items = up.items,
+            seconds = up.seconds,
+            verified = up.verified,
+            "mission uploaded"
+        );
+        self.items = Some(items);
+        Ok(())
+    }
+}

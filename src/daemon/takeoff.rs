@@ -1,0 +1,212 @@
+//! From the ground (or wherever the vehicle is) to the plan's start, per autopilot.
+//!
+//! With `--arm` (checked on ArduCopter 4.5.7 and PX4 1.14 SITL):
+//! - ArduCopter, mission mode: GUIDED, arm, AUTO, then MAV_CMD_MISSION_START (armed in AUTO on
+//!   the ground it waits for MISSION_START or throttle and disarms after DISARM_DELAY); the
+//!   mission's NAV_TAKEOFF climbs, then it flies to the start waypoint.
+//! - ArduCopter, guided mode: GUIDED, arm, NAV_TAKEOFF; no setpoint until the climb is done (a
+//!   position target sent while it climbs replaces the takeoff, and one at ground level keeps
+//!   it on the ground), then the stream holds at the plan's start point.
+//! - PX4, mission mode: arm, AUTO.MISSION (it takes off by itself).
+//! - PX4, guided mode: the stream holds at the plan's start point (OFFBOARD needs a stream
+//!   before the switch), OFFBOARD, arm: it takes off toward the setpoint.
+//!
+//! Without `--arm` the daemon waits for a pilot to arm the vehicle in the daemon's mode (the
+//! hand-over) and commands nothing before that, but for PX4 guided, whose stream must run
+//! before a pilot can select OFFBOARD (PX4 ignores it in any other mode).
+//! Every wait is bounded by `start_timeout`, cancelled by a signal, and ends the run when the
+//! vehicle leaves the daemon's mode.
+
+use super::flight::{climb_done, Flight, Rx};
+use super::shutdown::Shutdown;
+use super::status::{FlightState, Outcome};
+use super::stream::hold_source;
+use super::{DaemonError, RunMode};
+use crate::mavlink::guided::{self, Firmware, FlightMode};
+use crate::mavlink::transport::LinkError;
+use mavlink::dialects::common::MavCmd;
+use std::time::Duration;
+use tokio::time::Instant;
+
+/// MAV_CMD_MISSION_START from the first item to the last.
+fn mission_start_params() -> (MavCmd, [f32; 7]) {
+    (MavCmd::MAV_CMD_MISSION_START, [0.0; 7])
+}
+
+impl Flight {
+    /// Runs `fut` (a command sequence step) unless a signal comes first.
+    async fn step<T>(
+        shutdown: &mut Shutdown,
+        fut: impl std::future::Future<Output = Result<T, guided::CommandError>>,
+    ) -> Result<Option<T>, DaemonError> {
+        match shutdown.or_cancel(fut).await {
+            None => Ok(None),
+            Some(r) => r.map(Some).map_err(DaemonError::from),
+        }
+    }
+
+    /// Arms / takes off / switches mode (with --arm) or waits for the pilot, then starts the
+    /// plan's clock. Returns `Some(outcome)` if the run ended before the flight started.
+    pub(super) async fn start_flight(
+        &mut self,
+        rx: &mut Rx,
+        shutdown: &mut Shutdown,
+    ) -> Result<Option<Outcome>, DaemonError> {
+        let guided = self.cfg.mode == RunMode::Guided;
+        let h = self.cfg.mission.site.altitude_m;
+        // Whether the stream's target is the plan's start (else: no stream yet).
+        let mut start_hold_set = false;
+        if guided && self.fw == Firmware::Px4 {
+            let sp = self.plan_start_setpoint();
+            self.start_stream(hold_source(sp.pos));
+            start_hold_set = true;
+            // PX4 wants about 1 s of stream before it accepts OFFBOARD.
+            if shutdown
+                .or_cancel(tokio::time::sleep(Duration::from_millis(1200)))
+                .await
+                .is_none()
+            {
+                return Ok(Some(Outcome::Signal));
+            }
+        }
+        if self.cfg.arm {
+            macro_rules! step {
+                ($fut:expr) => {
+                    match Self::step(shutdown, $fut).await? {
+                        Some(v) => v,
+                        None => return Ok(Some(Outcome::Signal)),
+                    }
+                };
+            }
+            let link = self.link.clone();
+            let fw = self.fw;
+            match (fw, guided) {
+                (Firmware::ArduCopter, _) => {
+                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
+                    self.authority.took(FlightMode::Guided);
+                    tracing::info!("mode GUIDED");
+                    step!(guided::arm(&link));
+                    tracing::info!("armed");
+                    if guided {
+                        let (rel, _) = self.home_relative_alt(h);
+                        step!(guided::command_accepted(
+                            &link,
+                            "takeoff",
+                            guided::takeoff_params(rel as f32)
+                        ));
+                        tracing::info!(alt_m = rel, "takeoff commanded; no setpoint until the climb is done");
+                    } else {
+                        step!(guided::set_mode(&link, fw, FlightMode::Mission));
+                        self.authority.took(FlightMode::Mission);
+                        tracing::info!("mode AUTO");
+                        step!(guided::command_accepted(
+                            &link,
+                            "mission start",
+                            mission_start_params()
+                        ));
+                        tracing::info!("MAV_CMD_MISSION_START accepted");
+                    }
+                }
+                (Firmware::Px4, true) => {
+                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
+                    self.authority.took(FlightMode::Guided);
+                    step!(guided::arm(&link));
+                    tracing::info!("OFFBOARD, armed");
+                }
+                (Firmware::Px4, false) => {
+                    step!(guided::arm(&link));
+                    step!(guided::set_mode(&link, fw, FlightMode::Mission));
+                    self.authority.took(FlightMode::Mission);
+                    tracing::info!("armed, AUTO.MISSION");
+                }
+            }
+        }
+        self.set_state(FlightState::WaitingForStart);
+        let timeout = self.cfg.start_timeout;
+        let deadline = Instant::now() + timeout;
+        let tol = self.cfg.mission.mission.tolerance_m.max(2.0);
+        let start_xy = self.active.sample(0.0).pos;
+        let mut last_log = Instant::now();
+        loop {
+            let m = tokio::select! {
+                _ = shutdown.wait() => return Ok(Some(Outcome::Signal)),
+                r = tokio::time::timeout_at(deadline, Self::recv(rx)) => r,
+            };
+            let m = m
+                .map_err(|_| DaemonError::Timeout {
+                    step: "flight start (pilot arming / takeoff / reaching the start point)",
+                    timeout,
+                })?
+                .ok_or(DaemonError::Link(LinkError::Closed("link dropped".into())))?;
+            self.on_message(&m);
+            if let Some(t) = &self.takeover {
+                return Err(DaemonError::TakenOver(t.clone()));
+            }
+            let Some(hb) = self.last_hb else { continue };
+            let Some(meas) = self.measured else { continue };
+            if guided
+                && !start_hold_set
+                && self.authority.holds()
+                && climb_done(meas.pos[2], meas.climb_mps, h)
+            {
+                let sp = self.plan_start_setpoint();
+                self.start_stream(hold_source(sp.pos));
+                start_hold_set = true;
+                tracing::info!(alt_m = meas.pos[2], "climb done: holding at the plan's start point");
+            }
+            let ready = self.authority.holds()
+                && if guided {
+                    // Armed in GUIDED/OFFBOARD, at altitude and near the start point.
+                    start_hold_set
+                        && (meas.pos[2] - h).abs() < 0.1 * h + 1.0
+                        && (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol
+                } else {
+                    self.mission_start_reached(meas.pos, start_xy, tol)
+                };
+            if ready {
+                break;
+            }
+            if last_log.elapsed() > Duration::from_secs(10) {
+                last_log = Instant::now();
+                tracing::info!(
+                    armed = hb.armed,
+                    custom_mode = hb.custom_mode,
+                    alt_m = meas.pos[2],
+                    authority = self.authority.as_str(),
+                    "waiting for the flight to start"
+                );
+            }
+        }
+        self.epoch = Some(Instant::now());
+        if guided {
+            let src = self.follow_source(self.active.clone(), None);
+            self.set_source(src);
+        }
+        self.set_state(FlightState::Flying);
+        Ok(None)
+    }
+
+    /// Mission mode: the plan's clock starts at the start waypoint (the first NAV waypoint
+    /// after the takeoff; the vehicle flies there from home at the autopilot's own speed):
+    /// when the vehicle reaches it, or the autopilot's current NAV item is already past it.
+    /// MISSION_CURRENT reports the current NAV item on ArduPilot (never a DO item), so the
+    /// test is on the start waypoint's own seq, not on its neighbours.
+    fn mission_start_reached(&self, pos: [f64; 3], start_xy: [f64; 2], tol: f64) -> bool {
+        let near = (pos[0] - start_xy[0]).hypot(pos[1] - start_xy[1]) < tol;
+        let Some(items) = &self.items else {
+            return false;
+        };
+        match (items.start_seq, self.current_item) {
+            (Some(s), Some(c)) => c > s || (c == s && near),
+            (None, Some(_)) => near,
+            _ => false,
+        }
+    }
+
+    /// The takeoff altitude relative to home for the plan's height above S.
+    pub(super) fn home_relative_alt(&self, h: f64) -> (f64, f64) {
+        // origin_ned[2] is the down-offset of the LOCAL_NED origin (home) from S.
+        let rel = h + self.origin_ned[2];
+        (rel.max(1.0), self.origin_ned[2])
+    }
+}
