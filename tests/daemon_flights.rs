@@ -438,45 +438,40 @@ fn upload_refused_during_a_replan_keeps_the_old_mission() {
 }
 
 #[test]
-fn heartbeat_loss_stops_the_stream_motion() {
-    // HEARTBEAT stops about 10 s into the flight; telemetry keeps coming.
+fn heartbeat_loss_stops_the_stream_and_leaves_the_vehicle_to_its_failsafe() {
+    // HEARTBEAT stops 21 s after the mock starts; telemetry keeps coming.
     let mock = Mock::start(&["--duration", "150", "--heartbeat-stop-after", "21"]);
+    let started = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
     let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", "guided"]);
     assert_eq!(
         fl.out.code,
-        Some(3),
-        "exit code 3 expected (horizon end with the heartbeat lost)\n{}",
+        Some(2),
+        "exit code 2 expected (horizon end with the heartbeat lost)\n{}",
         fl.explain(&mock)
     );
     let s = &fl.summary;
     assert_eq!(s["outcome"], "heartbeat_lost");
     assert!(s["heartbeat_losses"].as_u64().unwrap() >= 1);
     assert!(fl.out.stderr.contains("HEARTBEAT lost"));
-    // The first status line in the holding state.
-    let hb_stop = fl
-        .status
-        .iter()
-        .find(|st| st["state"] == "holding")
-        .map(|st| f(&st["plan_time_s"]))
-        .expect("a holding status line");
-    assert!(hb_stop > 5.0, "held at {hb_stop} s");
-    // Setpoints: moving before, zero velocity at one position after the hold began.
+    assert!(fl.status.iter().any(|st| st["state"] == "holding"));
+    // Setpoints: the stream moved, then stopped within the loss timeout (3 s) plus a tick of
+    // the heartbeat stop; nothing is streamed toward a stale point afterwards.
     let sp = logged(&mock, "SET_POSITION_TARGET_LOCAL_NED");
     let moving = sp
         .iter()
         .filter(|m| f(&m["vx"]).hypot(f(&m["vy"])) > 1.0)
         .count();
     assert!(moving > 20, "the stream never moved");
-    let last = sp.last().unwrap();
-    let tail: Vec<&Value> = sp.iter().rev().take(100).collect();
-    for m in &tail {
-        assert_eq!(f(&m["vx"]), 0.0, "{m}");
-        assert_eq!(f(&m["vy"]), 0.0, "{m}");
-        assert_eq!(f(&m["vz"]), 0.0, "{m}");
-        assert_eq!(f(&m["x"]), f(&last["x"]));
-        assert_eq!(f(&m["y"]), f(&last["y"]));
-    }
-    // And the vehicle stopped: its speed at the end is near zero.
+    let last_t = f(&sp.last().unwrap()["t"]);
+    assert!(
+        last_t <= started + 21.0 + 3.0 + 1.5,
+        "setpoints went on {:.1} s after the heartbeat stopped",
+        last_t - started - 21.0
+    );
+    // And the vehicle stopped at its last target: its speed at the end is near zero.
     let state = mock.state().unwrap();
     let v = &state["vel_ned"];
     let speed = f(&v[0]).hypot(f(&v[1]));

@@ -41,11 +41,9 @@ impl DaemonError {
         match self {
             DaemonError::Link(_) | DaemonError::Timeout { .. } => 2,
             DaemonError::Upload(_) => 3,
-            DaemonError::TakenOver(_) => 4,
-            DaemonError::Plan(_)
-            | DaemonError::Mission(_)
-            | DaemonError::Estimates { .. }
-            | DaemonError::Autopilot(_) => 1,
+            DaemonError::Mission(_) | DaemonError::Autopilot(_) => 4,
+            DaemonError::TakenOver(_) => 5,
+            DaemonError::Plan(_) | DaemonError::Estimates { .. } => 1,
             DaemonError::Command(_) => 6,
         }
     }

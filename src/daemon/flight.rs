@@ -296,6 +296,17 @@ impl Flight {
         self.last_estimate = Some((e, Instant::now()));
     }
 
+    /// Applies the telemetry queued on `rx` without waiting.
+    pub fn drain(&mut self, rx: &mut Rx) {
+        loop {
+            match rx.try_recv() {
+                Ok(m) => self.on_message(&m),
+                Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
+                Err(_) => return,
+            }
+        }
+    }
+
     pub async fn recv(rx: &mut Rx) -> Option<Received> {
         loop {
             match rx.recv().await {

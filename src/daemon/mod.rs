@@ -141,6 +141,7 @@ pub async fn run(cfg: RunConfig, mut shutdown: Shutdown) -> Result<RunSummary, D
     }
     let outcome = match f.start_flight(&mut rx, &mut shutdown).await {
         Err(e) => {
+            f.drain(&mut rx);
             f.stop().await;
             return Err(e);
         }

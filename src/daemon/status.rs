@@ -102,8 +102,8 @@ impl Outcome {
     pub fn exit_code(self) -> u8 {
         match self {
             Outcome::HorizonEnd | Outcome::Signal => 0,
-            Outcome::PilotTookOver => 4,
-            Outcome::HeartbeatLost => 5,
+            Outcome::HeartbeatLost => 2,
+            Outcome::PilotTookOver => 5,
             Outcome::Fault => 6,
         }
     }

@@ -182,7 +182,7 @@ impl Flight {
                 }
                 Err(e) => tracing::error!(error = %e, "hold mode refused"),
             }
-        } else if guided {
+        } else if guided && self.stream.is_some() {
             tracing::info!("stream stopped without a mode command (no --arm): the vehicle's own GUIDED/OFFBOARD timeout behaviour follows");
         }
         if let Some(t) = self.stream_task.take() {

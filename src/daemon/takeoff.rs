@@ -70,13 +70,20 @@ impl Flight {
             }
         }
         if self.cfg.arm {
+            // Each step: cancelled by a signal; then the telemetry queued meanwhile is applied
+            // (a pilot's mode change during the sequence ends it).
             macro_rules! step {
-                ($fut:expr) => {
-                    match Self::step(shutdown, $fut).await? {
+                ($fut:expr) => {{
+                    let v = match Self::step(shutdown, $fut).await? {
                         Some(v) => v,
                         None => return Ok(Some(Outcome::Signal)),
+                    };
+                    self.drain(rx);
+                    if let Some(t) = &self.takeover {
+                        return Err(DaemonError::TakenOver(t.clone()));
                     }
-                };
+                    v
+                }};
             }
             let link = self.link.clone();
             let fw = self.fw;
@@ -87,7 +94,12 @@ impl Flight {
                     tracing::info!("mode GUIDED");
                     step!(guided::arm(&link));
                     tracing::info!("armed");
-                    if guided {
+                    let airborne = self.measured.is_some_and(|m| m.pos[2] > 0.5 * h);
+                    if guided && airborne {
+                        // Already flying (a takeoff would be refused): the stream starts once
+                        // the climb, if any, is done.
+                        tracing::info!("already airborne: no takeoff");
+                    } else if guided {
                         let (rel, _) = self.home_relative_alt(h);
                         step!(guided::command_accepted(
                             &link,
