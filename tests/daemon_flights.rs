@@ -558,3 +558,61 @@ fn px4_guided_takes_udp_estimates_and_holds_on_sigint() {
     });
     assert!(loiter.is_some(), "mock not in LOITER: {:?}", mock.state());
 }
+
+/// Unix time now, s (the mock logs what it receives in unix seconds).
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// A pilot switches the mode `switch_s` after the mock started: the daemon must end with
+/// outcome pilot_took_over (exit 5) and send nothing but HEARTBEAT once it has seen the new
+/// mode (one HEARTBEAT period, 1 s, plus a tick of grace).
+fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64, loiter_name: &str) {
+    let at = format!("{switch_s}:{pilot_mode}");
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--personality",
+        personality,
+        "--pilot-mode-at",
+        &at,
+    ]);
+    // The mock started before this instant, so its switch happens before `started + switch_s`.
+    let started = unix_now();
+    let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", mode_flag]);
+    assert_eq!(fl.out.code, Some(5), "exit 5 expected\n{}", fl.explain(&mock));
+    let s = &fl.summary;
+    assert_eq!(s["outcome"], "pilot_took_over", "{s}");
+    assert!(s["takeover"].as_str().unwrap().contains("mode"), "{s}");
+    assert!(f(&s["flown_s"]) > 1.0, "the takeover came before the flight: {s}");
+    assert!(fl.status.iter().any(|st| st["authority"] == "lost"));
+    let deadline = started + switch_s + 1.0 + 0.6;
+    let late: Vec<Value> = mock
+        .log_messages()
+        .into_iter()
+        .filter(|m| m["type"] != "HEARTBEAT" && f(&m["t"]) > deadline)
+        .collect();
+    assert!(
+        late.is_empty(),
+        "{} messages after the takeover, first: {}\n{}",
+        late.len(),
+        late[0],
+        fl.explain(&mock)
+    );
+    // And the vehicle is still in the pilot's mode.
+    let st = mock.state().unwrap();
+    assert_eq!(st["behaviour"], loiter_name, "{st}");
+}
+
+#[test]
+fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
+    assert_takeover("ardupilot", "guided", "5", 25.0, "LOITER");
+}
+
+#[test]
+fn a_pilots_mode_change_in_mission_mode_stops_every_command_px4() {
+    assert_takeover("px4", "mission", "4.3", 30.0, "LOITER");
+}
