@@ -16,7 +16,8 @@ pub struct Args {
     /// Plan and write the mission files to --out instead of flying; touches no network.
     #[arg(long)]
     pub dry_run: bool,
-    /// Output folder of the dry run (replaced as a whole; created if missing).
+    /// Output folder: the dry run's files (replaced as a whole; created if missing), or the
+    /// flight record of a flight (flight.json, flight.svg).
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
     /// Mission dialect: ardupilot | px4 (default: the mission file's mission.autopilot; when
@@ -115,6 +116,8 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     let mut cfg = RunConfig::new(mission, link, args.mode.into());
     cfg.arm = args.arm;
     cfg.status_json = args.status_json;
+    // The flight record (flight.json, flight.svg) goes to --out.
+    cfg.record_dir = Some(args.out.clone());
     cfg.estimates = args
         .estimates
         .as_deref()

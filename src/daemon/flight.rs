@@ -104,6 +104,10 @@ pub(super) struct Flight {
     pub takeover: Option<String>,
     pub vehicle_mission: Option<String>,
     pub error: Option<String>,
+    /// The flown track, scored at the end (and as a running value in the status line).
+    pub recorder: crate::record::FlightRecorder,
+    pub running_score: Option<crate::record::RunningScore>,
+    pub flown_score: Option<crate::record::FlightScore>,
 }
 
 pub(super) fn log_state(from: FlightState, to: FlightState) -> FlightState {
@@ -134,6 +138,7 @@ impl Flight {
         // First guess of a re-plan's latency: the initial solve (a re-plan solves a shorter
         // horizon) plus room for the upload; then learnt from each re-plan.
         let lead = (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S);
+        let recorder = crate::record::FlightRecorder::new(&cfg.mission);
         Flight {
             cfg,
             link,
@@ -177,6 +182,9 @@ impl Flight {
             takeover: None,
             vehicle_mission: None,
             error: None,
+            recorder,
+            running_score: None,
+            flown_score: None,
         }
     }
 
@@ -221,6 +229,19 @@ impl Flight {
                 let v = self.frame.ne_to_xy(g.vel_ned_mps[0], g.vel_ned_mps[1]);
                 let climb = -g.vel_ned_mps[2];
                 if p.iter().chain(&v).all(|x| x.is_finite()) {
+                    if let Some(tau) = self.tau() {
+                        let (vis, snr) = self.policy.latest();
+                        self.recorder.push(crate::record::recorder::Sample {
+                            t_s: tau,
+                            pos_m: p,
+                            vel_mps: [v[0], v[1], climb],
+                            queue_bits: self.queue_bits,
+                            estimates: Some(crate::record::LinkEstimates {
+                                visibility_km: vis,
+                                rf_snr_db: snr,
+                            }),
+                        });
+                    }
                     self.measured = Some(Measured {
                         pos: p,
                         vel: v,
@@ -437,10 +458,11 @@ impl Flight {
         }
     }
 
-    pub fn print_status(&self) {
+    pub fn print_status(&mut self) {
         if !self.cfg.status_json {
             return;
         }
+        self.running_score = self.recorder.running();
         let tau = self.tau();
         let err = match (tau, self.measured) {
             (Some(t), Some(m)) => Some(tracking_error_m(&self.active, t, [m.pos[0], m.pos[1]])),
@@ -458,6 +480,9 @@ impl Flight {
                 .map(|(e, at)| LastEstimate::new(&e, at.elapsed().as_secs_f64())),
             heartbeat_age_s: self.hb_age().map(|d| d.as_secs_f64()),
             authority: self.authority.as_str(),
+            flown_avg_throughput_bps: self.running_score.map(|r| r.flown_avg_throughput_bps),
+            planned_avg_throughput_bps: self.running_score.map(|r| r.planned_avg_throughput_bps),
+            flown_ratio: self.running_score.map(|r| r.ratio),
         };
         if let Ok(line) = serde_json::to_string(&StatusLine::Status(&st)) {
             println!("{line}");
@@ -478,7 +503,32 @@ impl Flight {
             },
         );
         self.drain_tasks().await;
+        self.write_record();
         self.summary(outcome)
+    }
+
+    /// Writes the flight record into `record_dir` and keeps its score for the summary.
+    fn write_record(&mut self) {
+        let Some(dir) = self.cfg.record_dir.clone() else {
+            return;
+        };
+        if self.epoch.is_none() {
+            return; // nothing was flown
+        }
+        match self.recorder.finish(&dir) {
+            Ok(Some(s)) => {
+                tracing::info!(
+                    flown_avg_throughput_bps = s.flown_avg_throughput_bps,
+                    planned_avg_throughput_bps = s.planned_avg_throughput_bps,
+                    ratio = s.ratio,
+                    dir = %dir.display(),
+                    "flight record written"
+                );
+                self.flown_score = Some(s);
+            }
+            Ok(None) => tracing::info!(dir = %dir.display(), "flight record written (too short to score)"),
+            Err(e) => tracing::warn!(error = %e, "flight record"),
+        }
     }
 
     /// Stops without a summary (an error before the flight): no hold unless authority.
@@ -546,6 +596,14 @@ impl Flight {
             takeover: self.takeover.clone(),
             vehicle_mission: self.vehicle_mission.clone(),
             error: self.error.clone(),
+            flown_avg_throughput_bps: self.flown_score.as_ref().map(|s| s.flown_avg_throughput_bps),
+            planned_avg_throughput_bps: self.flown_score.as_ref().map(|s| s.planned_avg_throughput_bps),
+            flown_ratio: self.flown_score.as_ref().map(|s| s.ratio),
+            flight_record: self
+                .flown_score
+                .as_ref()
+                .and(self.cfg.record_dir.as_ref())
+                .map(|d| d.join("flight.json").display().to_string()),
         }
     }
 

@@ -93,6 +93,9 @@ pub struct RunConfig {
     pub start_timeout: Duration,
     /// The planner (default: [`default_planner`]).
     pub planner: Planner,
+    /// Folder the flight record (`flight.json`, `flight.svg`) is written to at the end of a
+    /// flight, whatever its outcome (None: no record).
+    pub record_dir: Option<std::path::PathBuf>,
 }
 
 impl std::fmt::Debug for RunConfig {
@@ -118,6 +121,7 @@ impl RunConfig {
             target_timeout: Duration::from_secs(30),
             start_timeout: Duration::from_secs(300),
             planner: default_planner(),
+            record_dir: None,
         }
     }
 }

@@ -368,6 +368,7 @@ impl Flight {
         let after = ap.mean_distance_from_source_after(d.start.tau_s);
         let avg = ap.plan.summary.avg_throughput_bps;
         let ap = Arc::new(ap);
+        self.recorder.set_plan(&ap.plan, ap.t0_s);
         if guided {
             if self.stream.is_none() {
                 // Resumed after a heartbeat loss: the stream restarts from where the vehicle is.

@@ -53,6 +53,10 @@ pub struct Status {
     pub heartbeat_age_s: Option<f64>,
     /// Whether the daemon holds control authority (it commands nothing without it).
     pub authority: &'static str,
+    /// The running flown score (exact, over the slots flown so far) beside the first plan's.
+    pub flown_avg_throughput_bps: Option<f64>,
+    pub planned_avg_throughput_bps: Option<f64>,
+    pub flown_ratio: Option<f64>,
 }
 
 /// Accumulates tracking-error statistics over a flight.
@@ -155,6 +159,12 @@ pub struct RunSummary {
     pub vehicle_mission: Option<String>,
     /// The last error, for `Fault`.
     pub error: Option<String>,
+    /// The trajectory actually flown, scored with the planner's exact scorer (under the link
+    /// estimates in force), beside the first plan's own score, bit/s; and the record's path.
+    pub flown_avg_throughput_bps: Option<f64>,
+    pub planned_avg_throughput_bps: Option<f64>,
+    pub flown_ratio: Option<f64>,
+    pub flight_record: Option<String>,
 }
 
 impl RunSummary {
@@ -178,6 +188,10 @@ impl RunSummary {
             takeover: None,
             vehicle_mission: None,
             error: None,
+            flown_avg_throughput_bps: None,
+            planned_avg_throughput_bps: None,
+            flown_ratio: None,
+            flight_record: None,
         }
     }
 }
@@ -213,6 +227,9 @@ mod tests {
             }),
             heartbeat_age_s: Some(0.2),
             authority: "held",
+            flown_avg_throughput_bps: None,
+            planned_avg_throughput_bps: None,
+            flown_ratio: None,
         };
         let line = serde_json::to_string(&st).unwrap();
         assert!(!line.contains('\n'));

@@ -190,6 +190,7 @@ impl Flight {
             }
         }
         self.epoch = Some(Instant::now());
+        self.recorder.set_plan(&self.active.plan, self.active.t0_s);
         if guided {
             let src = self.follow_source(self.active.clone(), None);
             self.set_source(src);
