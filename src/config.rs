@@ -14,12 +14,10 @@ use std::path::Path;
 /// Errors raised while reading or validating a mission file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read mission file {path}: {source}")]
-    Io {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
+    /// The OS error is printed once, in this message (it is not also a `source`, so an
+    /// error chain printed with `{:#}` does not repeat it).
+    #[error("cannot read mission file {path}: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("mission file {path}: {message}")]
     Parse { path: String, message: String },
     #[error("{field} = {value} is out of range: allowed {allowed}")]
@@ -59,6 +57,10 @@ pub struct Site {
     /// UAV altitude H above S, metres.
     #[serde(default = "d_altitude")]
     pub altitude_m: f64,
+    /// `upload` and `run` refuse a mission whose S is farther than this from the vehicle's
+    /// home (horizontal great-circle distance), metres; `inf` turns the check off.
+    #[serde(default = "d_max_home_distance", deserialize_with = "de_inf_if_null")]
+    pub max_home_distance_m: f64,
 }
 
 /// A planar state in the local frame (x toward D, y to its left), SI units.
@@ -285,6 +287,15 @@ pub struct Replan {
     pub refine_gain: f64,
 }
 
+/// Link estimates (NAMED_VALUE_FLOAT, `--estimates` JSON lines).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatesConfig {
+    /// An estimate older than this is dropped and the mission's own value used again, seconds.
+    #[serde(default = "d_estimate_max_age")]
+    pub max_age_s: f64,
+}
+
 /// A whole mission file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -307,10 +318,18 @@ pub struct Mission {
     pub mission: MissionExport,
     #[serde(default)]
     pub replan: Replan,
+    #[serde(default)]
+    pub estimates: EstimatesConfig,
 }
 
 fn d_altitude() -> f64 {
     100.0
+}
+fn d_max_home_distance() -> f64 {
+    5000.0
+}
+fn d_estimate_max_age() -> f64 {
+    30.0
 }
 fn d_vmax() -> f64 {
     50.0
@@ -419,6 +438,9 @@ macro_rules! default_from_fns {
     };
 }
 
+default_from_fns!(EstimatesConfig {
+    max_age_s: d_estimate_max_age()
+});
 default_from_fns!(Vehicle {
     v_max_mps: d_vmax(),
     a_max_mps2: d_amax(),
@@ -524,9 +546,9 @@ impl Mission {
     /// Reads, parses and validates a mission file.
     pub fn load(path: impl AsRef<Path>) -> Result<Mission, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::from_toml_str(&text).map_err(|e| match e {
             ConfigError::Parse { message, .. } => ConfigError::Parse {
@@ -579,6 +601,15 @@ impl Mission {
             }
         }
         positive("site.altitude_m", s.altitude_m, 5000.0)?;
+        check(
+            "site.max_home_distance_m",
+            s.max_home_distance_m,
+            1.0,
+            f64::INFINITY,
+            false,
+            false,
+        )?;
+        closed("estimates.max_age_s", self.estimates.max_age_s, 0.5, 3600.0)?;
 
         let v = &self.vehicle;
         positive("vehicle.v_max_mps", v.v_max_mps, 200.0)?;

@@ -14,6 +14,7 @@ pub mod daemon;
 pub mod link;
 pub mod mavlink;
 pub mod mission;
+pub mod ops;
 pub mod plan;
 pub mod record;
 pub mod trajectory;

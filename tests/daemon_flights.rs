@@ -444,8 +444,8 @@ fn heartbeat_loss_stops_the_stream_motion() {
     let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", "guided"]);
     assert_eq!(
         fl.out.code,
-        Some(3),
-        "exit code 3 expected (horizon end with the heartbeat lost)\n{}",
+        Some(skyrelay::ops::exit::Exit::NoLink.code() as i32),
+        "exit code 2 expected (horizon end with the heartbeat lost)\n{}",
         fl.explain(&mock)
     );
     let s = &fl.summary;

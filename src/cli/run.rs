@@ -5,8 +5,10 @@ use anyhow::Context as _;
 use skyrelay::config::{Autopilot, Mission};
 use skyrelay::daemon::run::StatusLine;
 use skyrelay::daemon::status::Outcome;
-use skyrelay::daemon::{RunConfig, RunMode};
+use skyrelay::daemon::{DaemonError, RunConfig, RunMode};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
+use skyrelay::ops::exit::Exit;
+use skyrelay::ops::notify::Notifier;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -35,8 +37,10 @@ pub struct Args {
     /// Arm, take off and change modes ourselves (otherwise wait for the pilot to do it).
     #[arg(long)]
     pub arm: bool,
-    /// Also take link estimates as JSON lines on a local UDP port: udp:HOST:PORT.
-    #[arg(long)]
+    /// Also take link estimates as JSON lines on a UDP port: udp:PORT binds 127.0.0.1;
+    /// udp:ADDR:PORT binds ADDR (anything but loopback is warned about: the estimates are
+    /// unauthenticated and can trigger re-plans).
+    #[arg(long, value_name = "udp:[ADDR:]PORT")]
     pub estimates: Option<String>,
     /// Print one JSON status line per second on stdout.
     #[arg(long)]
@@ -47,6 +51,12 @@ pub struct Args {
     /// MAVLink 2 signing key file (32 bytes raw or 64 hex characters).
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
+    /// Our MAVLink system id (component is 191, onboard computer), as for `upload`.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
+    pub own_system: u8,
+    /// Seconds to wait for the vehicle's HEARTBEAT.
+    #[arg(long, default_value_t = 30.0)]
+    pub heartbeat_timeout_s: f64,
     /// Seconds to wait for the flight to start (pilot arming, takeoff, reaching the start).
     #[arg(long, default_value_t = 300.0)]
     pub start_timeout_s: f64,
@@ -90,6 +100,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         mission.mission.autopilot = a;
     }
     let mut link = LinkConfig::new(url);
+    link.own_system = args.own_system;
     if let Some(t) = &args.target {
         link.target = Some(parse_target(t)?);
     }
@@ -105,6 +116,24 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         .map(skyrelay::daemon::estimates::parse_source)
         .transpose()
         .map_err(anyhow::Error::msg)?;
+    if let Some(addr) = cfg.estimates {
+        if skyrelay::daemon::estimates::is_exposed(&addr) {
+            tracing::warn!(
+                %addr,
+                "--estimates binds a non-loopback address: any host that reaches it can send \
+                 unauthenticated link estimates (and trigger re-plans)"
+            );
+        }
+    }
+    if !(args.heartbeat_timeout_s.is_finite()
+        && (0.5..=3_600.0).contains(&args.heartbeat_timeout_s))
+    {
+        anyhow::bail!(
+            "--heartbeat-timeout-s = {} is out of range: allowed [0.5, 3600]",
+            args.heartbeat_timeout_s
+        );
+    }
+    cfg.target_timeout = Duration::from_secs_f64(args.heartbeat_timeout_s);
     if !(args.start_timeout_s.is_finite() && (1.0..=86_400.0).contains(&args.start_timeout_s)) {
         anyhow::bail!(
             "--start-timeout-s = {} is out of range: allowed [1, 86400]",
@@ -117,7 +146,34 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         .enable_all()
         .build()
         .context("tokio runtime")?;
-    let summary = rt.block_on(skyrelay::daemon::run(cfg, shutdown_signal()))?;
+    let notifier = std::sync::Arc::new(Notifier::from_env().unwrap_or_else(|e| {
+        tracing::warn!(error = %e, "sd_notify socket: notifications off");
+        Notifier::disabled()
+    }));
+    let result = rt.block_on(async {
+        let _watchdog = notifier
+            .watchdog_period()
+            .map(|p| tokio::spawn(watchdog_pings(notifier.clone(), p)));
+        notify_logged(notifier.ready());
+        notify_logged(notifier.status("connecting"));
+        let stop = {
+            let n = notifier.clone();
+            async move {
+                shutdown_signal().await;
+                notify_logged(n.stopping());
+            }
+        };
+        skyrelay::daemon::run(cfg, stop).await
+    });
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            notify_logged(notifier.status(&format!("failed: {e}")));
+            eprintln!("skyrelay: error: {e}");
+            return Ok(daemon_error_exit(&e).into());
+        }
+    };
+    notify_logged(notifier.stopping());
     println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
     eprintln!(
         "skyrelay run: {:?} after {:.1} s ({} mode): {} re-plan(s), {} failed re-plan(s), \
@@ -132,10 +188,42 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         summary.tracking_error_max_m,
         summary.heartbeat_losses
     );
-    Ok(match summary.outcome {
-        Outcome::HorizonEnd | Outcome::Signal => ExitCode::SUCCESS,
-        Outcome::HeartbeatLost => ExitCode::from(3),
-    })
+    Ok(outcome_exit(summary.outcome).into())
+}
+
+/// The exit code of a run's outcome (the table in `skyrelay::ops::exit`).
+pub fn outcome_exit(o: Outcome) -> Exit {
+    match o {
+        Outcome::HorizonEnd | Outcome::Signal => Exit::Ok,
+        Outcome::HeartbeatLost => Exit::NoLink,
+    }
+}
+
+/// The exit code of a run that ended in an error.
+pub fn daemon_error_exit(e: &DaemonError) -> Exit {
+    match e {
+        DaemonError::Link(_) => Exit::NoLink,
+        DaemonError::Plan(_) => Exit::BadInput,
+        DaemonError::Mission(_) | DaemonError::Autopilot(_) => Exit::Refused,
+        DaemonError::Upload(_) => Exit::MissionFailed,
+        DaemonError::Estimates { .. } => Exit::BadInput,
+        DaemonError::Command(_) | DaemonError::Timeout { .. } => Exit::Fault,
+    }
+}
+
+fn notify_logged(r: std::io::Result<bool>) {
+    if let Err(e) = r {
+        tracing::warn!(error = %e, "sd_notify failed");
+    }
+}
+
+/// `WATCHDOG=1` every `period` while the runtime runs (the daemon loop may take this over).
+async fn watchdog_pings(n: std::sync::Arc<Notifier>, period: Duration) {
+    let mut tick = tokio::time::interval(period.max(Duration::from_millis(100)));
+    loop {
+        tick.tick().await;
+        notify_logged(n.watchdog());
+    }
 }
 
 /// Resolves on SIGINT or SIGTERM.

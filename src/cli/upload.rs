@@ -1,8 +1,8 @@
 //! `skyrelay upload`: plan (or read `--waypoints`), upload to the vehicle, verify, summarise.
 //!
-//! Exit codes: 0 success; 1 bad input (arguments, mission file, waypoint file, planning);
-//! 2 no link or no vehicle (connection, HEARTBEAT); 3 the upload or its verification failed
-//! (the message names the step and says what the vehicle now holds).
+//! Exit codes: the table in `skyrelay::ops::exit` (0 success; 1 bad input; 2 no link or no
+//! vehicle; 3 the upload or its verification failed, the message naming the step and what the
+//! vehicle now holds; 4 refused: S too far from the vehicle's home).
 
 use anyhow::Context;
 use skyrelay::config::{Autopilot, Mission};
@@ -13,9 +13,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 /// Exit code: no link or no vehicle.
-pub const EXIT_LINK: u8 = 2;
+pub const EXIT_LINK: u8 = skyrelay::ops::exit::Exit::NoLink.code();
 /// Exit code: the mission operation failed.
-pub const EXIT_MISSION: u8 = 3;
+pub const EXIT_MISSION: u8 = skyrelay::ops::exit::Exit::MissionFailed.code();
+/// Exit code: refused for this vehicle (S too far from its home).
+pub const EXIT_REFUSED: u8 = skyrelay::ops::exit::Exit::Refused.code();
 
 /// Connection options shared by `upload` and `download`.
 #[derive(clap::Args, Debug, Clone)]
@@ -121,6 +123,10 @@ pub struct Args {
     /// Upload without downloading it back to compare (not recommended).
     #[arg(long)]
     pub no_verify: bool,
+    /// Seconds to wait for the vehicle's home (HOME_POSITION, GPS_GLOBAL_ORIGIN or
+    /// GLOBAL_POSITION_INT) for the site.max_home_distance_m check of a MISSION.toml.
+    #[arg(long, default_value_t = 5.0)]
+    pub home_timeout_s: f64,
     #[command(flatten)]
     pub link: LinkArgs,
 }
@@ -197,8 +203,50 @@ fn items_for(
     }
 }
 
+/// Refuses a mission whose S is farther than `site.max_home_distance_m` from the vehicle's
+/// home (exit 4), or whose home the vehicle does not report within `timeout` (exit 2).
+async fn check_home(link: &Link, m: &Mission, timeout: Duration) -> Result<(), (u8, String)> {
+    let max = m.site.max_home_distance_m;
+    if max == f64::INFINITY {
+        return Ok(());
+    }
+    let home = skyrelay::mavlink::home::vehicle_home(link, timeout, Duration::from_secs(2))
+        .await
+        .map_err(|e| (EXIT_LINK, format!("waiting for the vehicle's home: {e}")))?
+        .ok_or_else(|| {
+            (
+                EXIT_LINK,
+                format!(
+                    "no HOME_POSITION, GPS_GLOBAL_ORIGIN or GLOBAL_POSITION_INT from the vehicle \
+                     within {} s: cannot check site.max_home_distance_m = {max} m (set it to inf \
+                     to upload without the check)",
+                    timeout.as_secs_f64()
+                ),
+            )
+        })?;
+    let g = skyrelay::config::Geodetic {
+        lat_deg: home.lat_deg,
+        lon_deg: home.lon_deg,
+        alt_m: home.alt_msl_m,
+    };
+    let d = skyrelay::mission::home_check::check_home_distance(
+        &m.site.source,
+        &g,
+        home.from.message(),
+        max,
+    )
+    .map_err(|e| (EXIT_REFUSED, e.to_string()))?;
+    tracing::info!(
+        distance_m = d,
+        home_from = home.from.message(),
+        "the mission's S is within site.max_home_distance_m of the vehicle's home"
+    );
+    Ok(())
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let src = source(&args)?;
+    let home_timeout = secs("home-timeout-s", args.home_timeout_s)?;
     let mut cfg = args.link.upload_config()?;
     cfg.verify = !args.no_verify;
     let rt = runtime()?;
@@ -210,6 +258,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::from(code));
             }
         };
+        if let Source::Plan(m, _) = &src {
+            if let Err((code, msg)) = check_home(&link, m, home_timeout).await {
+                eprintln!("skyrelay: error: {msg}");
+                return Ok(ExitCode::from(code));
+            }
+        }
         let items = items_for(src, &target)?;
         let r = mission::upload(&link, &items, &cfg).await;
         let tgt = format!(

@@ -99,3 +99,16 @@ pub async fn set_current(link: &Link, seq: u16) -> Result<(), String> {
         .await
         .map_err(|e| e.to_string())
 }
+
+/// The geography check of `skyrelay upload`, for the daemon: `Ok(distance_m)` when the
+/// mission's S is within `site.max_home_distance_m` of the vehicle's `home` (`from`: the
+/// message that gave it), else the refusal naming both positions and the distance.
+pub fn check_home(mission: &Mission, home: &Geodetic, from: &str) -> Result<f64, String> {
+    crate::mission::home_check::check_home_distance(
+        &mission.site.source,
+        home,
+        from,
+        mission.site.max_home_distance_m,
+    )
+    .map_err(|e| e.to_string())
+}

@@ -4,6 +4,7 @@
 //! events (telemetry), and commands and setpoint streaming (guided). Knows nothing of the paper.
 
 pub mod guided;
+pub mod home;
 pub mod mission;
 /// The mission protocol's former name, kept while the daemon moves to [`mission`].
 pub use mission as mission_upload;

@@ -3,6 +3,7 @@
 
 pub mod export;
 pub mod geo;
+pub mod home_check;
 pub mod limits;
 pub mod setpoints;
 pub mod synthetic;
