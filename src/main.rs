@@ -40,6 +40,7 @@ enum Cmd {
     #[command(after_help = TABLE)]
     Download(cli::download::Args),
     /// Score a recorded track (flight record, CSV or .tlog) against a mission: flown vs planned.
+    #[command(after_help = TABLE)]
     Score(cli::score::Args),
 }
 
@@ -50,6 +51,7 @@ impl Cmd {
             Cmd::Run(_) => "run",
             Cmd::Upload(_) => "upload",
             Cmd::Download(_) => "download",
+            Cmd::Score(_) => "score",
         }
     }
 }

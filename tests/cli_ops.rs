@@ -204,12 +204,7 @@ fn run_without_a_vehicle_logs_notifies_and_exits_2() {
         out.stderr
     );
     assert!(out.stderr.contains("non-loopback"), "{}", out.stderr);
-    assert_eq!(
-        out.stderr.matches("HEARTBEAT").count() >= 1,
-        true,
-        "{}",
-        out.stderr
-    );
+    assert!(out.stderr.contains("HEARTBEAT"), "{}", out.stderr);
 }
 
 /// RUST_LOG=warn silences the info progress; JOURNAL_STREAM drops the timestamps.
