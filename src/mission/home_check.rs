@@ -14,7 +14,8 @@ pub fn ground_distance_m(a: &Geodetic, b: &Geodetic) -> f64 {
     let dp = p2 - p1;
     let dl = (b.lon_deg - a.lon_deg).to_radians();
     let h = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
-    2.0 * MEAN_EARTH_RADIUS_M * h.sqrt().min(1.0).asin()
+    // clamp (not min, which drops a NaN) keeps a non-finite position's distance NaN.
+    2.0 * MEAN_EARTH_RADIUS_M * h.sqrt().clamp(0.0, 1.0).asin()
 }
 
 /// A mission refused because its S is too far from the vehicle's home.
