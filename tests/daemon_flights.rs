@@ -448,7 +448,7 @@ fn heartbeat_loss_stops_the_stream_and_leaves_the_vehicle_to_its_failsafe() {
     let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", "guided"]);
     assert_eq!(
         fl.out.code,
-        Some(2),
+        Some(skyrelay::ops::exit::Exit::NoLink.code() as i32),
         "exit code 2 expected (horizon end with the heartbeat lost)\n{}",
         fl.explain(&mock)
     );
@@ -570,7 +570,13 @@ fn unix_now() -> f64 {
 /// A pilot switches the mode `switch_s` after the mock started: the daemon must end with
 /// outcome pilot_took_over (exit 5) and send nothing but HEARTBEAT once it has seen the new
 /// mode (one HEARTBEAT period, 1 s, plus a tick of grace).
-fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64, loiter_name: &str) {
+fn assert_takeover(
+    personality: &str,
+    mode_flag: &str,
+    pilot_mode: &str,
+    switch_s: f64,
+    loiter_name: &str,
+) {
     let at = format!("{switch_s}:{pilot_mode}");
     let mock = Mock::start(&[
         "--duration",
@@ -583,11 +589,19 @@ fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_
     // The mock started before this instant, so its switch happens before `started + switch_s`.
     let started = unix_now();
     let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", mode_flag]);
-    assert_eq!(fl.out.code, Some(5), "exit 5 expected\n{}", fl.explain(&mock));
+    assert_eq!(
+        fl.out.code,
+        Some(5),
+        "exit 5 expected\n{}",
+        fl.explain(&mock)
+    );
     let s = &fl.summary;
     assert_eq!(s["outcome"], "pilot_took_over", "{s}");
     assert!(s["takeover"].as_str().unwrap().contains("mode"), "{s}");
-    assert!(f(&s["flown_s"]) > 1.0, "the takeover came before the flight: {s}");
+    assert!(
+        f(&s["flown_s"]) > 1.0,
+        "the takeover came before the flight: {s}"
+    );
     assert!(fl.status.iter().any(|st| st["authority"] == "lost"));
     let deadline = started + switch_s + 1.0 + 0.6;
     let late: Vec<Value> = mock

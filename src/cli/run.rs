@@ -3,8 +3,11 @@
 
 use anyhow::Context as _;
 use skyrelay::config::{Autopilot, Mission};
-use skyrelay::daemon::{shutdown, RunConfig, RunMode, StatusLine};
+use skyrelay::daemon::status::Outcome;
+use skyrelay::daemon::{shutdown, DaemonError, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
+use skyrelay::ops::exit::Exit;
+use skyrelay::ops::notify::Notifier;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -34,8 +37,10 @@ pub struct Args {
     /// Arm, take off and change modes ourselves (otherwise wait for the pilot to do it).
     #[arg(long)]
     pub arm: bool,
-    /// Also take link estimates as JSON lines on a local UDP port: udp:HOST:PORT.
-    #[arg(long)]
+    /// Also take link estimates as JSON lines on a UDP port: udp:PORT binds 127.0.0.1;
+    /// udp:ADDR:PORT binds ADDR (anything but loopback is warned about: the estimates are
+    /// unauthenticated and can trigger re-plans).
+    #[arg(long, value_name = "udp:[ADDR:]PORT")]
     pub estimates: Option<String>,
     /// Print one JSON status line per second on stdout.
     #[arg(long)]
@@ -46,6 +51,12 @@ pub struct Args {
     /// MAVLink 2 signing key file (32 bytes raw or 64 hex characters).
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
+    /// Our MAVLink system id (component is 191, onboard computer), as for `upload`.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
+    pub own_system: u8,
+    /// Seconds to wait for the vehicle's HEARTBEAT.
+    #[arg(long, default_value_t = 30.0)]
+    pub heartbeat_timeout_s: f64,
     /// Seconds to wait for the flight to start (pilot arming, takeoff, reaching the start).
     #[arg(long, default_value_t = 300.0)]
     pub start_timeout_s: f64,
@@ -107,6 +118,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         mission.mission.autopilot = a;
     }
     let mut link = LinkConfig::new(url);
+    link.own_system = args.own_system;
     if let Some(t) = &args.target {
         link.target = Some(parse_target(t)?);
     }
@@ -124,6 +136,24 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         .map(skyrelay::daemon::estimates::parse_source)
         .transpose()
         .map_err(anyhow::Error::msg)?;
+    if let Some(addr) = cfg.estimates {
+        if skyrelay::daemon::estimates::is_exposed(&addr) {
+            tracing::warn!(
+                %addr,
+                "--estimates binds a non-loopback address: any host that reaches it can send \
+                 unauthenticated link estimates (and trigger re-plans)"
+            );
+        }
+    }
+    if !(args.heartbeat_timeout_s.is_finite()
+        && (0.5..=3_600.0).contains(&args.heartbeat_timeout_s))
+    {
+        anyhow::bail!(
+            "--heartbeat-timeout-s = {} is out of range: allowed [0.5, 3600]",
+            args.heartbeat_timeout_s
+        );
+    }
+    cfg.target_timeout = Duration::from_secs_f64(args.heartbeat_timeout_s);
     if !(args.start_timeout_s.is_finite() && (1.0..=86_400.0).contains(&args.start_timeout_s)) {
         anyhow::bail!(
             "--start-timeout-s = {} is out of range: allowed [1, 86400]",
@@ -136,20 +166,33 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
         .enable_all()
         .build()
         .context("tokio runtime")?;
+    let notifier = std::sync::Arc::new(Notifier::from_env().unwrap_or_else(|e| {
+        tracing::warn!(error = %e, "sd_notify socket: notifications off");
+        Notifier::disabled()
+    }));
     // Signals from here on: the first triggers the shutdown every step of the run selects on
     // (connect, planning, upload, arming, flight, stop), the second ends the process at once.
     let (trigger, token) = shutdown::channel();
-    rt.spawn(handle_signals(trigger));
-    let result = rt.block_on(skyrelay::daemon::run(cfg, token));
+    rt.spawn(handle_signals(trigger, notifier.clone()));
+    let result = rt.block_on(async {
+        let _watchdog = notifier
+            .watchdog_period()
+            .map(|p| tokio::spawn(watchdog_pings(notifier.clone(), p)));
+        notify_logged(notifier.ready());
+        notify_logged(notifier.status("connecting"));
+        skyrelay::daemon::run(cfg, token).await
+    });
     // A solve still running on a blocking thread must not hold the exit.
     rt.shutdown_timeout(Duration::from_secs(1));
     let summary = match result {
         Ok(s) => s,
         Err(e) => {
+            notify_logged(notifier.status(&format!("failed: {e}")));
             eprintln!("skyrelay: error: {e}");
-            return Ok(ExitCode::from(e.exit_code()));
+            return Ok(daemon_error_exit(&e).into());
         }
     };
+    notify_logged(notifier.stopping());
     println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
     eprintln!(
         "skyrelay run: {:?} after {:.1} s ({} mode): {} re-plan(s), {} failed re-plan(s), \
@@ -174,7 +217,45 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
             .map(|t| format!("; the vehicle holds {t}"))
             .unwrap_or_default(),
     );
-    Ok(ExitCode::from(summary.outcome.exit_code()))
+    Ok(outcome_exit(summary.outcome).into())
+}
+
+/// The exit code of a run's outcome (the table in `skyrelay::ops::exit`).
+pub fn outcome_exit(o: Outcome) -> Exit {
+    match o {
+        Outcome::HorizonEnd | Outcome::Signal => Exit::Ok,
+        Outcome::HeartbeatLost => Exit::NoLink,
+        Outcome::PilotTookOver => Exit::PilotTookOver,
+        Outcome::Fault => Exit::Fault,
+    }
+}
+
+/// The exit code of a run that ended in an error.
+pub fn daemon_error_exit(e: &DaemonError) -> Exit {
+    match e {
+        DaemonError::Link(_) => Exit::NoLink,
+        DaemonError::Plan(_) => Exit::BadInput,
+        DaemonError::Mission(_) | DaemonError::Autopilot(_) => Exit::Refused,
+        DaemonError::Upload(_) => Exit::MissionFailed,
+        DaemonError::Estimates { .. } => Exit::BadInput,
+        DaemonError::Command(_) | DaemonError::Timeout { .. } => Exit::Fault,
+        DaemonError::TakenOver(_) => Exit::PilotTookOver,
+    }
+}
+
+fn notify_logged(r: std::io::Result<bool>) {
+    if let Err(e) = r {
+        tracing::warn!(error = %e, "sd_notify failed");
+    }
+}
+
+/// `WATCHDOG=1` every `period` while the runtime runs (the daemon loop may take this over).
+async fn watchdog_pings(n: std::sync::Arc<Notifier>, period: Duration) {
+    let mut tick = tokio::time::interval(period.max(Duration::from_millis(100)));
+    loop {
+        tick.tick().await;
+        notify_logged(n.watchdog());
+    }
 }
 
 /// Exit status of a second signal: the process ends at once (130 = 128 + SIGINT).
@@ -182,7 +263,7 @@ const SECOND_SIGNAL_EXIT: i32 = 130;
 
 /// First SIGINT/SIGTERM: trigger the shutdown. Second: exit at once. The listeners are
 /// installed once, before the run starts, so no signal between the two is lost.
-async fn handle_signals(trigger: shutdown::ShutdownTrigger) {
+async fn handle_signals(trigger: shutdown::ShutdownTrigger, notifier: std::sync::Arc<Notifier>) {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};
@@ -201,12 +282,14 @@ async fn handle_signals(trigger: shutdown::ShutdownTrigger) {
         };
         next().await;
         tracing::warn!("signal: stopping (a second signal exits at once)");
+        notify_logged(notifier.stopping());
         trigger.trigger();
         next().await;
     }
     #[cfg(not(unix))]
     {
         let _ = tokio::signal::ctrl_c().await;
+        notify_logged(notifier.stopping());
         trigger.trigger();
         let _ = tokio::signal::ctrl_c().await;
     }

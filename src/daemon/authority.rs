@@ -70,7 +70,12 @@ impl Authority {
     /// Feeds one HEARTBEAT. Without authority yet, a vehicle armed in the daemon's `handed`
     /// mode hands it over. With authority, any other mode or a disarm loses it. Returns the
     /// loss when this HEARTBEAT caused it.
-    pub fn on_heartbeat(&mut self, fw: Firmware, hb: &Heartbeat, handed: FlightMode) -> Option<Lost> {
+    pub fn on_heartbeat(
+        &mut self,
+        fw: Firmware,
+        hb: &Heartbeat,
+        handed: FlightMode,
+    ) -> Option<Lost> {
         match self {
             Authority::NotYet => {
                 if hb.armed && in_mode(fw, hb, handed) {
@@ -129,12 +134,21 @@ mod tests {
         for fw in [Firmware::ArduCopter, Firmware::Px4] {
             let mut a = Authority::NotYet;
             // Disarmed in GUIDED, or armed in LOITER: not handed.
-            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, false), FlightMode::Guided), None);
-            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided), None);
+            assert_eq!(
+                a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, false), FlightMode::Guided),
+                None
+            );
+            assert_eq!(
+                a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided),
+                None
+            );
             assert!(!a.holds());
             a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided);
             assert!(a.holds());
-            assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided), None);
+            assert_eq!(
+                a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided),
+                None
+            );
             let lost = a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided);
             assert!(matches!(lost, Some(Lost::ModeChanged { .. })), "{fw:?}");
             // Lost for good: back in GUIDED does not hand it back, took() does not either.
@@ -163,8 +177,16 @@ mod tests {
         a.took(FlightMode::Guided);
         a.took(FlightMode::Mission);
         // A HEARTBEAT queued before the change still shows GUIDED: not a takeover.
-        assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission), None);
-        assert_eq!(a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, true), FlightMode::Mission), None);
-        assert!(a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission).is_some());
+        assert_eq!(
+            a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission),
+            None
+        );
+        assert_eq!(
+            a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, true), FlightMode::Mission),
+            None
+        );
+        assert!(a
+            .on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission)
+            .is_some());
     }
 }

@@ -34,17 +34,3 @@ pub enum DaemonError {
     #[error("{0} before the flight started: nothing more is commanded")]
     TakenOver(String),
 }
-
-impl DaemonError {
-    /// The process exit code (the table in `skyrelay run --help`).
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            DaemonError::Link(_) | DaemonError::Timeout { .. } => 2,
-            DaemonError::Upload(_) => 3,
-            DaemonError::Mission(_) | DaemonError::Autopilot(_) => 4,
-            DaemonError::TakenOver(_) => 5,
-            DaemonError::Plan(_) | DaemonError::Estimates { .. } => 1,
-            DaemonError::Command(_) => 6,
-        }
-    }
-}

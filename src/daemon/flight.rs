@@ -526,7 +526,9 @@ impl Flight {
                 );
                 self.flown_score = Some(s);
             }
-            Ok(None) => tracing::info!(dir = %dir.display(), "flight record written (too short to score)"),
+            Ok(None) => {
+                tracing::info!(dir = %dir.display(), "flight record written (too short to score)")
+            }
             Err(e) => tracing::warn!(error = %e, "flight record"),
         }
     }
@@ -596,8 +598,14 @@ impl Flight {
             takeover: self.takeover.clone(),
             vehicle_mission: self.vehicle_mission.clone(),
             error: self.error.clone(),
-            flown_avg_throughput_bps: self.flown_score.as_ref().map(|s| s.flown_avg_throughput_bps),
-            planned_avg_throughput_bps: self.flown_score.as_ref().map(|s| s.planned_avg_throughput_bps),
+            flown_avg_throughput_bps: self
+                .flown_score
+                .as_ref()
+                .map(|s| s.flown_avg_throughput_bps),
+            planned_avg_throughput_bps: self
+                .flown_score
+                .as_ref()
+                .map(|s| s.planned_avg_throughput_bps),
             flown_ratio: self.flown_score.as_ref().map(|s| s.ratio),
             flight_record: self
                 .flown_score
@@ -633,15 +641,22 @@ impl Flight {
         .await
         {
             Ok(Ok(up)) => {
-                tracing::warn!(items = up.items, "the last valid mission was restored on the vehicle");
-                self.vehicle_mission = Some("the last valid mission (restored after a failed upload)".into());
+                tracing::warn!(
+                    items = up.items,
+                    "the last valid mission was restored on the vehicle"
+                );
+                self.vehicle_mission =
+                    Some("the last valid mission (restored after a failed upload)".into());
             }
             Ok(Err(e)) => {
                 tracing::error!(error = %e, "restoring the last valid mission failed");
-                self.vehicle_mission = Some(format!("unknown: restoring the last valid mission failed: {e}"));
+                self.vehicle_mission = Some(format!(
+                    "unknown: restoring the last valid mission failed: {e}"
+                ));
             }
             Err(_) => {
-                self.vehicle_mission = Some("unknown: restoring the last valid mission timed out".into());
+                self.vehicle_mission =
+                    Some("unknown: restoring the last valid mission timed out".into());
             }
         }
     }

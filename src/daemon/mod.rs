@@ -133,7 +133,10 @@ pub async fn run(cfg: RunConfig, mut shutdown: Shutdown) -> Result<RunSummary, D
     let mode = cfg.mode;
     let Some(started) = shutdown.or_cancel(startup::start(cfg)).await else {
         tracing::info!("signal received during start-up: stopping (nothing was commanded)");
-        return Ok(RunSummary::not_flown(status::Outcome::Signal, mode.as_str()));
+        return Ok(RunSummary::not_flown(
+            status::Outcome::Signal,
+            mode.as_str(),
+        ));
     };
     let (mut f, mut rx, mut est_rx) = started?;
     if let Err(e) = f.upload_initial(&mut shutdown).await {

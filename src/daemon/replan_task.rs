@@ -35,7 +35,10 @@ pub(super) enum ReplanError {
 impl ReplanError {
     /// Whether the vehicle's mission was touched (an upload or set-current failure).
     fn is_upload(&self) -> bool {
-        matches!(self, ReplanError::Upload(_) | ReplanError::SetCurrent { .. })
+        matches!(
+            self,
+            ReplanError::Upload(_) | ReplanError::SetCurrent { .. }
+        )
     }
     /// What the vehicle holds after this failure.
     fn previous(&self) -> PreviousMission {
@@ -152,8 +155,7 @@ impl Flight {
     /// The queue a re-plan starts with: a fresh BUF_BITS estimate, else the plan's own.
     fn replan_queue_bits(&self, tau_s: f64) -> f64 {
         let base = self.pending.clone().unwrap_or_else(|| self.active.clone());
-        self.queue_bits
-            .unwrap_or_else(|| base.queue_bits_at(tau_s))
+        self.queue_bits.unwrap_or_else(|| base.queue_bits_at(tau_s))
     }
 
     /// Starts a re-plan task at mission time `tau`, unless the daemon may not command.
@@ -179,7 +181,12 @@ impl Flight {
         self.spawn_replan(tau, reasons, start)
     }
 
-    fn spawn_replan(&mut self, tau: f64, reasons: Reasons, start: ReplanStart) -> Option<ReplanTask> {
+    fn spawn_replan(
+        &mut self,
+        tau: f64,
+        reasons: Reasons,
+        start: ReplanStart,
+    ) -> Option<ReplanTask> {
         let mission = match replan::replan_mission(&self.cfg.mission, &start) {
             Ok(m) => m,
             Err(e) if reasons.refine_only() => {
@@ -361,7 +368,11 @@ impl Flight {
             self.lead_s = (self.lead_s * 2.0).min(MAX_LEAD_S);
             self.replan_failures += 1;
             let _ = self.policy.failed(tau, d.reasons);
-            tracing::warn!(latency_s = latency, new_lead_s = self.lead_s, "re-plan finished after its switch time; discarded, keeping the current plan");
+            tracing::warn!(
+                latency_s = latency,
+                new_lead_s = self.lead_s,
+                "re-plan finished after its switch time; discarded, keeping the current plan"
+            );
             return;
         }
         let before = self.active.mean_distance_from_source_after(d.start.tau_s);
@@ -372,7 +383,9 @@ impl Flight {
         if guided {
             if self.stream.is_none() {
                 // Resumed after a heartbeat loss: the stream restarts from where the vehicle is.
-                let here = self.measured_ned().unwrap_or(self.plan_start_setpoint().pos);
+                let here = self
+                    .measured_ned()
+                    .unwrap_or(self.plan_start_setpoint().pos);
                 self.start_stream(super::stream::hold_source(here));
             }
             let src = self.follow_source(self.active.clone(), Some(ap.clone()));

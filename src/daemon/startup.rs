@@ -23,7 +23,10 @@ use tokio::time::Instant;
 /// Telemetry rates requested with MAV_CMD_SET_MESSAGE_INTERVAL (message id, Hz):
 /// GLOBAL_POSITION_INT, LOCAL_POSITION_NED, MISSION_CURRENT, HEARTBEAT.
 const RATES: [(u32, f32); 4] = [
-    (mavlink::dialects::common::GLOBAL_POSITION_INT_DATA::ID, 10.0),
+    (
+        mavlink::dialects::common::GLOBAL_POSITION_INT_DATA::ID,
+        10.0,
+    ),
     (mavlink::dialects::common::LOCAL_POSITION_NED_DATA::ID, 10.0),
     (mavlink::dialects::common::MISSION_CURRENT_DATA::ID, 2.0),
     (mavlink::dialects::common::HEARTBEAT_DATA::ID, 1.0),
@@ -277,7 +280,10 @@ impl Flight {
     /// Mission mode: builds, checks and uploads the whole mission (verified by read-back).
     /// A signal during the upload lets it complete for up to [`UPLOAD_DRAIN`]; a cut upload
     /// is recorded in the summary with what the vehicle may hold.
-    pub(super) async fn upload_initial(&mut self, shutdown: &mut Shutdown) -> Result<(), DaemonError> {
+    pub(super) async fn upload_initial(
+        &mut self,
+        shutdown: &mut Shutdown,
+    ) -> Result<(), DaemonError> {
         if self.cfg.mode != RunMode::Mission {
             return Ok(());
         }
@@ -300,7 +306,10 @@ impl Flight {
         let r = match shutdown.or_cancel(&mut up).await {
             Some(r) => r,
             None => {
-                tracing::info!(drain_s = UPLOAD_DRAIN.as_secs_f64(), "signal during the initial upload: letting it complete");
+                tracing::info!(
+                    drain_s = UPLOAD_DRAIN.as_secs_f64(),
+                    "signal during the initial upload: letting it complete"
+                );
                 match tokio::time::timeout(UPLOAD_DRAIN, &mut up).await {
                     Ok(r) => r,
                     Err(_) => {

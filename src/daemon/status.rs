@@ -101,18 +101,6 @@ pub enum Outcome {
     Fault,
 }
 
-impl Outcome {
-    /// The process exit code of `skyrelay run` for this outcome (the table in `--help`).
-    pub fn exit_code(self) -> u8 {
-        match self {
-            Outcome::HorizonEnd | Outcome::Signal => 0,
-            Outcome::HeartbeatLost => 2,
-            Outcome::PilotTookOver => 5,
-            Outcome::Fault => 6,
-        }
-    }
-}
-
 /// One re-plan, as recorded in the summary.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplanRecord {

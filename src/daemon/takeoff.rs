@@ -106,7 +106,10 @@ impl Flight {
                             "takeoff",
                             guided::takeoff_params(rel as f32)
                         ));
-                        tracing::info!(alt_m = rel, "takeoff commanded; no setpoint until the climb is done");
+                        tracing::info!(
+                            alt_m = rel,
+                            "takeoff commanded; no setpoint until the climb is done"
+                        );
                     } else {
                         step!(guided::set_mode(&link, fw, FlightMode::Mission));
                         self.authority.took(FlightMode::Mission);
@@ -164,7 +167,10 @@ impl Flight {
                 let sp = self.plan_start_setpoint();
                 self.start_stream(hold_source(sp.pos));
                 start_hold_set = true;
-                tracing::info!(alt_m = meas.pos[2], "climb done: holding at the plan's start point");
+                tracing::info!(
+                    alt_m = meas.pos[2],
+                    "climb done: holding at the plan's start point"
+                );
             }
             let ready = self.authority.holds()
                 && if guided {

@@ -98,7 +98,10 @@ pub fn check_plan(plan: &crate::trajectory::Plan) -> Result<(), String> {
 pub fn held_after_cut(fw: Firmware) -> String {
     match fw {
         Firmware::Px4 => "its previous mission (PX4 keeps it until an upload completes)".into(),
-        Firmware::ArduCopter => "possibly a mix of the previous and the new mission (ArduPilot writes items in place)".into(),
+        Firmware::ArduCopter => {
+            "possibly a mix of the previous and the new mission (ArduPilot writes items in place)"
+                .into()
+        }
     }
 }
 
@@ -119,4 +122,17 @@ pub async fn upload(
 /// Makes `seq` current (MAV_CMD_DO_SET_MISSION_CURRENT, confirmed by MISSION_CURRENT).
 pub async fn set_current(link: &Link, seq: u16) -> Result<(), mission_upload::MissionError> {
     mission_upload::set_current(link, seq, &upload_config(false)).await
+}
+
+/// The geography check of `skyrelay upload`, for the daemon: `Ok(distance_m)` when the
+/// mission's S is within `site.max_home_distance_m` of the vehicle's `home` (`from`: the
+/// message that gave it), else the refusal naming both positions and the distance.
+pub fn check_home(mission: &Mission, home: &Geodetic, from: &str) -> Result<f64, String> {
+    crate::mission::home_check::check_home_distance(
+        &mission.site.source,
+        home,
+        from,
+        mission.site.max_home_distance_m,
+    )
+    .map_err(|e| e.to_string())
 }
