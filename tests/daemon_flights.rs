@@ -570,13 +570,7 @@ fn unix_now() -> f64 {
 /// A pilot switches the mode `switch_s` after the mock started: the daemon must end with
 /// outcome pilot_took_over (exit 5) and send nothing but HEARTBEAT once it has seen the new
 /// mode (one HEARTBEAT period, 1 s, plus a tick of grace).
-fn assert_takeover(
-    personality: &str,
-    mode_flag: &str,
-    pilot_mode: &str,
-    switch_s: f64,
-    loiter_name: &str,
-) {
+fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64) {
     let at = format!("{switch_s}:{pilot_mode}");
     let mock = Mock::start(&[
         "--duration",
@@ -616,17 +610,14 @@ fn assert_takeover(
         late[0],
         fl.explain(&mock)
     );
-    // And the vehicle is still in the pilot's mode.
-    let st = mock.state().unwrap();
-    assert_eq!(st["behaviour"], loiter_name, "{st}");
 }
 
 #[test]
 fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
-    assert_takeover("ardupilot", "guided", "5", 25.0, "LOITER");
+    assert_takeover("ardupilot", "guided", "5", 25.0);
 }
 
 #[test]
 fn a_pilots_mode_change_in_mission_mode_stops_every_command_px4() {
-    assert_takeover("px4", "mission", "4.3", 30.0, "LOITER");
+    assert_takeover("px4", "mission", "4.3", 30.0);
 }

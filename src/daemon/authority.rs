@@ -28,8 +28,9 @@ impl std::fmt::Display for Lost {
 }
 
 /// HEARTBEATs queued before the daemon's own confirmed mode change may still show the old
-/// mode (mode changes wait up to 5 s for confirmation at 1 Hz HEARTBEATs).
-const STALE_HEARTBEATS: u8 = 6;
+/// mode, or disarmed before the arming step (a mode change waits up to 5 s for its
+/// confirmation at 1 Hz HEARTBEATs, arming as long again).
+const STALE_HEARTBEATS: u8 = 10;
 
 /// The authority state.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -304,6 +304,8 @@ impl Flight {
             }
         }
         self.set_state(FlightState::PilotInControl);
+        // The status line says so at once (not only at the next tick).
+        self.print_status();
     }
 
     pub fn on_estimate(&mut self, e: Estimate) {

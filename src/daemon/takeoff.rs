@@ -89,8 +89,10 @@ impl Flight {
             let fw = self.fw;
             match (fw, guided) {
                 (Firmware::ArduCopter, _) => {
-                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
+                    // took() first: HEARTBEATs queued during the change may still show the
+                    // old mode (tolerated), the new one confirms it.
                     self.authority.took(FlightMode::Guided);
+                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
                     tracing::info!("mode GUIDED");
                     step!(guided::arm(&link));
                     tracing::info!("armed");
@@ -111,8 +113,8 @@ impl Flight {
                             "takeoff commanded; no setpoint until the climb is done"
                         );
                     } else {
-                        step!(guided::set_mode(&link, fw, FlightMode::Mission));
                         self.authority.took(FlightMode::Mission);
+                        step!(guided::set_mode(&link, fw, FlightMode::Mission));
                         tracing::info!("mode AUTO");
                         step!(guided::command_accepted(
                             &link,
@@ -123,15 +125,15 @@ impl Flight {
                     }
                 }
                 (Firmware::Px4, true) => {
-                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
                     self.authority.took(FlightMode::Guided);
+                    step!(guided::set_mode(&link, fw, FlightMode::Guided));
                     step!(guided::arm(&link));
                     tracing::info!("OFFBOARD, armed");
                 }
                 (Firmware::Px4, false) => {
                     step!(guided::arm(&link));
-                    step!(guided::set_mode(&link, fw, FlightMode::Mission));
                     self.authority.took(FlightMode::Mission);
+                    step!(guided::set_mode(&link, fw, FlightMode::Mission));
                     tracing::info!("armed, AUTO.MISSION");
                 }
             }
