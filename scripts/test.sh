@@ -12,8 +12,15 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r sitl/requirements.txt
 export SKYRELAY_PYTHON="$PWD/$venv/bin/python"
 export MAVLINK20=1
-if [ -z "${SKYRELAY_SITL_DIR:-}" ] && [ -d ../shared/sitl ]; then
-  SKYRELAY_SITL_DIR="$(cd ../shared/sitl && pwd)"
-  export SKYRELAY_SITL_DIR
+# The SITL sits beside the checkout (../shared/sitl); a clone made elsewhere on the same
+# machine (e.g. CI's clean clone in a temporary folder) finds it at /work/shared/sitl.
+if [ -z "${SKYRELAY_SITL_DIR:-}" ]; then
+  for d in ../shared/sitl /work/shared/sitl; do
+    if [ -d "$d" ]; then
+      SKYRELAY_SITL_DIR="$(cd "$d" && pwd)"
+      export SKYRELAY_SITL_DIR
+      break
+    fi
+  done
 fi
 cargo test --release --locked "$@"

@@ -617,11 +617,6 @@ impl Flight {
         }
     }
 
-    /// Whether the daemon may command a mode now: asked to (`--arm`) and holding authority.
-    pub fn may_command_modes(&self) -> bool {
-        self.cfg.arm && self.authority.holds()
-    }
-
     /// Whether the daemon may send setpoints or missions now.
     pub fn may_command(&self) -> bool {
         self.authority.holds()

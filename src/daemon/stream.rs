@@ -149,7 +149,7 @@ impl Flight {
 
     /// The stop. Only with authority: guided mode, at the horizon's end the stream brakes
     /// along the plan's final velocity (no jump), on a signal or a fault it holds where the
-    /// vehicle is; then, if the user asked the daemon to command modes (`--arm`), a hold mode
+    /// vehicle is; then a hold mode
     /// (ArduCopter BRAKE, else LOITER; PX4 AUTO.LOITER) — in mission mode only on a signal or
     /// fault (at the horizon's end the mission's last waypoint holds). Without authority
     /// nothing is sent.
@@ -167,7 +167,10 @@ impl Flight {
             }
             tokio::time::sleep(Duration::from_millis(300)).await;
         }
-        let hold_mode = self.may_command_modes()
+        // A hold mode at the end while authority is held (taken with --arm, or handed by the
+        // pilot): a PX4 in OFFBOARD without a stream would otherwise fall to its failsafe
+        // (seen on PX4 1.14 SITL: it descended). After a takeover nothing is sent.
+        let hold_mode = self.may_command()
             && self.last_hb.is_some_and(|h| h.armed)
             && (guided || outcome != Outcome::HorizonEnd);
         if hold_mode {
