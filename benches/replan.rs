@@ -17,10 +17,10 @@
 //! Run: `bash scripts/test.sh --lib` once (creates sitl/.venv), then
 //! `SKYRELAY_PYTHON=sitl/.venv/bin/python cargo bench --bench replan`.
 
+use skyrelay::autopilot::Autopilot;
 use skyrelay::config::{Mission, PlanarState};
 use skyrelay::daemon::replan::{replan_mission, ActivePlan, ReplanStart};
 use skyrelay::daemon::wiring;
-use skyrelay::mavlink::guided::Firmware;
 use skyrelay::mavlink::transport::{Link, LinkConfig};
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -86,7 +86,7 @@ fn main() {
             .wait_for_target(Duration::from_secs(10))
             .await
             .expect("mock heartbeat");
-        let fw = Firmware::from_autopilot(target.autopilot).unwrap();
+        let fw = Autopilot::from_mav(target.autopilot).unwrap();
 
         let (mut total, mut solve, mut build, mut upload, mut current) =
             (vec![], vec![], vec![], vec![], vec![]);

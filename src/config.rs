@@ -237,8 +237,7 @@ pub struct Planner {
     pub tolerance: f64,
 }
 
-/// Which autopilot's mission dialect to write (the crate's one autopilot type).
-pub use crate::autopilot::Autopilot;
+use crate::autopilot::Autopilot;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

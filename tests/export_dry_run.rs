@@ -4,7 +4,7 @@
 mod common;
 
 use num_traits::ToPrimitive;
-use skyrelay::config::Autopilot;
+use skyrelay::autopilot::Autopilot;
 use skyrelay::mission::export::{self, ExportError, FILES};
 use skyrelay::trajectory::Plan;
 use std::path::Path;

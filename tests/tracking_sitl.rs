@@ -15,8 +15,8 @@
 mod common;
 
 use common::sitl::*;
-use skyrelay::config::{Autopilot, Mission};
-use skyrelay::mavlink::guided::Firmware;
+use skyrelay::autopilot::Autopilot;
+use skyrelay::config::Mission;
 use skyrelay::mavlink::params::{read_param, read_params, ParamError};
 use skyrelay::mavlink::transport::{Link as MavLink, LinkConfig};
 use skyrelay::mission::geo::LocalFrame;
@@ -32,7 +32,7 @@ fn rt() -> tokio::runtime::Runtime {
 }
 
 /// Reads the limit parameters on the daemon's port (nothing else listens there yet).
-fn read_limits(sitl: &Sitl, fw: Firmware, ap: Autopilot) -> (VehicleLimits, Vec<String>) {
+fn read_limits(sitl: &Sitl, ap: Autopilot) -> (VehicleLimits, Vec<String>) {
     rt().block_on(async {
         let link = MavLink::connect(LinkConfig::new(sitl.daemon_url()))
             .await
@@ -43,7 +43,7 @@ fn read_limits(sitl: &Sitl, fw: Firmware, ap: Autopilot) -> (VehicleLimits, Vec<
         // Parameters may not be served in the first seconds after boot: retry, bounded.
         let t = Instant::now();
         let first = param_names(ap)[0];
-        while read_param(&link, fw, first, Duration::from_millis(500), 1)
+        while read_param(&link, ap, first, Duration::from_millis(500), 1)
             .await
             .is_err()
         {
@@ -52,13 +52,13 @@ fn read_limits(sitl: &Sitl, fw: Firmware, ap: Autopilot) -> (VehicleLimits, Vec<
                 "no PARAM_VALUE for {first} in 45 s"
             );
         }
-        let set = read_params(&link, fw, param_names(ap), Duration::from_millis(1000), 2)
+        let set = read_params(&link, ap, param_names(ap), Duration::from_millis(1000), 2)
             .await
             .expect("parameters");
         println!("PARAMS {ap:?} {:?} missing {:?}", set.values, set.missing);
         // An unknown name is never answered: NoAnswer after (retries + 1) × timeout.
         let t = Instant::now();
-        let e = read_param(&link, fw, "SKYRELAY_NOPE", Duration::from_millis(300), 1)
+        let e = read_param(&link, ap, "SKYRELAY_NOPE", Duration::from_millis(300), 1)
             .await
             .unwrap_err();
         assert!(matches!(e, ParamError::NoAnswer { attempts: 2, .. }), "{e}");
@@ -87,7 +87,7 @@ fn sitl_px4_limits() {
     let Some(sitl) = Sitl::start(Stack::Px4, m.site.source, "sitl_px4_limits") else {
         return;
     };
-    let (lim, missing) = read_limits(&sitl, Firmware::Px4, Autopilot::Px4);
+    let (lim, missing) = read_limits(&sitl, Autopilot::Px4);
     assert!(missing.is_empty(), "PX4 1.14 SIH has them all: {missing:?}");
     // sitl/README: MPC_XY_VEL_MAX 12 m/s; SIH's airframe: 1 N/(m/s) of drag on 1 kg.
     assert_eq!(lim.speed_xy.unwrap().si, 12.0);
@@ -119,7 +119,7 @@ fn sitl_arducopter_limits() {
     let Some(sitl) = Sitl::start(Stack::ArduCopter, m.site.source, "sitl_arducopter_limits") else {
         return;
     };
-    let (lim, missing) = read_limits(&sitl, Firmware::ArduCopter, Autopilot::Ardupilot);
+    let (lim, missing) = read_limits(&sitl, Autopilot::Ardupilot);
     assert!(
         missing.is_empty(),
         "ArduCopter 4.5 has them all: {missing:?}"
@@ -145,7 +145,7 @@ fn sitl_px4_guided_clamped_tracking() {
     let Some(sitl) = Sitl::start(Stack::Px4, m.site.source, test) else {
         return;
     };
-    let (lim, _) = read_limits(&sitl, Firmware::Px4, Autopilot::Px4);
+    let (lim, _) = read_limits(&sitl, Autopilot::Px4);
     let (m2, changes) = clamped(&m, &lim);
     let file = sitl.dir().join("clamped.toml");
     std::fs::write(&file, m2.to_toml_string()).unwrap();

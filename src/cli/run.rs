@@ -2,7 +2,8 @@
 //! mission files.
 
 use anyhow::Context as _;
-use skyrelay::config::{Autopilot, Mission};
+use skyrelay::autopilot::Autopilot;
+use skyrelay::config::Mission;
 use skyrelay::daemon::status::Outcome;
 use skyrelay::daemon::{shutdown, DaemonError, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};

@@ -5,7 +5,8 @@
 //! vehicle now holds; 4 refused: S too far from the vehicle's home).
 
 use anyhow::Context;
-use skyrelay::config::{Autopilot, Mission};
+use skyrelay::autopilot::Autopilot;
+use skyrelay::config::Mission;
 use skyrelay::mavlink::mission::{self, UploadConfig, UploadReport};
 use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
 use std::path::PathBuf;

@@ -3,7 +3,8 @@
 //! The moment anyone else changes the mode or disarms it, authority is lost for good: no mode
 //! command, setpoint or upload follows. Pure: fed HEARTBEATs, it answers what is allowed.
 
-use crate::mavlink::guided::{in_mode, Firmware, FlightMode};
+use crate::autopilot::Autopilot;
+use crate::mavlink::guided::{in_mode, FlightMode};
 use crate::mavlink::telemetry::Heartbeat;
 
 /// Why authority was lost.
@@ -73,7 +74,7 @@ impl Authority {
     /// loss when this HEARTBEAT caused it.
     pub fn on_heartbeat(
         &mut self,
-        fw: Firmware,
+        fw: Autopilot,
         hb: &Heartbeat,
         handed: FlightMode,
     ) -> Option<Lost> {
@@ -117,11 +118,11 @@ mod tests {
     use crate::mavlink::guided::custom_mode;
     use mavlink::dialects::common::{MavAutopilot, MavType};
 
-    fn hb(fw: Firmware, mode: FlightMode, armed: bool) -> Heartbeat {
+    fn hb(fw: Autopilot, mode: FlightMode, armed: bool) -> Heartbeat {
         Heartbeat {
             autopilot: match fw {
-                Firmware::ArduCopter => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                Firmware::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
             },
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             armed,
@@ -132,7 +133,7 @@ mod tests {
 
     #[test]
     fn handed_only_when_armed_in_the_mode_then_lost_on_any_other_mode() {
-        for fw in [Firmware::ArduCopter, Firmware::Px4] {
+        for fw in [Autopilot::Ardupilot, Autopilot::Px4] {
             let mut a = Authority::NotYet;
             // Disarmed in GUIDED, or armed in LOITER: not handed.
             assert_eq!(
@@ -161,7 +162,7 @@ mod tests {
 
     #[test]
     fn a_disarm_loses_authority() {
-        let fw = Firmware::ArduCopter;
+        let fw = Autopilot::Ardupilot;
         let mut a = Authority::NotYet;
         a.took(FlightMode::Mission);
         a.on_heartbeat(fw, &hb(fw, FlightMode::Mission, true), FlightMode::Mission);
@@ -173,7 +174,7 @@ mod tests {
     #[test]
     fn the_daemons_own_mode_change_moves_the_held_mode() {
         // ArduCopter mission mode with --arm: GUIDED to arm, then AUTO.
-        let fw = Firmware::ArduCopter;
+        let fw = Autopilot::Ardupilot;
         let mut a = Authority::NotYet;
         a.took(FlightMode::Guided);
         a.took(FlightMode::Mission);

@@ -1,7 +1,7 @@
 //! Why a run could not start or had to stop.
 
 use crate::mavlink::guided::CommandError;
-use crate::mavlink::mission_upload::MissionError;
+use crate::mavlink::mission::MissionError;
 use crate::mavlink::transport::LinkError;
 use std::net::SocketAddr;
 use std::time::Duration;

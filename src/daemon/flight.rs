@@ -13,8 +13,9 @@ use super::status::{
 };
 use super::wiring::{self, MissionItems};
 use super::{RunConfig, RunMode};
+use crate::autopilot::Autopilot;
 use crate::config::Geodetic;
-use crate::mavlink::guided::{Firmware, FlightMode, SetpointSource, StreamStats};
+use crate::mavlink::guided::{FlightMode, SetpointSource, StreamStats};
 use crate::mavlink::telemetry::{classify, Heartbeat, Telemetry};
 use crate::mavlink::transport::{Link, Received, Target};
 use crate::mission::geo::LocalFrame;
@@ -52,7 +53,7 @@ pub(super) struct Flight {
     pub cfg: RunConfig,
     pub link: Link,
     pub target: Target,
-    pub fw: Firmware,
+    pub fw: Autopilot,
     pub frame: LocalFrame,
     pub active: Arc<ActivePlan>,
     /// Guided mode: a plan waiting for its switch time.
@@ -123,7 +124,7 @@ impl Flight {
         cfg: RunConfig,
         link: Link,
         target: Target,
-        fw: Firmware,
+        fw: Autopilot,
         frame: LocalFrame,
         plan: ActivePlan,
         initial_solve_s: f64,
@@ -625,7 +626,7 @@ impl Flight {
     /// Re-uploads the last valid mission after a cut or failed upload, where authority allows
     /// (ArduPilot writes items in place; PX4 keeps its previous mission and needs nothing).
     pub async fn restore_mission(&mut self) {
-        if self.fw != Firmware::ArduCopter || !self.may_command() {
+        if self.fw != Autopilot::Ardupilot || !self.may_command() {
             return;
         }
         let Some(items) = self.items.clone() else {

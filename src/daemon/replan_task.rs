@@ -8,9 +8,9 @@ use super::replan::{self, propagate, ActivePlan, ReplanStart};
 use super::status::ReplanRecord;
 use super::wiring::{self, MissionItems};
 use super::RunMode;
+use crate::autopilot::Autopilot;
 use crate::config::PlanarState;
-use crate::mavlink::guided::Firmware;
-use crate::mavlink::mission_upload::{MissionError, PreviousMission};
+use crate::mavlink::mission::{MissionError, PreviousMission};
 use crate::trajectory::Plan;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
@@ -108,7 +108,7 @@ impl ReplanTask {
     }
 
     /// Cuts the task now. Returns what the vehicle may hold when an upload was in progress.
-    pub fn abort(self, fw: Firmware) -> Option<String> {
+    pub fn abort(self, fw: Autopilot) -> Option<String> {
         self.handle.abort();
         (self.phase.load(Ordering::SeqCst) == PHASE_UPLOADING).then(|| wiring::held_after_cut(fw))
     }

@@ -9,8 +9,9 @@ use super::replan::ActivePlan;
 use super::shutdown::Shutdown;
 use super::status::FlightState;
 use super::{wiring, DaemonError, RunConfig, RunMode};
+use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, PlanarState};
-use crate::mavlink::guided::{self, Firmware};
+use crate::mavlink::guided;
 use crate::mavlink::transport::{Link, LinkError};
 use crate::mission::geo::LocalFrame;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
@@ -46,13 +47,10 @@ pub(super) async fn start(
     tracing::info!(url = %cfg.link.url, mode = cfg.mode.as_str(), arm = cfg.arm, "connecting");
     let link = Link::connect(cfg.link.clone()).await?;
     let target = link.wait_for_target(cfg.target_timeout).await?;
-    let fw = Firmware::from_autopilot(target.autopilot)
-        .ok_or(DaemonError::Autopilot(target.autopilot))?;
+    let fw =
+        Autopilot::from_mav(target.autopilot).ok_or(DaemonError::Autopilot(target.autopilot))?;
     tracing::info!(system = target.system, component = target.component, firmware = ?fw, "autopilot found");
-    let want = match cfg.mission.mission.autopilot {
-        crate::config::Autopilot::Ardupilot => Firmware::ArduCopter,
-        crate::config::Autopilot::Px4 => Firmware::Px4,
-    };
+    let want = cfg.mission.mission.autopilot;
     if want != fw {
         tracing::warn!(mission_file = ?want, heartbeat = ?fw, "mission.autopilot overridden by the vehicle's HEARTBEAT");
     }

@@ -22,7 +22,8 @@ use super::shutdown::Shutdown;
 use super::status::{FlightState, Outcome};
 use super::stream::hold_source;
 use super::{DaemonError, RunMode};
-use crate::mavlink::guided::{self, Firmware, FlightMode};
+use crate::autopilot::Autopilot;
+use crate::mavlink::guided::{self, FlightMode};
 use crate::mavlink::transport::LinkError;
 use mavlink::dialects::common::MavCmd;
 use std::time::Duration;
@@ -56,7 +57,7 @@ impl Flight {
         let h = self.cfg.mission.site.altitude_m;
         // Whether the stream's target is the plan's start (else: no stream yet).
         let mut start_hold_set = false;
-        if guided && self.fw == Firmware::Px4 {
+        if guided && self.fw == Autopilot::Px4 {
             let sp = self.plan_start_setpoint();
             self.start_stream(hold_source(sp.pos));
             start_hold_set = true;
@@ -88,7 +89,7 @@ impl Flight {
             let link = self.link.clone();
             let fw = self.fw;
             match (fw, guided) {
-                (Firmware::ArduCopter, _) => {
+                (Autopilot::Ardupilot, _) => {
                     // took() first: HEARTBEATs queued during the change may still show the
                     // old mode (tolerated), the new one confirms it.
                     self.authority.took(FlightMode::Guided);
@@ -124,13 +125,13 @@ impl Flight {
                         tracing::info!("MAV_CMD_MISSION_START accepted");
                     }
                 }
-                (Firmware::Px4, true) => {
+                (Autopilot::Px4, true) => {
                     self.authority.took(FlightMode::Guided);
                     step!(guided::set_mode(&link, fw, FlightMode::Guided));
                     step!(guided::arm(&link));
                     tracing::info!("OFFBOARD, armed");
                 }
-                (Firmware::Px4, false) => {
+                (Autopilot::Px4, false) => {
                     step!(guided::arm(&link));
                     self.authority.took(FlightMode::Mission);
                     step!(guided::set_mode(&link, fw, FlightMode::Mission));

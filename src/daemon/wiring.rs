@@ -1,9 +1,9 @@
 //! The daemon's calls into the mission builder and the mission protocol, in one place.
 
 use super::replan::ActivePlan;
-use crate::config::{Autopilot, Geodetic, Mission};
-use crate::mavlink::guided::Firmware;
-use crate::mavlink::mission_upload::{self, UploadConfig};
+use crate::autopilot::Autopilot;
+use crate::config::{Geodetic, Mission};
+use crate::mavlink::mission::{self, UploadConfig};
 use crate::mavlink::transport::Link;
 use crate::mission::waypoints::{build_mission, MissionOptions, MissionPlan};
 use mavlink::dialects::common::MavCmd;
@@ -37,16 +37,13 @@ impl MissionItems {
 pub fn build_items(
     plan: &ActivePlan,
     mission: &Mission,
-    fw: Firmware,
+    fw: Autopilot,
     home: Geodetic,
     with_takeoff: bool,
     from_tau: f64,
 ) -> Result<MissionItems, String> {
     let opts = MissionOptions {
-        autopilot: match fw {
-            Firmware::ArduCopter => Autopilot::Ardupilot,
-            Firmware::Px4 => Autopilot::Px4,
-        },
+        autopilot: fw,
         takeoff: with_takeoff,
         tolerance_m: mission.mission.tolerance_m,
         home,
@@ -95,10 +92,10 @@ pub fn check_plan(plan: &crate::trajectory::Plan) -> Result<(), String> {
 }
 
 /// What the vehicle may hold after an upload was cut midway (by a stop or a takeover).
-pub fn held_after_cut(fw: Firmware) -> String {
+pub fn held_after_cut(fw: Autopilot) -> String {
     match fw {
-        Firmware::Px4 => "its previous mission (PX4 keeps it until an upload completes)".into(),
-        Firmware::ArduCopter => {
+        Autopilot::Px4 => "its previous mission (PX4 keeps it until an upload completes)".into(),
+        Autopilot::Ardupilot => {
             "possibly a mix of the previous and the new mission (ArduPilot writes items in place)"
                 .into()
         }
@@ -110,8 +107,8 @@ pub async fn upload(
     link: &Link,
     items: &MissionItems,
     verify: bool,
-) -> Result<Uploaded, mission_upload::MissionError> {
-    let r = mission_upload::upload(link, &items.mission.items, &upload_config(verify)).await?;
+) -> Result<Uploaded, mission::MissionError> {
+    let r = mission::upload(link, &items.mission.items, &upload_config(verify)).await?;
     Ok(Uploaded {
         items: r.items,
         seconds: r.seconds,
@@ -120,8 +117,8 @@ pub async fn upload(
 }
 
 /// Makes `seq` current (MAV_CMD_DO_SET_MISSION_CURRENT, confirmed by MISSION_CURRENT).
-pub async fn set_current(link: &Link, seq: u16) -> Result<(), mission_upload::MissionError> {
-    mission_upload::set_current(link, seq, &upload_config(false)).await
+pub async fn set_current(link: &Link, seq: u16) -> Result<(), mission::MissionError> {
+    mission::set_current(link, seq, &upload_config(false)).await
 }
 
 /// The geography check of `skyrelay upload`, for the daemon: `Ok(distance_m)` when the

@@ -4,33 +4,16 @@
 
 use super::telemetry::{classify, Heartbeat, Telemetry};
 use super::transport::{Link, LinkError};
+use crate::autopilot::Autopilot;
 use mavlink::dialects::common::MavResult;
 use mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, PositionTargetTypemask,
-    COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavCmd, MavFrame, MavMessage, MavModeFlag, PositionTargetTypemask,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{broadcast, watch};
-
-/// Which firmware family's mode numbers to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Firmware {
-    ArduCopter,
-    Px4,
-}
-
-impl Firmware {
-    /// From a HEARTBEAT's autopilot field (None for autopilots we do not fly).
-    pub fn from_autopilot(a: MavAutopilot) -> Option<Firmware> {
-        match a {
-            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Firmware::ArduCopter),
-            MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Firmware::Px4),
-            _ => None,
-        }
-    }
-}
 
 /// The flight modes the daemon commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,31 +39,31 @@ pub const PX4_SUB_AUTO_MISSION: u32 = 4;
 
 /// HEARTBEAT.custom_mode for a mode: ArduPilot's mode number, or PX4's packed
 /// `(main << 16) | (sub << 24)`.
-pub fn custom_mode(fw: Firmware, mode: FlightMode) -> u32 {
+pub fn custom_mode(fw: Autopilot, mode: FlightMode) -> u32 {
     match (fw, mode) {
-        (Firmware::ArduCopter, FlightMode::Mission) => ARDUCOPTER_AUTO,
-        (Firmware::ArduCopter, FlightMode::Guided) => ARDUCOPTER_GUIDED,
-        (Firmware::ArduCopter, FlightMode::Brake) => ARDUCOPTER_BRAKE,
-        (Firmware::ArduCopter, FlightMode::Loiter) => ARDUCOPTER_LOITER,
-        (Firmware::Px4, FlightMode::Mission) => {
+        (Autopilot::Ardupilot, FlightMode::Mission) => ARDUCOPTER_AUTO,
+        (Autopilot::Ardupilot, FlightMode::Guided) => ARDUCOPTER_GUIDED,
+        (Autopilot::Ardupilot, FlightMode::Brake) => ARDUCOPTER_BRAKE,
+        (Autopilot::Ardupilot, FlightMode::Loiter) => ARDUCOPTER_LOITER,
+        (Autopilot::Px4, FlightMode::Mission) => {
             (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_MISSION << 24)
         }
-        (Firmware::Px4, FlightMode::Guided) => PX4_MAIN_OFFBOARD << 16,
-        (Firmware::Px4, FlightMode::Brake | FlightMode::Loiter) => {
+        (Autopilot::Px4, FlightMode::Guided) => PX4_MAIN_OFFBOARD << 16,
+        (Autopilot::Px4, FlightMode::Brake | FlightMode::Loiter) => {
             (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LOITER << 24)
         }
     }
 }
 
 /// Does this HEARTBEAT show the vehicle in `mode`?
-pub fn in_mode(fw: Firmware, hb: &Heartbeat, mode: FlightMode) -> bool {
+pub fn in_mode(fw: Autopilot, hb: &Heartbeat, mode: FlightMode) -> bool {
     if !hb.custom_mode_enabled {
         return false;
     }
     match fw {
-        Firmware::ArduCopter => hb.custom_mode == custom_mode(fw, mode),
+        Autopilot::Ardupilot => hb.custom_mode == custom_mode(fw, mode),
         // PX4: compare main and sub (OFFBOARD has no sub mode; ignore the low 16 bits).
-        Firmware::Px4 => {
+        Autopilot::Px4 => {
             let want = custom_mode(fw, mode);
             let main = |m: u32| (m >> 16) & 0xff;
             let sub = |m: u32| (m >> 24) & 0xff;
@@ -88,28 +71,6 @@ pub fn in_mode(fw: Firmware, hb: &Heartbeat, mode: FlightMode) -> bool {
                 && (main(want) == PX4_MAIN_OFFBOARD || sub(hb.custom_mode) == sub(want))
         }
     }
-}
-
-/// A COMMAND_LONG to the target.
-pub fn command_long(
-    target: (u8, u8),
-    command: MavCmd,
-    params: [f32; 7],
-    confirmation: u8,
-) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: params[0],
-        param2: params[1],
-        param3: params[2],
-        param4: params[3],
-        param5: params[4],
-        param6: params[5],
-        param7: params[6],
-        command,
-        target_system: target.0,
-        target_component: target.1,
-        confirmation,
-    })
 }
 
 /// MAV_CMD_COMPONENT_ARM_DISARM parameters (p1 = 1 arm / 0 disarm; never forced).
@@ -122,12 +83,12 @@ pub fn arm_params(arm: bool) -> (MavCmd, [f32; 7]) {
 
 /// MAV_CMD_DO_SET_MODE parameters: p1 = CUSTOM_MODE_ENABLED, p2 = ArduPilot mode or PX4 main
 /// mode, p3 = PX4 sub mode.
-pub fn set_mode_params(fw: Firmware, mode: FlightMode) -> (MavCmd, [f32; 7]) {
+pub fn set_mode_params(fw: Autopilot, mode: FlightMode) -> (MavCmd, [f32; 7]) {
     let base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
     let cm = custom_mode(fw, mode);
     let (p2, p3) = match fw {
-        Firmware::ArduCopter => (cm as f32, 0.0),
-        Firmware::Px4 => (((cm >> 16) & 0xff) as f32, ((cm >> 24) & 0xff) as f32),
+        Autopilot::Ardupilot => (cm as f32, 0.0),
+        Autopilot::Px4 => (((cm >> 16) & 0xff) as f32, ((cm >> 24) & 0xff) as f32),
     };
     (
         MavCmd::MAV_CMD_DO_SET_MODE,
@@ -263,7 +224,7 @@ pub async fn wait_heartbeat(
 pub const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Sets a flight mode: MAV_CMD_DO_SET_MODE accepted, then a HEARTBEAT in that mode.
-pub async fn set_mode(link: &Link, fw: Firmware, mode: FlightMode) -> Result<(), CommandError> {
+pub async fn set_mode(link: &Link, fw: Autopilot, mode: FlightMode) -> Result<(), CommandError> {
     let step = match mode {
         FlightMode::Mission => "set mode AUTO/MISSION",
         FlightMode::Guided => "set mode GUIDED/OFFBOARD",
@@ -294,10 +255,10 @@ pub async fn arm(link: &Link) -> Result<(), CommandError> {
 }
 
 /// Commands a hold: BRAKE, else LOITER (ArduPilot); AUTO.LOITER (PX4).
-pub async fn hold(link: &Link, fw: Firmware) -> Result<FlightMode, CommandError> {
+pub async fn hold(link: &Link, fw: Autopilot) -> Result<FlightMode, CommandError> {
     match set_mode(link, fw, FlightMode::Brake).await {
         Ok(()) => Ok(FlightMode::Brake),
-        Err(e) if fw == Firmware::ArduCopter => {
+        Err(e) if fw == Autopilot::Ardupilot => {
             tracing::warn!(error = %e, "BRAKE refused, trying LOITER");
             set_mode(link, fw, FlightMode::Loiter)
                 .await
@@ -399,6 +360,7 @@ pub async fn stream_setpoints(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::dialects::common::MavAutopilot;
     use mavlink::dialects::common::MavType;
 
     fn hb(custom: u32) -> Heartbeat {
@@ -413,14 +375,14 @@ mod tests {
 
     #[test]
     fn ardupilot_and_px4_mode_numbers() {
-        let (c, p) = set_mode_params(Firmware::ArduCopter, FlightMode::Guided);
+        let (c, p) = set_mode_params(Autopilot::Ardupilot, FlightMode::Guided);
         assert_eq!(c, MavCmd::MAV_CMD_DO_SET_MODE);
         assert_eq!(&p[..3], &[1.0, 4.0, 0.0]);
-        let (_, p) = set_mode_params(Firmware::ArduCopter, FlightMode::Mission);
+        let (_, p) = set_mode_params(Autopilot::Ardupilot, FlightMode::Mission);
         assert_eq!(p[1], 3.0);
-        let (_, p) = set_mode_params(Firmware::Px4, FlightMode::Mission);
+        let (_, p) = set_mode_params(Autopilot::Px4, FlightMode::Mission);
         assert_eq!(&p[..3], &[1.0, 4.0, 4.0]);
-        let (_, p) = set_mode_params(Firmware::Px4, FlightMode::Guided);
+        let (_, p) = set_mode_params(Autopilot::Px4, FlightMode::Guided);
         assert_eq!(&p[..3], &[1.0, 6.0, 0.0]);
     }
 
@@ -430,23 +392,23 @@ mod tests {
             autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             ..hb(m)
         };
-        assert!(in_mode(Firmware::ArduCopter, &ap(4), FlightMode::Guided));
-        assert!(!in_mode(Firmware::ArduCopter, &ap(3), FlightMode::Guided));
+        assert!(in_mode(Autopilot::Ardupilot, &ap(4), FlightMode::Guided));
+        assert!(!in_mode(Autopilot::Ardupilot, &ap(3), FlightMode::Guided));
         // PX4 AUTO.MISSION = main 4, sub 4.
         assert!(in_mode(
-            Firmware::Px4,
+            Autopilot::Px4,
             &hb((4 << 16) | (4 << 24)),
             FlightMode::Mission
         ));
         assert!(!in_mode(
-            Firmware::Px4,
+            Autopilot::Px4,
             &hb((4 << 16) | (3 << 24)),
             FlightMode::Mission
         ));
-        assert!(in_mode(Firmware::Px4, &hb(6 << 16), FlightMode::Guided));
+        assert!(in_mode(Autopilot::Px4, &hb(6 << 16), FlightMode::Guided));
         let mut h = hb(6 << 16);
         h.custom_mode_enabled = false;
-        assert!(!in_mode(Firmware::Px4, &h, FlightMode::Guided));
+        assert!(!in_mode(Autopilot::Px4, &h, FlightMode::Guided));
     }
 
     #[test]

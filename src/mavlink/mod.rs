@@ -6,8 +6,6 @@
 pub mod guided;
 pub mod home;
 pub mod mission;
-/// The mission protocol's former name, kept while the daemon moves to [`mission`].
-pub use mission as mission_upload;
 pub mod params;
 pub mod telemetry;
 pub mod transport;

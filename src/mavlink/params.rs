@@ -9,8 +9,8 @@
 //! 2.0). Both seen on the SITLs of this project (PX4 GF_ACTION, MAV_PARAM_TYPE_INT32).
 //! Knows nothing of the paper.
 
-use super::guided::Firmware;
 use super::transport::{Link, LinkError};
+use crate::autopilot::Autopilot;
 use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_REQUEST_READ_DATA};
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -50,10 +50,10 @@ pub enum ParamEncoding {
 }
 
 impl ParamEncoding {
-    pub fn of(fw: Firmware) -> Self {
+    pub fn of(fw: Autopilot) -> Self {
         match fw {
-            Firmware::Px4 => ParamEncoding::Bytewise,
-            Firmware::ArduCopter => ParamEncoding::CCast,
+            Autopilot::Px4 => ParamEncoding::Bytewise,
+            Autopilot::Ardupilot => ParamEncoding::CCast,
         }
     }
 }
@@ -96,7 +96,7 @@ pub fn id_name(id: &[u8]) -> String {
 /// Reads one parameter of the link's target.
 pub async fn read_param(
     link: &Link,
-    fw: Firmware,
+    fw: Autopilot,
     name: &str,
     timeout: Duration,
     retries: u32,
@@ -167,7 +167,7 @@ pub struct ParamSet {
 /// vehicle does not answer goes to `missing`; a link error ends the call.
 pub async fn read_params(
     link: &Link,
-    fw: Firmware,
+    fw: Autopilot,
     names: &[&str],
     timeout: Duration,
     retries: u32,
@@ -236,7 +236,7 @@ mod tests {
             decode_value(1000.0, MAV_PARAM_TYPE_INT16, ParamEncoding::CCast),
             1000.0
         );
-        assert_eq!(ParamEncoding::of(Firmware::Px4), ParamEncoding::Bytewise);
+        assert_eq!(ParamEncoding::of(Autopilot::Px4), ParamEncoding::Bytewise);
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! folder next to the output folder and renames it into place, so a failure leaves either the
 //! previous folder or nothing, never a part. [`dry_run`] does both.
 
-use crate::config::{Autopilot, Scheme};
+use crate::autopilot::Autopilot;
+use crate::config::Scheme;
 use crate::mission::geo::LocalFrame;
 use crate::mission::setpoints::{self, LimitError, LimitsUsed, Setpoint};
 use crate::mission::waypoints::{self, MissionOptions, MissionPlan, WaypointError};

@@ -20,7 +20,7 @@
 //! plus the drag k·v it must overcome, k = drag / mass) by tilting atan(|f| / g); the plan is
 //! refused where that exceeds the tilt limit. Without a known drag k = 0. Pure: no I/O.
 
-use crate::config::Autopilot;
+use crate::autopilot::Autopilot;
 use crate::trajectory::Plan;
 use std::collections::BTreeMap;
 use std::fmt;

@@ -21,7 +21,8 @@
 //! PX4: the same without the home item. NAV items use [`WAYPOINT_FRAME`], DO items
 //! MAV_FRAME_MISSION.
 
-use crate::config::{Autopilot, Geodetic, Mission};
+use crate::autopilot::Autopilot;
+use crate::config::{Geodetic, Mission};
 use crate::mission::geo::{deg_to_e7, LocalFrame};
 use crate::trajectory::Plan;
 use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_INT_DATA};
