@@ -113,7 +113,9 @@ pub fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
     )
 }
 
-/// Position + velocity + acceleration feed-forward, yaw and yaw rate ignored (3072).
+/// Position + velocity + acceleration feed-forward, yaw and yaw rate ignored: 3072 =
+/// YAW_IGNORE (1024) | YAW_RATE_IGNORE (2048), FORCE_SET (512) clear so the acceleration is
+/// an acceleration.
 pub const TYPE_MASK_PVA: u16 = 3072;
 
 /// One SET_POSITION_TARGET_LOCAL_NED setpoint in MAV_FRAME_LOCAL_NED (relative to the EKF
@@ -422,6 +424,13 @@ mod tests {
         ) {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 assert_eq!(s.type_mask.bits(), 3072);
+                assert!(!s
+                    .type_mask
+                    .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET));
+                assert!(s
+                    .type_mask
+                    .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE));
+                assert_eq!(s.time_boot_ms, 5);
                 assert_eq!(s.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
                 assert_eq!((s.x, s.y, s.z, s.vx, s.afx), (1.0, 2.0, -100.0, 3.0, 0.5));
             }

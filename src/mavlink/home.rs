@@ -3,7 +3,8 @@
 //! (a vehicle on the ground sits at its home). Bounded in time; knows nothing of the paper.
 
 use super::transport::{Link, LinkError};
-use ::mavlink::dialects::common::{MavCmd, MavMessage};
+use ::mavlink::dialects::common::{MavCmd, MavMessage, HOME_POSITION_DATA};
+use ::mavlink::MessageData as _;
 use std::time::Duration;
 
 /// Which message gave the home.
@@ -91,10 +92,10 @@ pub async fn vehicle_home(
     let start = tokio::time::Instant::now();
     let deadline = start + timeout;
     let grace_end = start + grace.min(timeout);
-    // HOME_POSITION (242) on request; its COMMAND_ACK is not needed (PX4 streams it anyway).
+    // HOME_POSITION on request; its COMMAND_ACK is not needed (PX4 streams it anyway).
     let request = link.command_long(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [HOME_POSITION_DATA::ID as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         Duration::from_millis(500),
         2,
     );

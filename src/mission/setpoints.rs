@@ -6,17 +6,10 @@
 //! [`check_limits`] proves it sample by sample. Positions are NED relative to S plus the
 //! caller's offset of S from the vehicle's LOCAL_NED origin (the EKF origin; the mock uses
 //! home); the flight height is constant, so the vertical velocity and acceleration are 0.
-//! The type mask 3072 = YAW_IGNORE (1024) | YAW_RATE_IGNORE (2048): position, velocity and
-//! acceleration all used, FORCE_SET (512) clear so the acceleration is an acceleration.
+//! The MAVLink message itself is [`crate::mavlink::guided::setpoint`].
 
 use crate::mission::geo::LocalFrame;
 use crate::trajectory::Plan;
-use mavlink::dialects::common::{
-    MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
-};
-
-/// Position + velocity + acceleration feed-forward, yaw and yaw rate ignored.
-pub const TYPE_MASK_PVA: u16 = 3072;
 
 /// Relative slack of the V_max / A_max checks.
 pub const LIMIT_SLACK: f64 = 1e-6;
@@ -43,33 +36,6 @@ impl Setpoint {
         self.acc_ned[0]
             .hypot(self.acc_ned[1])
             .hypot(self.acc_ned[2])
-    }
-
-    /// The MAVLink message (MAV_FRAME_LOCAL_NED, type_mask 3072) for this setpoint.
-    pub fn to_mavlink(
-        &self,
-        time_boot_ms: u32,
-        target_system: u8,
-        target_component: u8,
-    ) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
-        SET_POSITION_TARGET_LOCAL_NED_DATA {
-            time_boot_ms,
-            x: self.pos_ned[0] as f32,
-            y: self.pos_ned[1] as f32,
-            z: self.pos_ned[2] as f32,
-            vx: self.vel_ned[0] as f32,
-            vy: self.vel_ned[1] as f32,
-            vz: self.vel_ned[2] as f32,
-            afx: self.acc_ned[0] as f32,
-            afy: self.acc_ned[1] as f32,
-            afz: self.acc_ned[2] as f32,
-            yaw: 0.0,
-            yaw_rate: 0.0,
-            type_mask: PositionTargetTypemask::from_bits_truncate(TYPE_MASK_PVA),
-            target_system,
-            target_component,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        }
     }
 }
 
@@ -321,26 +287,5 @@ scheme = "static"
                 [0.5, -0.5, 0.1]
             );
         }
-    }
-
-    #[test]
-    fn mavlink_message_uses_mask_3072_and_local_ned() {
-        let sp = Setpoint {
-            t_s: 1.0,
-            pos_ned: [1.0, 2.0, -100.0],
-            vel_ned: [3.0, 4.0, 0.0],
-            acc_ned: [0.5, -0.5, 0.0],
-        };
-        let m = sp.to_mavlink(1234, 1, 1);
-        assert_eq!(m.type_mask.bits(), 3072);
-        assert!(!m
-            .type_mask
-            .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET));
-        assert!(m
-            .type_mask
-            .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE));
-        assert_eq!(m.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
-        assert_eq!((m.x, m.y, m.z, m.vx, m.afy), (1.0, 2.0, -100.0, 3.0, -0.5));
-        assert_eq!(m.time_boot_ms, 1234);
     }
 }

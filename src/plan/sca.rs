@@ -552,8 +552,9 @@ pub struct ScaState<'a> {
     init: Vec<(f64, f64)>,
     sub: Option<Subproblem<'a>>,
     pub iterations: Vec<IterationRecord>,
-    best: Option<Trajectory>,
-    /// The iterate before `best` (for the extrapolation).
+    /// The latest iterate (what [`Self::trajectory`] and [`Self::finish`] return).
+    latest: Option<Trajectory>,
+    /// The iterate before `latest` (for the extrapolation).
     prev: Option<Trajectory>,
     /// Extrapolation factor β; 0 turns the extrapolation off.
     beta: f64,
@@ -578,7 +579,7 @@ impl<'a> ScaState<'a> {
             init,
             sub: None,
             iterations: Vec::new(),
-            best: None,
+            latest: None,
             prev: None,
             beta: BETA_START,
             extrapolate: true,
@@ -605,7 +606,7 @@ impl<'a> ScaState<'a> {
 
     /// The latest iterate.
     pub fn trajectory(&self) -> Option<&Trajectory> {
-        self.best.as_ref()
+        self.latest.as_ref()
     }
 
     /// Whether the run has stopped (converged, iteration limit, failure or [`Self::stop`]).
@@ -640,7 +641,7 @@ impl<'a> ScaState<'a> {
         let last = self.objective();
         let mut wasted = 0;
         let mut r = None;
-        if let (Some(x), Some(x0), Some(last)) = (&self.best, &self.prev, last) {
+        if let (Some(x), Some(x0), Some(last)) = (&self.latest, &self.prev, last) {
             if self.extrapolate && self.beta > 0.0 {
                 let b = self.beta;
                 let y: Vec<(f64, f64)> = (0..x.len())
@@ -672,7 +673,7 @@ impl<'a> ScaState<'a> {
                     ipm_iterations: ipm + wasted,
                     ms: t.elapsed().as_secs_f64() * 1e3,
                 });
-                self.prev = self.best.replace(traj);
+                self.prev = self.latest.replace(traj);
                 let k = self.iterations.len();
                 if k as u32 >= self.max_iter {
                     self.done = true;
@@ -685,7 +686,7 @@ impl<'a> ScaState<'a> {
                 }
             }
             Err(e) => {
-                if self.best.is_some() {
+                if self.latest.is_some() {
                     tracing::warn!(
                         "SCA iteration {} failed ({e}); keeping iteration {}",
                         self.iterations.len() + 1,
@@ -705,7 +706,7 @@ impl<'a> ScaState<'a> {
         &mut self,
         at: Option<Vec<(f64, f64)>>,
     ) -> Result<(Trajectory, f64, u32), PlanError> {
-        match (&mut self.sub, &self.best) {
+        match (&mut self.sub, &self.latest) {
             (None, _) => {
                 let t0 = Instant::now();
                 self.sub = Some(Subproblem::new(self.p, &self.init)?);
@@ -731,7 +732,7 @@ impl<'a> ScaState<'a> {
             return Err(e);
         }
         let trajectory = self
-            .best
+            .latest
             .ok_or_else(|| PlanError::Solver("no SCA iteration ran".into()))?;
         Ok(ScaRun {
             trajectory,
