@@ -3,6 +3,7 @@
 import argparse
 
 from .consts import AP_MODE_NAMES, MAV_MISSION_DENIED
+from .params import parse_param_overrides
 
 
 def parse_args(argv):
@@ -58,6 +59,9 @@ def parse_args(argv):
                    help="exit by itself after S seconds (default 600)")
     p.add_argument("--v-max", type=float, default=50.0, help="max horizontal speed m/s (default 50)")
     p.add_argument("--a-max", type=float, default=5.0, help="max acceleration m/s^2 (default 5)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter the mock answers PARAM_REQUEST_READ with (repeatable); "
+                        "the defaults are the SITLs' (sitl/mock/params.py)")
     p.add_argument("--lag-s", type=float, default=0.3,
                    help="first-order velocity-loop time constant in s (default 0.3)")
     p.add_argument("--wind", default="0,0", help="constant drift N,E in m/s added to the motion "
@@ -106,6 +110,10 @@ def parse_args(argv):
     for n in ("delay_ms", "jitter_ms", "duration", "lag_s", "wind_after", "boot_no_space_s"):
         if getattr(a, n) < 0:
             p.error(f"--{n.replace('_', '-')} must be >= 0")
+    try:
+        parse_param_overrides(a.param, a.personality == "ardupilot")
+    except ValueError as e:
+        p.error(str(e))
     if a.v_max <= 0 or a.a_max <= 0 or a.sim_hz <= 0:
         p.error("--v-max, --a-max and --sim-hz must be > 0")
     if not (1 <= a.sysid <= 255 and 0 <= a.compid <= 255):

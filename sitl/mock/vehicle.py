@@ -20,13 +20,14 @@ from .commands import Commands
 from .flight import FlightModel
 from .link import Link
 from .mission import MissionProtocol
+from .params import Params, parse_param_overrides
 from .pilot import Pilot
 from .px4 import Px4Personality
 from .streams import Streams
 
 
 class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands, FlightModel, Streams,
-           Pilot):
+           Pilot, Params):
     def __init__(self, a):
         self.a = a
         self.rng = random.Random(a.seed)
@@ -35,6 +36,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.end_t = self.t0 + a.duration
         self.ap = a.personality == "ardupilot"
         self.geo = Geo(*a.home_lla)
+        self.params = parse_param_overrides(a.param, self.ap)
         self.tx = mavlink.MAVLink(None, a.sysid, a.compid)
         if a.key:
             self.tx.signing.secret_key = a.key

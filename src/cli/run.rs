@@ -5,7 +5,7 @@ use anyhow::Context as _;
 use skyrelay::autopilot::Autopilot;
 use skyrelay::config::Mission;
 use skyrelay::daemon::status::Outcome;
-use skyrelay::daemon::{shutdown, DaemonError, RunConfig, RunMode, StatusLine};
+use skyrelay::daemon::{shutdown, DaemonError, LimitsPolicy, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
 use skyrelay::ops::exit::Exit;
 use skyrelay::ops::notify::Notifier;
@@ -55,6 +55,12 @@ pub struct Args {
     /// Our MAVLink system id (component is 191, onboard computer), as for `upload`.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
     pub own_system: u8,
+    /// The vehicle's own limits, read from its parameters at start-up (ArduCopter WPNAV_SPEED,
+    /// WPNAV_ACCEL, WPNAV_SPEED_UP/DN, ANGLE_MAX, FENCE_*; PX4 MPC_XY_VEL_MAX, MPC_ACC_HOR,
+    /// MPC_Z_VEL_MAX_UP/DN, MPC_TILTMAX_AIR, GF_*): refuse a plan beyond them (naming each
+    /// parameter), clamp V_max / A_max to them before planning, or ignore them.
+    #[arg(long, value_enum, default_value = "refuse")]
+    pub vehicle_limits: Limits,
     /// Seconds to wait for the vehicle's HEARTBEAT.
     #[arg(long, default_value_t = 30.0)]
     pub heartbeat_timeout_s: f64,
@@ -77,6 +83,27 @@ impl From<Mode> for RunMode {
         match m {
             Mode::Mission => RunMode::Mission,
             Mode::Guided => RunMode::Guided,
+        }
+    }
+}
+
+/// `--vehicle-limits`: the CLI's names for [`LimitsPolicy`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Limits {
+    /// Refuse a plan beyond the vehicle's limits or fence (exit 4), naming the parameters.
+    Refuse,
+    /// Lower vehicle.v_max_mps / a_max_mps2 to the vehicle's limits before planning.
+    Clamp,
+    /// Do not read the vehicle's limits.
+    Ignore,
+}
+
+impl From<Limits> for LimitsPolicy {
+    fn from(l: Limits) -> LimitsPolicy {
+        match l {
+            Limits::Refuse => LimitsPolicy::Refuse,
+            Limits::Clamp => LimitsPolicy::Clamp,
+            Limits::Ignore => LimitsPolicy::Ignore,
         }
     }
 }
@@ -129,6 +156,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     let mut cfg = RunConfig::new(mission, link, args.mode.into());
     cfg.arm = args.arm;
     cfg.status_json = args.status_json;
+    cfg.limits = args.vehicle_limits.into();
     // The flight record (flight.json, flight.svg) goes to --out.
     cfg.record_dir = Some(args.out.clone());
     cfg.estimates = args
@@ -236,7 +264,10 @@ pub fn daemon_error_exit(e: &DaemonError) -> Exit {
     match e {
         DaemonError::Link(_) => Exit::NoLink,
         DaemonError::Plan(_) => Exit::BadInput,
-        DaemonError::Mission(_) | DaemonError::Autopilot(_) => Exit::Refused,
+        DaemonError::Mission(_)
+        | DaemonError::Autopilot(_)
+        | DaemonError::Limits(_)
+        | DaemonError::Home(_) => Exit::Refused,
         DaemonError::Upload(_) => Exit::MissionFailed,
         DaemonError::Estimates { .. } => Exit::BadInput,
         DaemonError::Command(_) | DaemonError::Timeout { .. } => Exit::Fault,

@@ -31,6 +31,12 @@ pub enum DaemonError {
     },
     #[error("autopilot {0:?} is not one skyrelay flies (ArduPilot or PX4 only)")]
     Autopilot(mavlink::dialects::common::MavAutopilot),
+    /// The plan is beyond the vehicle's own limits or fence (names the parameters).
+    #[error("vehicle limits: {0}")]
+    Limits(String),
+    /// The mission's S is too far from the vehicle's home (`site.max_home_distance_m`).
+    #[error("geography: {0}")]
+    Home(String),
     #[error("{0} before the flight started: nothing more is commanded")]
     TakenOver(String),
 }

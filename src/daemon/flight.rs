@@ -62,6 +62,8 @@ pub(super) struct Flight {
     pub items: Option<MissionItems>,
     /// The vehicle's home (relative altitudes in missions are relative to it).
     pub home: Option<Geodetic>,
+    /// What every plan is checked against before it is flown (vehicle limits, home).
+    pub checks: wiring::PlanChecks,
     /// Instant of mission time 0 (None until the flight starts).
     pub epoch: Option<Instant>,
     pub stream_epoch: Instant,
@@ -77,6 +79,8 @@ pub(super) struct Flight {
     pub state: FlightState,
     pub policy: Policy,
     pub queue_bits: Option<f64>,
+    /// The link estimates in force, each expiring after `estimates.max_age_s`.
+    pub estimate_store: estimates::EstimateStore,
     pub last_estimate: Option<(Estimate, Instant)>,
     pub errors: ErrorStats,
     pub records: Vec<ReplanRecord>,
@@ -140,6 +144,7 @@ impl Flight {
         // horizon) plus room for the upload; then learnt from each re-plan.
         let lead = (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S);
         let recorder = crate::record::FlightRecorder::new(&cfg.mission);
+        let estimate_store = estimates::EstimateStore::for_mission(&cfg.mission);
         Flight {
             cfg,
             link,
@@ -150,6 +155,7 @@ impl Flight {
             pending: None,
             items: None,
             home: None,
+            checks: wiring::PlanChecks::default(),
             epoch: None,
             stream_epoch: Instant::now(),
             origin_ned: [0.0; 3],
@@ -162,6 +168,7 @@ impl Flight {
             state,
             policy,
             queue_bits: None,
+            estimate_store,
             last_estimate: None,
             errors: ErrorStats::default(),
             records: vec![],
@@ -317,7 +324,26 @@ impl Flight {
             EstimateKind::RfSnrDb => self.policy.on_snr(e.value),
             EstimateKind::BufferBits => self.queue_bits = Some(e.value),
         }
+        self.estimate_store.accept(&e, std::time::Instant::now());
         self.last_estimate = Some((e, Instant::now()));
+    }
+
+    /// Drops the estimates older than `estimates.max_age_s`: the mission's value applies again
+    /// (a re-plan follows where it differs enough from the plan's); a queue value is forgotten.
+    fn expire_estimates(&mut self) {
+        let m = &self.cfg.mission;
+        for x in self
+            .estimate_store
+            .expire_and_log(std::time::Instant::now(), |k| {
+                estimates::mission_value(m, k)
+            })
+        {
+            match x.kind {
+                EstimateKind::FsoVisibilityKm => self.policy.on_visibility(m.fso.visibility_km),
+                EstimateKind::RfSnrDb => self.policy.on_snr(m.rf.reference_snr_db),
+                EstimateKind::BufferBits => self.queue_bits = None,
+            }
+        }
     }
 
     /// Applies the telemetry queued on `rx` without waiting.
@@ -427,6 +453,7 @@ impl Flight {
             tracing::warn!("HEARTBEAT back: re-planning from the measured position and velocity");
             self.policy.request_resume();
         }
+        self.expire_estimates();
         if self.holding {
             return;
         }

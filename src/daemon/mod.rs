@@ -77,6 +77,19 @@ pub fn default_planner() -> Planner {
     })
 }
 
+/// What the daemon does with the vehicle's own limits (read from its parameters at start-up:
+/// ArduCopter WPNAV_*, ANGLE_MAX, FENCE_*; PX4 MPC_*, GF_*; see [`crate::mission::limits`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LimitsPolicy {
+    /// Refuse a plan beyond them, naming each parameter and its value (the default).
+    #[default]
+    Refuse,
+    /// Lower V_max / A_max to them before planning (each change logged), then check as Refuse.
+    Clamp,
+    /// Do not read them (the dry run's checks only).
+    Ignore,
+}
+
 /// Everything a run needs.
 #[derive(Clone)]
 pub struct RunConfig {
@@ -96,6 +109,8 @@ pub struct RunConfig {
     /// Folder the flight record (`flight.json`, `flight.svg`) is written to at the end of a
     /// flight, whatever its outcome (None: no record).
     pub record_dir: Option<std::path::PathBuf>,
+    /// The vehicle's own limits: refuse (default), clamp or ignore.
+    pub limits: LimitsPolicy,
 }
 
 impl std::fmt::Debug for RunConfig {
@@ -122,6 +137,7 @@ impl RunConfig {
             start_timeout: Duration::from_secs(300),
             planner: default_planner(),
             record_dir: None,
+            limits: LimitsPolicy::Refuse,
         }
     }
 }

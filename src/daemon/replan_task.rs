@@ -212,6 +212,7 @@ impl Flight {
         let link = self.link.clone();
         let fw = self.fw;
         let home = self.home.unwrap_or(self.cfg.mission.site.source);
+        let checks = self.checks.clone();
         let original = self.cfg.mission.clone();
         let mission_mode = self.cfg.mode == RunMode::Mission;
         let generation = self.active.generation + 1;
@@ -238,7 +239,8 @@ impl Flight {
                 .map_err(|e| ReplanError::Solve(format!("planner task: {e}")))?
                 .map_err(ReplanError::Solve)?;
                 let solve_ms = t.elapsed().as_secs_f64() * 1e3;
-                wiring::check_plan(&plan).map_err(ReplanError::Check)?;
+                wiring::check_plan(&plan, &checks)
+                    .map_err(|e| ReplanError::Check(e.to_string()))?;
                 let new_bps = plan.summary.avg_throughput_bps;
                 if refine && !refinement_wins(new_bps, flying_bps, gain) {
                     return Ok(ReplanOutcome::NotBetter {

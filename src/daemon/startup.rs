@@ -8,12 +8,14 @@ use super::flight::{Flight, Rx};
 use super::replan::ActivePlan;
 use super::shutdown::Shutdown;
 use super::status::FlightState;
-use super::{wiring, DaemonError, RunConfig, RunMode};
+use super::{wiring, DaemonError, LimitsPolicy, RunConfig, RunMode};
 use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, PlanarState};
 use crate::mavlink::guided;
+use crate::mavlink::params;
 use crate::mavlink::transport::{Link, LinkError};
 use crate::mission::geo::LocalFrame;
+use crate::mission::limits::{self, clamp, VehicleLimits};
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 use mavlink::MessageData as _;
 use std::sync::Arc;
@@ -41,7 +43,7 @@ pub(super) const UPLOAD_DRAIN: Duration = Duration::from_secs(10);
 
 /// Everything up to the first upload; returns the flight state and its two receivers.
 pub(super) async fn start(
-    cfg: RunConfig,
+    mut cfg: RunConfig,
 ) -> Result<(Flight, Rx, mpsc::Receiver<Estimate>), DaemonError> {
     let mut state = FlightState::Connecting;
     tracing::info!(url = %cfg.link.url, mode = cfg.mode.as_str(), arm = cfg.arm, "connecting");
@@ -56,6 +58,17 @@ pub(super) async fn start(
     }
     let rx = link.subscribe();
     request_rates(&link).await;
+    let limits = read_limits(&link, fw, cfg.limits).await?;
+    if let (LimitsPolicy::Clamp, Some(l)) = (cfg.limits, &limits) {
+        let v = &mut cfg.mission.vehicle;
+        let c = clamp(v.v_max_mps, v.a_max_mps2, l);
+        for change in &c.changes {
+            tracing::warn!(%change, "planning within the vehicle's limits (--vehicle-limits clamp)");
+        }
+        v.v_max_mps = c.v_max_mps;
+        v.a_max_mps2 = c.a_max_mps2;
+    }
+    let checks = wiring::PlanChecks { limits, home: None };
 
     let mut tasks = tokio::task::JoinSet::new();
     let (est_tx, est_rx) = mpsc::channel::<Estimate>(64);
@@ -81,7 +94,7 @@ pub(super) async fn start(
         .map_err(|e| DaemonError::Plan(e.to_string()))?
         .map_err(DaemonError::Plan)?;
     let initial_solve_s = t.elapsed().as_secs_f64();
-    wiring::check_plan(&plan).map_err(DaemonError::Plan)?;
+    wiring::check_plan(&plan, &checks)?;
     tracing::info!(
         solve_ms = initial_solve_s * 1e3,
         avg_throughput_bps = plan.summary.avg_throughput_bps,
@@ -100,11 +113,53 @@ pub(super) async fn start(
         state,
         tasks,
     );
+    f.checks = checks;
     let mut rx = rx;
     f.wait_for_position(&mut rx).await?;
-    f.acquire_home(&mut rx).await;
+    let home_from = f.acquire_home(&mut rx).await;
+    f.check_geography(home_from)?;
     f.plan_from_home().await?;
+    // The plan that will fly, against the vehicle's limits and the fence about its home.
+    wiring::check_plan(&f.active.plan, &f.checks)?;
     Ok((f, rx, est_rx))
+}
+
+/// Reads the vehicle's limits from its parameters (all names requested at once; bounded by
+/// `PARAM_TIMEOUT × (PARAM_RETRIES + 1)`). Names the vehicle does not answer leave that
+/// limit unchecked, with a warning. None with `--vehicle-limits ignore`.
+async fn read_limits(
+    link: &Link,
+    fw: Autopilot,
+    policy: LimitsPolicy,
+) -> Result<Option<VehicleLimits>, DaemonError> {
+    if policy == LimitsPolicy::Ignore {
+        tracing::warn!("the vehicle's own limits are not read (--vehicle-limits ignore)");
+        return Ok(None);
+    }
+    let ap = fw;
+    let set = params::read_params(
+        link,
+        fw,
+        limits::param_names(ap),
+        params::PARAM_TIMEOUT,
+        params::PARAM_RETRIES,
+    )
+    .await
+    .map_err(|e| DaemonError::Limits(e.to_string()))?;
+    if !set.missing.is_empty() {
+        tracing::warn!(missing = ?set.missing, "parameters not answered by the vehicle: those limits are not checked");
+    }
+    let l = VehicleLimits::from_params(ap, &set.values);
+    tracing::info!(
+        speed_xy_mps = l.speed_xy.map(|x| x.si),
+        accel_xy_mps2 = l.accel_xy.map(|x| x.si),
+        tilt_max_deg = l.tilt_max.map(|x| x.si),
+        fence_radius_m = l.fence.radius.map(|x| x.si),
+        fence_alt_max_m = l.fence.alt_max.map(|x| x.si),
+        drag_per_s = l.drag_per_s,
+        "vehicle limits read"
+    );
+    Ok(Some(l))
 }
 
 /// Asks for the telemetry rates the loop needs. A refusal is not an error: PX4 answers
@@ -169,8 +224,9 @@ impl Flight {
     }
 
     /// Home from HOME_POSITION (requested with MAV_CMD_REQUEST_MESSAGE); else the first fix
-    /// with its relative altitude taken off (the vehicle is assumed to sit at home).
-    pub(super) async fn acquire_home(&mut self, rx: &mut Rx) {
+    /// with its relative altitude taken off (the vehicle is assumed to sit at home). Returns
+    /// where home came from (None: no home).
+    pub(super) async fn acquire_home(&mut self, rx: &mut Rx) -> Option<&'static str> {
         let req = self
             .link
             .command_long(
@@ -209,7 +265,7 @@ impl Flight {
                             "home from HOME_POSITION"
                         );
                         self.home = Some(g);
-                        return;
+                        return Some("HOME_POSITION");
                     }
                 }
             }
@@ -226,7 +282,26 @@ impl Flight {
                 "no HOME_POSITION: home taken from the current fix"
             );
             self.home = Some(h);
+            return Some("GLOBAL_POSITION_INT (no HOME_POSITION)");
         }
+        None
+    }
+
+    /// Refuses a mission whose S is farther than `site.max_home_distance_m` from the vehicle's
+    /// home (the check of `skyrelay upload`). From here on every plan is also checked against
+    /// the fence about that home.
+    pub(super) fn check_geography(&mut self, from: Option<&str>) -> Result<(), DaemonError> {
+        let (Some(home), Some(from)) = (self.home, from) else {
+            tracing::warn!("no home position: the geography and fence checks are skipped");
+            return Ok(());
+        };
+        let d = wiring::check_home(&self.cfg.mission, &home, from).map_err(DaemonError::Home)?;
+        tracing::info!(
+            distance_m = d,
+            "S is within site.max_home_distance_m of the vehicle's home"
+        );
+        self.checks = self.checks.with_home(&self.cfg.mission, &self.frame, &home);
+        Ok(())
     }
 
     /// A mission file without `vehicle.start` leaves the start to the planner (the paper's
@@ -252,7 +327,11 @@ impl Flight {
         let plan = tokio::task::spawn_blocking(move || planner(&m2, None))
             .await
             .map_err(|e| DaemonError::Plan(e.to_string()))?;
-        match plan.and_then(|p| wiring::check_plan(&p).map(|()| p)) {
+        match plan.and_then(|p| {
+            wiring::check_plan(&p, &self.checks)
+                .map(|()| p)
+                .map_err(|e| e.to_string())
+        }) {
             Ok(plan) => {
                 tracing::info!(
                     x_m = p[0],

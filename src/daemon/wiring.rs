@@ -5,6 +5,8 @@ use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, Mission};
 use crate::mavlink::mission::{self, UploadConfig};
 use crate::mavlink::transport::Link;
+use crate::mission::geo::LocalFrame;
+use crate::mission::limits::{HomeInPlan, VehicleLimits};
 use crate::mission::waypoints::{build_mission, MissionOptions, MissionPlan};
 use mavlink::dialects::common::MavCmd;
 
@@ -83,12 +85,60 @@ pub fn upload_config(verify: bool) -> UploadConfig {
     }
 }
 
+/// What every plan is checked against before it is flown, beside the dry run's own checks:
+/// the vehicle's limits read from its parameters (None: not read, `--vehicle-limits ignore`)
+/// and where its home is (for the fence; None until home is known).
+#[derive(Debug, Clone, Default)]
+pub struct PlanChecks {
+    pub limits: Option<VehicleLimits>,
+    pub home: Option<HomeInPlan>,
+}
+
+impl PlanChecks {
+    /// The checks with home at `home` for `mission` (local frame `frame`): its position in the
+    /// plan's frame and the flight height above it.
+    pub fn with_home(&self, mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {
+        let p = frame.geodetic_to_local(home);
+        PlanChecks {
+            limits: self.limits.clone(),
+            home: Some(HomeInPlan {
+                xy_m: [p[0], p[1]],
+                flight_height_m: mission.site.source.alt_m + mission.site.altitude_m - home.alt_m,
+            }),
+        }
+    }
+}
+
 /// The checks every plan passes before it is flown (initial plan, re-plan, mission or stream):
-/// the dry run's own — V_max / A_max at every slot and setpoint, the dynamics residual.
-pub fn check_plan(plan: &crate::trajectory::Plan) -> Result<(), String> {
-    crate::mission::export::check_flyable(plan)
-        .map(|_| ())
-        .map_err(|e| e.to_string())
+/// the dry run's own — V_max / A_max at every slot and setpoint, the dynamics residual — then
+/// the vehicle's own speed, acceleration, tilt and fence limits ([`PlanChecks`]).
+pub fn check_plan(plan: &crate::trajectory::Plan, checks: &PlanChecks) -> Result<(), Refused> {
+    crate::mission::export::check_flyable(plan).map_err(|e| Refused::Flyable(e.to_string()))?;
+    if let Some(l) = &checks.limits {
+        crate::mission::limits::check_plan(plan, l, checks.home)
+            .map_err(|e| Refused::Limits(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Why [`check_plan`] refused a plan.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum Refused {
+    /// The dry run's checks (V_max / A_max at slots and setpoints, dynamics).
+    #[error("{0}")]
+    Flyable(String),
+    /// The vehicle's own limits or fence.
+    #[error("{0}")]
+    Limits(String),
+}
+
+impl From<Refused> for super::DaemonError {
+    fn from(r: Refused) -> Self {
+        match r {
+            Refused::Flyable(e) => super::DaemonError::Plan(e),
+            Refused::Limits(e) => super::DaemonError::Limits(e),
+        }
+    }
 }
 
 /// What the vehicle may hold after an upload was cut midway (by a stop or a takeover).

@@ -163,8 +163,11 @@ pub struct ParamSet {
     pub missing: Vec<String>,
 }
 
-/// Reads several parameters one after the other (each bounded as [`read_param`]); a name the
-/// vehicle does not answer goes to `missing`; a link error ends the call.
+/// Reads several parameters at once: every name is requested, answers are collected for
+/// `timeout`, and the names still unanswered are requested again, at most `retries` times —
+/// so the whole read takes at most `(retries + 1) × timeout`, however many names are missing
+/// (one request at a time would cost that per missing name). A name the vehicle does not
+/// answer goes to `missing`; a link error ends the call.
 pub async fn read_params(
     link: &Link,
     fw: Autopilot,
@@ -172,16 +175,80 @@ pub async fn read_params(
     timeout: Duration,
     retries: u32,
 ) -> Result<ParamSet, ParamError> {
-    let mut out = ParamSet::default();
+    let mut ids = Vec::with_capacity(names.len());
     for &n in names {
-        match read_param(link, fw, n, timeout, retries).await {
-            Ok(v) => {
-                out.values.insert(n.to_string(), v);
+        ids.push((
+            n,
+            param_id(n).ok_or_else(|| ParamError::BadName { name: n.into() })?,
+        ));
+    }
+    let first = names.first().copied().unwrap_or_default();
+    let target = link.target().ok_or_else(|| ParamError::Link {
+        name: first.into(),
+        source: LinkError::NoTarget {
+            which: String::new(),
+            timeout: Duration::ZERO,
+        },
+    })?;
+    let enc = ParamEncoding::of(fw);
+    let mut rx = link.subscribe();
+    let mut out = ParamSet::default();
+    for _round in 0..=retries {
+        let pending: Vec<_> = ids
+            .iter()
+            .filter(|(n, _)| !out.values.contains_key(*n))
+            .collect();
+        if pending.is_empty() {
+            break;
+        }
+        for (n, id) in &pending {
+            let request = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: target.system,
+                target_component: target.component,
+                param_id: (*id).into(),
+            });
+            link.send(&request)
+                .await
+                .map_err(|source| ParamError::Link {
+                    name: (*n).into(),
+                    source,
+                })?;
+        }
+        let deadline = tokio::time::Instant::now() + timeout;
+        while out.values.len() < ids.len() {
+            match tokio::time::timeout_at(deadline, rx.recv()).await {
+                Err(_) => break,
+                Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
+                Ok(Err(broadcast::error::RecvError::Closed)) => {
+                    return Err(ParamError::Link {
+                        name: first.into(),
+                        source: LinkError::Closed("link dropped".into()),
+                    })
+                }
+                Ok(Ok(m)) => {
+                    let (h, msg) = &*m;
+                    if h.system_id != u32::from(target.system) {
+                        continue;
+                    }
+                    if let MavMessage::PARAM_VALUE(v) = msg {
+                        let got = id_name(&v.param_id[..]);
+                        if let Some((n, _)) = ids.iter().find(|(n, _)| *n == got) {
+                            out.values.insert(
+                                (*n).to_string(),
+                                decode_value(v.param_value, v.param_type, enc),
+                            );
+                        }
+                    }
+                }
             }
-            Err(ParamError::NoAnswer { .. }) => out.missing.push(n.to_string()),
-            Err(e) => return Err(e),
         }
     }
+    out.missing = names
+        .iter()
+        .filter(|n| !out.values.contains_key(**n))
+        .map(|n| n.to_string())
+        .collect();
     Ok(out)
 }
 

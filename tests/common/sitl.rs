@@ -1523,6 +1523,20 @@ pub fn short_mission_file() -> String {
         .to_string()
 }
 
+/// The short mission a stack can fly: PX4 SIH's drag and tilt limit need V_max 7.5 m/s
+/// (tests/data/daemon-short-px4.toml; the daemon refuses the 10 m/s plan there).
+pub fn short_mission_file_for(stack: Stack) -> String {
+    let name = match stack {
+        Stack::Px4 => "daemon-short-px4.toml",
+        _ => "daemon-short.toml",
+    };
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+        .display()
+        .to_string()
+}
+
 pub fn load_mission(path: &str) -> Mission {
     Mission::load(path).expect("mission file")
 }
@@ -1594,7 +1608,7 @@ impl Flight {
         extra: &[&str],
         test: &str,
     ) -> Option<Self> {
-        let mission_file = short_mission_file();
+        let mission_file = short_mission_file_for(stack);
         let mission = load_mission(&mission_file);
         let plan = PlannedPath::dry_run(&mission_file);
         let sitl = Sitl::start(stack, mission.site.source, test)?;

@@ -1,0 +1,240 @@
+//! The daemon against the vehicle's own limits, fence and home (issue 10 items 3 and 5),
+//! with sitl/mock_autopilot.py answering PARAM_REQUEST_READ as both SITLs do (their default
+//! values, overridden per test with `--param NAME=VALUE`): a plan beyond a limit is refused
+//! before anything is commanded, naming the parameter; `--vehicle-limits clamp` plans within
+//! it; a mission whose S is far from home is refused; link estimates expire after
+//! `estimates.max_age_s`.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::time::Duration;
+
+fn short() -> String {
+    manifest_dir()
+        .join("tests/data/daemon-short.toml")
+        .display()
+        .to_string()
+}
+
+/// Runs `skyrelay run daemon-short.toml --connect <mock> --arm EXTRA...` to its end.
+fn run(mock: &Mock, extra: &[&str]) -> RunOutput {
+    let url = mock.url();
+    let m = short();
+    let mut args = vec!["--log", "info", "run", &m, "--connect", &url, "--arm"];
+    args.extend_from_slice(extra);
+    run_skyrelay(&args, Duration::from_secs(90))
+}
+
+/// What the daemon sent the mock that commands it (anything but HEARTBEAT, parameter reads,
+/// telemetry-rate and home requests).
+fn commands(mock: &Mock) -> Vec<Value> {
+    mock.log_messages()
+        .into_iter()
+        .filter(|m| {
+            let ty = m["type"].as_str().unwrap_or("");
+            let cmd = m["command"].as_u64().unwrap_or(0);
+            !(ty == "HEARTBEAT"
+                || ty == "PARAM_REQUEST_READ"
+                || ty == "COMMAND_LONG" && (cmd == 511 || cmd == 512))
+        })
+        .collect()
+}
+
+fn explain(out: &RunOutput, mock: &Mock) -> String {
+    format!(
+        "exit {:?}\n--- daemon stderr\n{}\n--- mock stderr\n{}",
+        out.code,
+        out.stderr,
+        mock.stderr()
+    )
+}
+
+#[test]
+fn a_plan_beyond_the_vehicles_speed_limit_is_refused_before_anything_is_commanded() {
+    // PX4 holding MPC_XY_VEL_MAX = 5 m/s; the mission plans up to 10 m/s.
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--personality",
+        "px4",
+        "--param",
+        "MPC_XY_VEL_MAX=5",
+    ]);
+    let out = run(&mock, &["--mode", "guided"]);
+    assert_eq!(out.code, Some(4), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr.contains("MPC_XY_VEL_MAX = 5") && out.stderr.contains("speed"),
+        "{}",
+        explain(&out, &mock)
+    );
+    let sent = commands(&mock);
+    assert!(sent.is_empty(), "commanded after a refusal: {sent:?}");
+}
+
+#[test]
+fn clamp_plans_within_the_vehicles_limits() {
+    // ArduCopter holding WPNAV_SPEED = 600 cm/s: the mission's 10 m/s is lowered to 6 m/s.
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--personality",
+        "ardupilot",
+        "--param",
+        "WPNAV_SPEED=600",
+    ]);
+    let url = mock.url();
+    let m = short();
+    let daemon = Skyrelay::spawn(&[
+        "--log",
+        "info",
+        "run",
+        &m,
+        "--connect",
+        &url,
+        "--vehicle-limits",
+        "clamp",
+    ]);
+    // Without --arm the daemon uploads, then waits for a pilot: stop it once the mission is on
+    // the vehicle.
+    let uploaded = wait_until(Duration::from_secs(40), || {
+        let st = mock.state()?;
+        (st["uploads_accepted"].as_u64()? >= 1).then_some(st)
+    });
+    daemon.signal(15);
+    let out = daemon.wait(Duration::from_secs(20));
+    let st = uploaded.unwrap_or_else(|| panic!("no upload\n{}", explain(&out, &mock)));
+    assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr
+            .contains("vehicle.v_max_mps 10 -> 6 m/s (WPNAV_SPEED = 600)"),
+        "{}",
+        explain(&out, &mock)
+    );
+    let speeds: Vec<f64> = st["mission"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|it| it["command"] == 178)
+        .map(|it| it["param2"].as_f64().unwrap())
+        .collect();
+    assert!(!speeds.is_empty(), "no DO_CHANGE_SPEED: {st}");
+    let top = speeds.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        top <= 6.0 + 1e-3 && top > 3.0,
+        "mission speeds {speeds:?} (clamped V_max 6 m/s)"
+    );
+}
+
+#[test]
+fn a_plan_leaving_the_fence_is_refused() {
+    // A 100 m circular fence about home; the plan flies hundreds of metres toward D.
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--param",
+        "FENCE_ENABLE=1",
+        "--param",
+        "FENCE_RADIUS=100",
+    ]);
+    let out = run(&mock, &[]);
+    assert_eq!(out.code, Some(4), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr.contains("fence radius") && out.stderr.contains("FENCE_RADIUS = 100"),
+        "{}",
+        explain(&out, &mock)
+    );
+    let sent = commands(&mock);
+    assert!(sent.is_empty(), "commanded after a refusal: {sent:?}");
+}
+
+#[test]
+fn a_mission_far_from_the_vehicles_home_is_refused() {
+    // Home 0.1° (about 11 km) north of the mission's S; max_home_distance_m defaults to 5 km.
+    let mock = Mock::start(&["--duration", "60", "--home=-35.263262,149.165237,584.0"]);
+    let out = run(&mock, &[]);
+    assert_eq!(out.code, Some(4), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr.contains("max_home_distance_m"),
+        "{}",
+        explain(&out, &mock)
+    );
+    let sent = commands(&mock);
+    assert!(sent.is_empty(), "commanded after a refusal: {sent:?}");
+}
+
+#[test]
+fn a_queue_estimate_expires_after_its_max_age() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("short-expiring.toml");
+    let text = std::fs::read_to_string(short()).unwrap() + "\n[estimates]\nmax_age_s = 2.0\n";
+    std::fs::write(&file, text).unwrap();
+    let out_dir = dir.path().join("out");
+    let mock = Mock::start(&["--duration", "120"]);
+    let est_port = free_udp_port();
+    let est = format!("udp:127.0.0.1:{est_port}");
+    let url = mock.url();
+    let (f, o) = (file.display().to_string(), out_dir.display().to_string());
+    let daemon = Skyrelay::spawn(&[
+        "--log",
+        "info",
+        "run",
+        &f,
+        "--connect",
+        &url,
+        "--arm",
+        "--estimates",
+        &est,
+        "--out",
+        &o,
+    ]);
+    let flying = wait_until(Duration::from_secs(60), || {
+        let st = mock.state()?;
+        (st["pos_ned"][2].as_f64()? < -18.0).then_some(())
+    });
+    assert!(flying.is_some(), "never reached the flight height");
+    std::thread::sleep(Duration::from_secs(2));
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.send_to(b"{\"BUF_BITS\": 1000000}\n", ("127.0.0.1", est_port))
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(5));
+    daemon.signal(15);
+    let out = daemon.wait(Duration::from_secs(20));
+    assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr.contains("estimate expired") && out.stderr.contains("BUF_BITS"),
+        "{}",
+        explain(&out, &mock)
+    );
+    let rec: Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("flight.json")).unwrap())
+            .unwrap();
+    let samples = rec["samples"].as_array().unwrap();
+    let with_q: Vec<f64> = samples
+        .iter()
+        .filter(|s| s["queue_bits"].as_f64() == Some(1e6))
+        .map(|s| s["t_s"].as_f64().unwrap())
+        .collect();
+    assert!(!with_q.is_empty(), "the queue estimate never applied");
+    let first = with_q[0];
+    let last = with_q.last().copied().unwrap();
+    // In force for its max age (2 s, one 100 ms tick of grace), then gone for good.
+    assert!(
+        last - first <= 2.0 + 0.3 && last - first >= 1.5,
+        "in force {first}..{last} s"
+    );
+    let after: Vec<&Value> = samples
+        .iter()
+        .filter(|s| s["t_s"].as_f64().unwrap() > last + 0.05)
+        .collect();
+    assert!(
+        after.len() >= 10,
+        "{} samples after the expiry",
+        after.len()
+    );
+    assert!(
+        after.iter().all(|s| s["queue_bits"].is_null()),
+        "queue value reused after its expiry"
+    );
+}
