@@ -1,0 +1,268 @@
+//! The multi-start SCA: the initial trajectories, their lock-step runs with pruning of
+//! coinciding starts, exact scoring of the survivors, and the best of them.
+
+use super::problem::{Problem, Trajectory};
+use super::score::{self, Score};
+use super::{baselines, sca, subproblem, PlanError, Search};
+use crate::config::Mission;
+
+/// One SCA start's outcome.
+#[derive(Debug, Clone)]
+pub struct StartReport {
+    pub name: &'static str,
+    /// SCA objective per iteration, bit/s.
+    pub convergence: Vec<f64>,
+    /// Clarabel IPM iterations per SCA iteration.
+    pub ipm_iterations: Vec<u32>,
+    /// Wall-clock per SCA iteration (update + solve), ms.
+    pub iteration_ms: Vec<f64>,
+    pub setup_ms: f64,
+    /// Exact score of the start's final trajectory, bit/s (`None` if pruned or failed).
+    pub exact_bps: Option<f64>,
+    /// Dropped early as dominated by another start.
+    pub pruned: bool,
+    /// Stopped on the tolerance (not on the iteration limit, a failure or a prune).
+    pub converged: bool,
+}
+
+/// The start that was kept, with the record of every start.
+pub(super) struct Best {
+    pub(super) name: &'static str,
+    pub(super) convergence: Vec<f64>,
+    pub(super) converged: bool,
+    pub(super) all: Vec<StartReport>,
+}
+
+/// The SCA's initial trajectories (positions, metres): hover at the balance point, the
+/// ferry-like sweep, oscillations about the balance point, and with a finite buffer or a delay
+/// limit a full-length shuttle and ferry cycles at the buffer's period.
+///
+/// Ferry cycles (what wins on long horizons with a binding buffer): load over S until the
+/// buffer is full, carry it to D, unload it, come back. The load time is the buffer's fill time
+/// L_Q/R_FSO(0), capped by a delay limit at L_req slots (an average delay of L_req slots allows
+/// about that much loading per cycle), and the unload time is that data over R_RF(L).
+pub(super) fn starts(p: &Problem, m: &Mission) -> Vec<(&'static str, Vec<(f64, f64)>)> {
+    let l = p.links.l_m;
+    let xb = p.links.balance_point_m();
+    let mut out = vec![("hover", vec![(xb, 0.0); p.n + 2])];
+    if let Ok(f) = baselines::ferry(p, m.planner.ferry_d1_m, m.planner.ferry_d2_m) {
+        let pos = f.trajectory.x.iter().map(|&x| (x, 0.0)).collect();
+        out.push(("ferry-sweep", pos));
+    }
+    let amp = xb.min(l - xb).max(0.25 * l);
+    out.push(("oscillation", baselines::oscillation(p, xb, amp)));
+    if p.lq.is_some() || p.lreq.is_some() {
+        out.push(("shuttle", baselines::shuttle(p, 0.0, l)));
+    }
+    if let Some(c) = ferry_cycle_start(p) {
+        out.push(("ferry-cycles", c));
+    }
+    out
+}
+
+/// The ferry-cycle start (see [`starts`]), when a cycle is shorter than the horizon.
+fn ferry_cycle_start(p: &Problem) -> Option<Vec<(f64, f64)>> {
+    let l = p.links.l_m;
+    let (r_load, r_unload) = (p.links.r_fso(0.0, 0.0), p.links.r_rf(l, 0.0));
+    let mut bits = p.lq.map(|b| b * 1e6)?;
+    if let Some(lreq) = p.lreq {
+        bits = bits.min(r_load * lreq * p.dt);
+    }
+    let load = (bits / (r_load * p.dt)).ceil().max(1.0) as usize;
+    let unload = (bits / (r_unload * p.dt)).ceil().max(1.0) as usize;
+    let (vmax, amax) = (p.vmax * 1e3 / p.dt, p.amax * 1e3 / (p.dt * p.dt));
+    let transit = baselines::rest_to_rest_move(l, vmax, amax, p.dt).len();
+    (load + unload + 2 * transit < p.n).then(|| baselines::ferry_cycles(p, 0.0, l, load, unload))
+}
+
+/// No start is dropped on its trend (a start that climbs slowly early may still win on a long
+/// horizon): a start only stops early when its iterate has come within [`COINCIDE_M`] of a
+/// better run's everywhere, after at least [`COINCIDE_AFTER`] iterations, i.e. both are
+/// converging to the same fixed point. The starts advance in lock-step, so this is
+/// deterministic.
+pub(super) const COINCIDE_AFTER: usize = 3;
+
+/// Two iterates closer than this everywhere (metres) are taken to converge to the same point.
+const COINCIDE_M: f64 = 10.0;
+
+/// Largest horizontal distance between two trajectories over their common slots, metres.
+fn max_deviation_m(a: &Trajectory, b: &Trajectory) -> f64 {
+    (0..a.len().min(b.len()))
+        .map(|k| (a.x[k] - b.x[k]).hypot(a.y[k] - b.y[k]))
+        .fold(0.0, f64::max)
+}
+
+/// Runs the SCA from each of `starts` in lock-step (one thread per live start), prunes the
+/// dominated ones, scores the survivors exactly and keeps the best.
+pub(super) fn best_of(
+    p: &Problem,
+    starts: Vec<(&'static str, Vec<(f64, f64)>)>,
+    search: Search,
+) -> Result<(Trajectory, Score, Best), PlanError> {
+    let max_it = search.max_iterations;
+    let tol = search.tolerance;
+    let names: Vec<&'static str> = starts.iter().map(|s| s.0).collect();
+    let mut states: Vec<sca::ScaState> = starts
+        .into_iter()
+        .map(|(_, init)| {
+            let st = sca::ScaState::new(p, init, max_it, tol);
+            if search.extrapolate {
+                st
+            } else {
+                st.without_extrapolation()
+            }
+        })
+        .collect();
+    let prune = search.prune;
+    let mut pruned = vec![false; states.len()];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    while states.iter().any(|s| !s.done()) {
+        // One thread per core, each stepping its share of the live starts in turn (more
+        // threads than cores would only time-slice the cores and thrash their caches).
+        let mut live_states: Vec<&mut sca::ScaState> =
+            states.iter_mut().filter(|s| !s.done()).collect();
+        let per = live_states.len().div_ceil(threads);
+        std::thread::scope(|sc| {
+            for chunk in live_states.chunks_mut(per.max(1)) {
+                sc.spawn(move || chunk.iter_mut().for_each(|st| st.step()));
+            }
+        });
+        // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
+        // converging to the same fixed point: the one behind in objective (the later one on a
+        // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged
+        // or still running, so one run always carries on to the common point.
+        let snapshot: Vec<Option<(f64, Trajectory)>> = states
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let keep = s.converged() || !s.done();
+                (keep && !pruned[i])
+                    .then(|| Some((s.objective()?, s.trajectory()?.clone())))
+                    .flatten()
+            })
+            .collect();
+        let mut stopped = vec![false; states.len()];
+        for i in 0..states.len() {
+            let st = &states[i];
+            if !prune || st.done() || st.iterations.len() < COINCIDE_AFTER {
+                continue;
+            }
+            let Some((obj, t)) = &snapshot[i] else {
+                continue;
+            };
+            let ahead = |j: usize| {
+                snapshot[j].as_ref().is_some_and(|(o, f)| {
+                    j != i
+                        && !stopped[j]
+                        && (*o > *obj || (*o == *obj && j < i))
+                        && max_deviation_m(t, f) < COINCIDE_M
+                })
+            };
+            if (0..states.len()).any(ahead) {
+                stopped[i] = true;
+            }
+        }
+        for (i, st) in states.iter_mut().enumerate() {
+            if stopped[i] {
+                st.stop();
+                pruned[i] = true;
+            }
+        }
+    }
+    let mut all = Vec::new();
+    let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
+    // The error reported when no start succeeds: the first infeasibility if any start proved
+    // one (a numerical failure of another start says less), else the first error.
+    let mut first_err: Option<PlanError> = None;
+    let note = |e: PlanError, first: &mut Option<PlanError>| {
+        let infeasible = matches!(e, PlanError::Infeasible { .. });
+        if first.is_none() || (infeasible && !matches!(first, Some(PlanError::Infeasible { .. }))) {
+            *first = Some(e);
+        }
+    };
+    for ((st, name), was_pruned) in states.into_iter().zip(names).zip(pruned) {
+        let converged = st.converged();
+        let run = match st.finish() {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!("SCA start {name} failed: {e}");
+                note(e, &mut first_err);
+                continue;
+            }
+        };
+        let conv: Vec<f64> = run.iterations.iter().map(|i| i.objective_bps).collect();
+        let mut rep = StartReport {
+            name,
+            convergence: conv.clone(),
+            ipm_iterations: run.iterations.iter().map(|i| i.ipm_iterations).collect(),
+            iteration_ms: run.iterations.iter().map(|i| i.ms).collect(),
+            setup_ms: run.setup_ms,
+            exact_bps: None,
+            pruned: was_pruned,
+            converged,
+        };
+        if !was_pruned {
+            match score::score(p, &run.trajectory, None) {
+                Ok(sc) => {
+                    rep.exact_bps = Some(sc.avg_throughput_bps);
+                    if best
+                        .as_ref()
+                        .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
+                    {
+                        best = Some((run.trajectory, sc, name, conv, converged));
+                    }
+                }
+                Err(e) => note(e, &mut first_err),
+            }
+        }
+        all.push(rep);
+    }
+    match best {
+        Some((t, s, name, convergence, converged)) => Ok((
+            t,
+            s,
+            Best {
+                name,
+                convergence,
+                converged,
+                all,
+            },
+        )),
+        None => Err(explain(p, first_err)),
+    }
+}
+
+/// Names what is infeasible when every start failed as infeasible: the kinematics (an end state
+/// out of reach) or the queue/delay constraints.
+fn explain(p: &Problem, err: Option<PlanError>) -> PlanError {
+    match err {
+        Some(PlanError::Infeasible { status, .. }) => {
+            let what = if p.end.is_some() && !kinematics_feasible(p) {
+                "vehicle.end is out of reach from the start within the horizon under \
+                 V_max/A_max"
+                    .to_string()
+            } else if p.q0 > 0.0 && p.lreq.is_some() {
+                "buffer.initial_bits cannot be drained within buffer.delay_limit_slots".to_string()
+            } else {
+                "the trajectory constraints".to_string()
+            };
+            PlanError::Infeasible { status, what }
+        }
+        Some(e) => e,
+        None => PlanError::Solver("no SCA start was run".into()),
+    }
+}
+
+/// Whether the kinematic constraints alone (dynamics, limits, start/end) admit a trajectory:
+/// one SCA subproblem with zero rates is that problem, so solve it with the queue unused.
+fn kinematics_feasible(p: &Problem) -> bool {
+    let mut q = p.clone();
+    q.lreq = None;
+    q.q0 = 0.0;
+    q.lq = None;
+    let pos = vec![(q.links.balance_point_m(), 0.0); q.n + 2];
+    match subproblem::Subproblem::new(&q, &pos) {
+        Ok(mut s) => !matches!(s.solve(), Err(PlanError::Infeasible { .. })),
+        Err(_) => true,
+    }
+}

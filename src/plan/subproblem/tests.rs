@@ -1,0 +1,95 @@
+use super::*;
+use crate::config::{Mission, PlanarState, Scheme};
+use crate::plan::sca::run;
+
+fn problem(planar: bool) -> Problem {
+    let mut m = Mission::from_toml_str(include_str!("../../../missions/paper-default.toml"))
+        .expect("bundled mission");
+    m.horizon.duration_s = 40.0;
+    if !planar {
+        m.vehicle.start = Some(PlanarState {
+            x_m: 1000.0,
+            y_m: 50.0,
+            vx_mps: 5.0,
+            vy_mps: 0.0,
+        });
+    }
+    Problem::new(&m, Scheme::DelayLimited).expect("valid")
+}
+
+/// Updating the linearisation in place gives the same subproblem as assembling it afresh
+/// at the new point (so the fixed sparsity pattern and the nz-index map are right).
+#[test]
+fn in_place_update_equals_fresh_assembly() {
+    for planar in [true, false] {
+        let p = problem(planar);
+        let a: Vec<(f64, f64)> = (0..p.n + 2)
+            .map(|k| (1568.0 - 5.0 * k as f64, 0.0))
+            .collect();
+        let b: Vec<(f64, f64)> = (0..p.n + 2)
+            .map(|k| (800.0 + 20.0 * k as f64, 30.0))
+            .collect();
+        let mut updated = Subproblem::new(&p, &a).unwrap();
+        updated.solve().unwrap();
+        updated.relinearize(&b).unwrap();
+        let (_, o1, _) = updated.solve().unwrap();
+        let mut fresh = Subproblem::new(&p, &b).unwrap();
+        let (_, o2, _) = fresh.solve().unwrap();
+        // (The optimal trajectories need not be unique; the optimal values are.)
+        assert!(
+            (o1 - o2).abs() <= 1e-5 * o2.abs(),
+            "planar={planar}: {o1} vs {o2}"
+        );
+        assert_eq!(updated.nz, fresh.nz);
+        assert_eq!(updated.b, fresh.b);
+    }
+}
+
+/// A backlog Q[0] under a delay limit, linearised where the FSO bound is weak (the vehicle
+/// near D, no fixed start state so no rate slacks): the elastic delay row keeps the first
+/// subproblem feasible, and the SCA then reaches a plan the exact LP accepts.
+#[test]
+fn backlog_under_delay_limit_is_feasible_from_a_bad_linearisation() {
+    let mut m = Mission::from_toml_str(include_str!("../../../missions/paper-default.toml"))
+        .expect("bundled mission");
+    m.horizon.duration_s = 60.0;
+    m.buffer.initial_bits = 9e8;
+    let p = Problem::new(&m, Scheme::DelayLimited).expect("valid");
+    assert!(p.start.is_none() && p.end.is_none());
+    let at_d: Vec<(f64, f64)> = vec![(2000.0, 0.0); p.n + 2];
+    let mut s = Subproblem::new(&p, &at_d).unwrap();
+    let (_, obj, _) = s.solve().expect("first subproblem feasible");
+    assert!(obj.is_finite());
+    let run = run(&p, &at_d, 100, 1e-5).expect("SCA");
+    let sc = crate::plan::score::score(&p, &run.trajectory, None).expect("exact LP feasible");
+    assert!(sc.avg_throughput_bps > 0.0);
+    assert!(
+        sc.avg_delay_slots <= 5.0 * (1.0 + 1e-6),
+        "{}",
+        sc.avg_delay_slots
+    );
+}
+
+/// The subproblem's objective at the linearisation point's own solution is a lower bound
+/// of the exact rates: every t_S, t_D sits below R_FSO, R_RF at the solved positions.
+#[test]
+fn solution_rates_stay_below_exact_rates() {
+    let p = problem(true);
+    let a: Vec<(f64, f64)> = vec![(1568.0, 0.0); p.n + 2];
+    let mut s = Subproblem::new(&p, &a).unwrap();
+    s.solve().unwrap();
+    let x = s.solver.solution.x.clone();
+    let v = &s.vars;
+    for k in 1..=p.n {
+        let (px, py) = (x[v.x[k]] * 1e3, 0.0);
+        // t_S[k] from the queue recursion (it has no column of its own).
+        let q_prev = if k == 1 { p.q0 } else { x[v.q[k - 1]] };
+        let td = if k >= 2 { x[v.td[k]] } else { 0.0 };
+        let ts = (x[v.q[k]] - q_prev) / p.dt + td;
+        assert!(ts >= -1e-7, "slot {k}: t_S = {ts}");
+        assert!(ts <= p.links.r_fso(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
+        if k >= 2 {
+            assert!(x[v.td[k]] <= p.links.r_rf(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
+        }
+    }
+}
