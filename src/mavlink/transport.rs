@@ -22,6 +22,7 @@ use ::mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
 };
 use ::mavlink::{MavHeader, SigningConfig, SigningData};
+pub use io::frames_in_datagram;
 use io::{heartbeat_loop, open_io, receive_loop, send_on, Counters, Inner};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};

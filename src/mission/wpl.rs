@@ -217,7 +217,9 @@ impl LineCtx {
         if v.is_nan() {
             return Ok(f32::NAN);
         }
-        if !v.is_finite() || v.abs() > f32::MAX as f64 {
+        // Whatever rounds to a finite f32 (the writer's shortest text for f32::MAX,
+        // 3.4028235e38, is a little above f32::MAX as f64 and rounds back to it).
+        if !v.is_finite() || (v as f32).is_infinite() {
             return Err(self.err(column, format!("{s:?} does not fit a 32-bit float")));
         }
         Ok(v as f32)
@@ -242,7 +244,7 @@ impl LineCtx {
             XyScale::MetresE4 => ((v * 1e4).round(), "metres"),
             XyScale::Plain => (v.round(), "units"),
         };
-        if scaled.abs() > i32::MAX as f64 {
+        if !(i32::MIN as f64..=i32::MAX as f64).contains(&scaled) {
             return Err(self.err(
                 column,
                 format!("{v} {range} does not fit MISSION_ITEM_INT's 32-bit field"),
@@ -340,6 +342,26 @@ pub fn check_items(items: &[MISSION_ITEM_INT_DATA]) -> Result<(), WplError> {
             return Err(WplError::Item {
                 seq: i,
                 message: format!("latitude/longitude {} / {} degE7 out of range", it.x, it.y),
+            });
+        }
+        // What the reader accepts back (found by tests/fuzz.rs: the writer wrote `inf` and
+        // `current` 2, which its own reader refuses): NaN or finite params, flags 0 or 1.
+        if [it.param1, it.param2, it.param3, it.param4, it.z]
+            .iter()
+            .any(|v| v.is_infinite())
+        {
+            return Err(WplError::Item {
+                seq: i,
+                message: "an infinite param or z (NaN is allowed, infinity is not)".into(),
+            });
+        }
+        if it.current > 1 || it.autocontinue > 1 {
+            return Err(WplError::Item {
+                seq: i,
+                message: format!(
+                    "current = {} and autocontinue = {}: each must be 0 or 1",
+                    it.current, it.autocontinue
+                ),
             });
         }
         current += usize::from(it.current != 0);
@@ -523,5 +545,73 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("item 1"));
+    }
+
+    #[test]
+    fn i32_min_in_local_and_plain_frames_round_trips() {
+        // Found by tests/fuzz.rs: the reader refused -2147483648 (|v| > i32::MAX) although
+        // the writer writes it for x = i32::MIN (-214748.3648 m in a local frame).
+        let items = vec![
+            item(
+                0,
+                MavFrame::MAV_FRAME_LOCAL_NED,
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                i32::MIN,
+                i32::MIN,
+                1.0,
+            ),
+            item(
+                1,
+                MavFrame::MAV_FRAME_MISSION,
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                i32::MIN,
+                i32::MAX,
+                0.0,
+            ),
+        ];
+        let back = parse_wpl(&to_wpl_string(&items)).unwrap();
+        assert!(back.iter().zip(&items).all(|(a, b)| same(a, b)), "{back:?}");
+        // One unit beyond i32 is still refused.
+        let text = to_wpl_string(&items).replace("-2147483648", "-2147483649");
+        assert!(parse_wpl(&text).is_err());
+    }
+
+    #[test]
+    fn check_items_refuses_what_the_reader_would_refuse() {
+        // Found by tests/fuzz.rs: these passed check_items, were written, and their own file
+        // was refused on reading.
+        let mut a = item(
+            0,
+            MavFrame::MAV_FRAME_GLOBAL,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            0,
+            0,
+            1.0,
+        );
+        // Found by tests/fuzz.rs: f32::MAX is written 340282350000000000000000000000000000000
+        // and was refused as "does not fit a 32-bit float" on reading.
+        a.param1 = f32::MAX;
+        a.z = f32::MIN;
+        let back = parse_wpl(&to_wpl_string(&[a.clone()])).unwrap();
+        assert_eq!((back[0].param1, back[0].z), (f32::MAX, f32::MIN));
+        assert!(parse_wpl(
+            &to_wpl_string(&[a.clone()])
+                .replace("340282350000000000000000000000000000000", "3.5e38")
+        )
+        .is_err());
+        a.param1 = 0.0;
+        a.z = 1.0;
+        a.param4 = f32::INFINITY;
+        assert!(check_items(&[a.clone()]).is_err());
+        a.param4 = f32::NAN;
+        assert!(check_items(&[a.clone()]).is_ok());
+        a.z = f32::NEG_INFINITY;
+        assert!(check_items(&[a.clone()]).is_err());
+        a.z = 1.0;
+        a.current = 2;
+        assert!(check_items(&[a.clone()]).is_err());
+        a.current = 0;
+        a.autocontinue = 2;
+        assert!(check_items(&[a]).is_err());
     }
 }

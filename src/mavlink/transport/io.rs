@@ -301,6 +301,46 @@ fn handle_frame(
     Verdict::FromTarget
 }
 
+/// Every CRC-valid frame in one UDP datagram, in order (framing and CRC are rust-mavlink's).
+/// Garbage between frames is skipped. A false start (a stray magic byte whose claimed length
+/// runs past the datagram's end) makes rust-mavlink's reader wait for bytes that never come;
+/// decoding then resumes one byte past that start, so a valid frame after it is still found.
+/// Bounded: every restart moves past a marker in the datagram's last frame length.
+pub fn frames_in_datagram(buf: &[u8]) -> Vec<MAVLinkMessageRaw> {
+    let mut out = Vec::new();
+    let mut pos = 0;
+    while pos < buf.len() {
+        let rest = &buf[pos..];
+        let mut reader = ::mavlink::MavlinkReader::new(rest);
+        // End of the last frame decoded in `rest`.
+        let mut end = 0;
+        while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+            let bytes = match &raw {
+                MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+                MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+            };
+            if let Some(at) = rest[end..]
+                .windows(bytes.len().max(1))
+                .position(|w| w == bytes)
+            {
+                end += at + bytes.len();
+            }
+            out.push(raw);
+        }
+        // The reader stopped at the end of the datagram, possibly inside a false start within
+        // the last frame length: resume one byte past the first marker there.
+        let tail = end.max(rest.len().saturating_sub(::mavlink::consts::MAX_FRAME_SIZE));
+        let marker = rest[tail..]
+            .iter()
+            .position(|&b| b == ::mavlink::MAV_STX || b == ::mavlink::MAV_STX_V2);
+        match marker {
+            Some(p) => pos += tail + p + 1,
+            None => break,
+        }
+    }
+    out
+}
+
 pub(super) async fn receive_loop(inner: Arc<Inner>) {
     match &inner.io {
         Io::Udp { socket, listen, .. } => {
@@ -316,9 +356,8 @@ pub(super) async fn receive_loop(inner: Arc<Inner>) {
                         continue;
                     }
                 };
-                let mut reader = ::mavlink::MavlinkReader::new(&buf[..n]);
                 let from = listen.then_some(from);
-                while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+                for raw in frames_in_datagram(&buf[..n]) {
                     handle_frame(&inner, &raw, from);
                 }
             }

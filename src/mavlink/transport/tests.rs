@@ -3,6 +3,37 @@ use ::mavlink::dialects::common::{MavModeFlag, MavState};
 use ::mavlink::MAVLinkV2MessageRaw;
 
 #[test]
+fn a_false_start_does_not_hide_the_next_frame() {
+    // Found by tests/fuzz.rs: a stray 0xFD whose length byte claims more bytes than the
+    // datagram has left made rust-mavlink's reader wait for bytes that never come, and
+    // the valid HEARTBEAT after it was lost.
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: 7,
+    };
+    let mut frame = Vec::new();
+    ::mavlink::write_versioned_msg(&mut frame, ::mavlink::MavlinkVersion::V2, header, &hb).unwrap();
+    let mut datagram = vec![0xFD, 0xFF, 0, 0, 1];
+    datagram.extend_from_slice(&frame);
+    // rust-mavlink's reader alone, on the whole datagram: nothing.
+    let mut plain = ::mavlink::MavlinkReader::new(&datagram[..]);
+    assert!(plain.read_any_raw_message::<MavMessage>().is_err());
+    let got = frames_in_datagram(&datagram);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].message_id(), 0);
+    assert_eq!(got[0].sequence(), 7);
+    // Two frames, garbage between and a false start at the end: both, in order, once.
+    let mut two = frame.clone();
+    two.extend_from_slice(&[0x55, 0xFE, 0x10]);
+    two.extend_from_slice(&frame);
+    two.extend_from_slice(&[0xFD, 0xFF]);
+    assert_eq!(frames_in_datagram(&two).len(), 2);
+    assert!(frames_in_datagram(&[0xFD; 600]).is_empty());
+}
+
+#[test]
 fn urls_are_checked() {
     assert_eq!(
         check_url("udpin:0.0.0.0:14550").unwrap(),
