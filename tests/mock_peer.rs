@@ -893,3 +893,120 @@ async fn mock_pilot_switches_modes_and_disarms_on_schedule() {
         .await;
     assert!(mode.is_some(), "PX4 mock never showed the pilot's AUTO.RTL");
 }
+
+fn position_target(ned: [f32; 3]) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: 0,
+        x: ned[0],
+        y: ned[1],
+        z: ned[2],
+        vx: 0.0,
+        vy: 0.0,
+        vz: 0.0,
+        afx: 0.0,
+        afy: 0.0,
+        afz: 0.0,
+        yaw: 0.0,
+        yaw_rate: 0.0,
+        // position only
+        type_mask: mav::PositionTargetTypemask::from_bits_truncate(3576),
+        target_system: 1,
+        target_component: 1,
+        coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_auto_on_the_ground_waits_for_mission_start() {
+    // ArduCopter SITL: armed in GUIDED, switched to AUTO, it stays on the ground ("Mission: 1
+    // Takeoff") until MAV_CMD_MISSION_START.
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    g.upload_ok(&short_mission(true, 5.0, &[(10.0, 0.0)])).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    assert_eq!(g.set_mode(AP_AUTO, 0.0).await, ok);
+    let t = std::time::Instant::now();
+    let mut highest: f64 = 0.0;
+    while t.elapsed() < Duration::from_secs(3) {
+        highest = highest.max(g.position().await.0[2]);
+    }
+    assert!(highest < 0.3, "AUTO took off without MISSION_START: {highest:.1} m");
+    let start = g
+        .command(mav::MavCmd::MAV_CMD_MISSION_START, [0.0; 7])
+        .await;
+    assert_eq!(start, ok);
+    let t = std::time::Instant::now();
+    while t.elapsed() < Duration::from_secs(6) && highest < 1.0 {
+        highest = highest.max(g.position().await.0[2]);
+    }
+    assert!(highest >= 1.0, "no climb after MISSION_START: {highest:.1} m");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_disarms_in_auto_when_never_started() {
+    // ArduCopter SITL: 9 s after arming (DISARM_DELAY 10 s), "Disarming motors".
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    g.upload_ok(&short_mission(true, 5.0, &[(10.0, 0.0)])).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    let armed_at = std::time::Instant::now();
+    assert_eq!(g.set_mode(AP_AUTO, 0.0).await, ok);
+    assert!(
+        g.wait_armed(false, Duration::from_secs(15)).await,
+        "still armed 15 s after arming in AUTO"
+    );
+    let after = armed_at.elapsed().as_secs_f64();
+    assert!((8.0..13.0).contains(&after), "disarmed after {after:.1} s");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_guided_target_replaces_the_takeoff() {
+    // ArduCopter SITL: takeoff to 10 m, a target 20 m up sent at 3 m: it went to 20 m.
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    assert_eq!(g.takeoff(10.0).await, ok);
+    let t = std::time::Instant::now();
+    while g.position().await.0[2] < 2.0 {
+        assert!(t.elapsed() < Duration::from_secs(8), "no climb");
+    }
+    g.send(position_target([15.0, 0.0, -20.0])).await;
+    let mut reached = false;
+    while t.elapsed() < Duration::from_secs(25) && !reached {
+        let p = g.position().await.0;
+        reached = p[2] > 18.0 && p[0] > 10.0;
+    }
+    assert!(reached, "the target sent during the takeoff was not flown to");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_ground_level_target_keeps_it_down_until_it_disarms() {
+    // ArduCopter SITL: takeoff to 10 m, then targets at ground level at 4 Hz: it stayed at
+    // 0.03 m and disarmed 10 s after arming.
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    let armed_at = std::time::Instant::now();
+    assert_eq!(g.takeoff(10.0).await, ok);
+    let mut highest: f64 = 0.0;
+    while armed_at.elapsed() < Duration::from_secs(5) {
+        g.send(position_target([0.0, 0.0, 0.0])).await;
+        highest = highest.max(g.position().await.0[2]);
+    }
+    assert!(highest < 1.0, "climbed to {highest:.1} m under ground-level targets");
+    assert!(
+        g.wait_armed(false, Duration::from_secs(10)).await,
+        "still armed 15 s after arming"
+    );
+    let after = armed_at.elapsed().as_secs_f64();
+    assert!((8.0..13.0).contains(&after), "disarmed after {after:.1} s");
+}
+

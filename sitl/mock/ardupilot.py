@@ -58,7 +58,8 @@ class ArduPilotPersonality:
             self.mission_ack(src[0], src[1], MAV_MISSION_ERROR, addr)
             self.up = None
             return
-        if self.behaviour == AUTO and self.armed and self.mission_state == "started":
+        if self.behaviour == AUTO and self.armed and self.auto_armed and \
+                self.mission_state == "started":
             # AP_Mission: every write while running restarts the current NAV command from
             # what is now stored at its index
             self.statustext(6, "Auto mission changed, restarted command", addr)

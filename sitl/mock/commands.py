@@ -45,6 +45,8 @@ class Commands:
                 self.statustext(3, f"Mission set current failed: {seq}", addr)
         elif cmd == CMD_MISSION_START:
             r = self.cmd_set_mode_internal_auto()
+            if r == MAV_RESULT_ACCEPTED and self.armed:
+                self.auto_armed = True  # ArduCopter: MISSION_START lets AUTO take off
         elif cmd == CMD_NAV_LAND:
             r = self.set_mode_ap(LAND) if self.ap else self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LAND)
         elif cmd == CMD_NAV_RTL:
@@ -87,6 +89,7 @@ class Commands:
 
     def disarm(self):
         self.armed = False
+        self.auto_armed = False
         self.takeoff_target = None
         self.vel = [0.0, 0.0, 0.0]
         if self.pos[2] < 0:
@@ -143,7 +146,8 @@ class Commands:
             if self.mode not in AP_TAKEOFF_MODES or not self.armed or not self.landed:
                 return MAV_RESULT_FAILED
             self.takeoff_target = [self.pos[0], self.pos[1], -alt]
-            self.landed = False
+            self.auto_armed = True
+            # still landed (for DISARM_DELAY, counted from arming) until it has left the ground
             if self.behaviour == GUIDED:
                 self.sp = None
             return MAV_RESULT_ACCEPTED
@@ -203,5 +207,7 @@ class Commands:
             self.sp = dict(t=t, pos=pos, vel=vel, acc=acc) if not self.ap else None
             return
         if self.takeoff_target is not None and self.ap:
-            return  # ArduPilot ignores guided targets until the takeoff is complete
+            # ArduCopter: a guided target sent during the takeoff climb replaces the takeoff
+            # (one at ground level keeps it on the ground, where DISARM_DELAY disarms it)
+            self.takeoff_target = None
         self.sp = dict(t=t, pos=pos, vel=vel, acc=acc)

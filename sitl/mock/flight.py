@@ -174,6 +174,12 @@ class FlightModel:
     def auto_guidance(self, t):
         if self.mission_state == "complete":
             return self.approach(self.hold, self.wp_speed)
+        if self.ap and not self.auto_armed:
+            if self.landed:
+                # ArduCopter: armed in AUTO on the ground it waits for MISSION_START (or
+                # throttle); unstarted it disarms after DISARM_DELAY
+                return [0.0, 0.0, 0.0]
+            self.auto_armed = True
         if self.nav is None:
             self.mission_state = "started"
             self.next_nav(t)
@@ -290,7 +296,8 @@ class FlightModel:
         elif self.pos[2] < -0.3:
             self.landed = False
         if self.armed and self.landed and self.takeoff_target is None and \
-                not (self.behaviour == AUTO and self.nav is not None) and \
+                not (self.behaviour == AUTO and self.nav is not None and
+                     (self.auto_armed or not self.ap)) and \
                 t - self.landed_since > (DISARM_DELAY_S if self.ap else PX4_DISARM_PRFLT_S):
             # ArduCopter DISARM_DELAY, PX4 COM_DISARM_PRFLT: armed on the ground, not taking off
             sys.stderr.write("mock: auto-disarm (DISARM_DELAY / COM_DISARM_PRFLT)\n")

@@ -74,6 +74,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.mode = STABILIZE if self.ap else (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24)
         self.behaviour = STABILIZE if self.ap else LOITER
         self.px4_int_mode = False  # PX4 requests with MISSION_REQUEST until a MISSION_ITEM_INT
+        self.auto_armed = False  # ArduCopter: AUTO leaves the ground only after MISSION_START/takeoff
         self.reached_pending = None  # ArduPilot: the latest MISSION_ITEM_REACHED of a step
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
