@@ -932,7 +932,10 @@ async fn ardupilot_mock_auto_on_the_ground_waits_for_mission_start() {
     while t.elapsed() < Duration::from_secs(3) {
         highest = highest.max(g.position().await.0[2]);
     }
-    assert!(highest < 0.3, "AUTO took off without MISSION_START: {highest:.1} m");
+    assert!(
+        highest < 0.3,
+        "AUTO took off without MISSION_START: {highest:.1} m"
+    );
     let start = g
         .command(mav::MavCmd::MAV_CMD_MISSION_START, [0.0; 7])
         .await;
@@ -941,7 +944,10 @@ async fn ardupilot_mock_auto_on_the_ground_waits_for_mission_start() {
     while t.elapsed() < Duration::from_secs(6) && highest < 1.0 {
         highest = highest.max(g.position().await.0[2]);
     }
-    assert!(highest >= 1.0, "no climb after MISSION_START: {highest:.1} m");
+    assert!(
+        highest >= 1.0,
+        "no climb after MISSION_START: {highest:.1} m"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -982,7 +988,10 @@ async fn ardupilot_mock_guided_target_replaces_the_takeoff() {
         let p = g.position().await.0;
         reached = p[2] > 18.0 && p[0] > 10.0;
     }
-    assert!(reached, "the target sent during the takeoff was not flown to");
+    assert!(
+        reached,
+        "the target sent during the takeoff was not flown to"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1001,7 +1010,10 @@ async fn ardupilot_mock_ground_level_target_keeps_it_down_until_it_disarms() {
         g.send(position_target([0.0, 0.0, 0.0])).await;
         highest = highest.max(g.position().await.0[2]);
     }
-    assert!(highest < 1.0, "climbed to {highest:.1} m under ground-level targets");
+    assert!(
+        highest < 1.0,
+        "climbed to {highest:.1} m under ground-level targets"
+    );
     assert!(
         g.wait_armed(false, Duration::from_secs(10)).await,
         "still armed 15 s after arming"
@@ -1009,4 +1021,3 @@ async fn ardupilot_mock_ground_level_target_keeps_it_down_until_it_disarms() {
     let after = armed_at.elapsed().as_secs_f64();
     assert!((8.0..13.0).contains(&after), "disarmed after {after:.1} s");
 }
-

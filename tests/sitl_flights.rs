@@ -1,35 +1,618 @@
 //! `skyrelay run` flying the real autopilots (ArduCopter 4.5.7, PX4 1.14 SIH; see
-//! tests/common/sitl.rs), each flight judged from the test's own second telemetry link, not
-//! from the daemon's view of itself: the vehicle's positions against the daemon's first plan
-//! (the dry run of the same mission), its mode and armed state, and how it ends.
+//! tests/common/sitl.rs), each flight judged from the test's own second telemetry link and a
+//! recording relay between the daemon and the vehicle, never from the daemon's view of itself.
 //!
-//! Every flight prints one greppable line:
-//! `SITL-TRACKING stack=… mode=… start=… mean_m=… max_m=… samples=… goal_mean_m=… goal_max_m=…`.
-//! The tracking goals of issue 9 (guided ≤ 1 m mean / 3 m max, mission ≤ 5 m / 15 m) are
-//! printed beside the figure; what is asserted is a safety bound (the vehicle follows the plan
-//! at all, ends holding at height), so a flight that is flown but not yet tracked to the goal
-//! still tells its figure.
+//! One test per stack; each runs its flights in parallel threads, each flight on its own SITL
+//! instance (`SKYRELAY_SITL_PARALLEL` bounds how many fly at once, so boots overlap; pick
+//! flights with `SKYRELAY_SITL_ONLY=name,…`). Both tests of this binary run side by side.
+//!
+//! - The matrix (issue 9 item 2): {mission, guided} × {`--arm`, a pilot (the test arms, takes
+//!   off and switches modes on its own link; the daemon runs without `--arm`)}, each to the
+//!   horizon's end (outcome horizon_end, exit 0, then holding at height). Each prints
+//!   `SITL-FLIGHT stack=… mode=… start=… track_mean_m=… track_max_m=… flown_bps=…
+//!   planned_bps=… ratio=…`: tracking against the daemon's first plan (its dry run) from the
+//!   judge link, and the flown score (issue 13): the judge link's telemetry written as a
+//!   `.tlog` and scored with `skyrelay::record::score_file` against the mission.
+//! - Takeover (issue 10): mid-flight the test's link switches to a hold mode; the relay shows
+//!   nothing but HEARTBEAT from the daemon after it has seen the switch, the vehicle stays in
+//!   the pilot's mode and holds, the daemon exits 5 (pilot_took_over).
+//! - SIGTERM mid-flight (PX4 guided; ArduCopter mission mode after a drift re-plan under
+//!   SIM_WIND_SPD/DIR set on the judge link): exit 0, outcome signal, the vehicle ends holding
+//!   in BRAKE/LOITER (not descending, not flying on).
+//! - SIGTERM during connect, planning, the initial upload and arming (PX4): exit 0 within
+//!   10 s, nothing commanded after it, the vehicle stays on the ground; after the upload phase
+//!   the vehicle holds the previous mission or the whole new one (never a part).
+//! - Re-plans on PX4: drift (MPC_XY_VEL_MAX lowered mid-flight: SIH 1.14 has no wind) and fog
+//!   (FSO_VIS as a UDP JSON line and as a NAMED_VALUE_FLOAT).
 
 mod common;
 
 use common::sitl::*;
+use mavlink::dialects::common::{MavMessage, NAMED_VALUE_FLOAT_DATA};
+use serde_json::Value;
+use std::time::{Duration, Instant};
 
 #[test]
-fn sitl_px4_guided_arm() {
-    matrix_flight(
-        Stack::Px4,
-        FlyMode::Guided,
-        Start::Arm,
-        "sitl_px4_guided_arm",
-    );
+fn sitl_arducopter() {
+    let s = Stack::ArduCopter;
+    fly_all(vec![
+        (
+            "arducopter_mission_arm",
+            Box::new(move || {
+                matrix_flight(s, FlyMode::Mission, Start::Arm, "arducopter_mission_arm")
+            }),
+        ),
+        (
+            "arducopter_mission_pilot",
+            Box::new(move || {
+                matrix_flight(
+                    s,
+                    FlyMode::Mission,
+                    Start::Pilot,
+                    "arducopter_mission_pilot",
+                )
+            }),
+        ),
+        (
+            "arducopter_guided_arm",
+            Box::new(move || {
+                matrix_flight(s, FlyMode::Guided, Start::Arm, "arducopter_guided_arm")
+            }),
+        ),
+        (
+            "arducopter_guided_pilot",
+            Box::new(move || {
+                matrix_flight(s, FlyMode::Guided, Start::Pilot, "arducopter_guided_pilot")
+            }),
+        ),
+        (
+            "arducopter_takeover",
+            Box::new(move || takeover(s, "arducopter_takeover")),
+        ),
+        (
+            "arducopter_wind_drift_then_sigterm",
+            Box::new(|| arducopter_wind_drift_then_sigterm("arducopter_wind_drift_then_sigterm")),
+        ),
+    ]);
 }
 
 #[test]
-fn sitl_px4_guided_pilot() {
-    matrix_flight(
-        Stack::Px4,
-        FlyMode::Guided,
-        Start::Pilot,
-        "sitl_px4_guided_pilot",
+fn sitl_px4() {
+    let s = Stack::Px4;
+    fly_all(vec![
+        (
+            "px4_mission_arm",
+            Box::new(move || matrix_flight(s, FlyMode::Mission, Start::Arm, "px4_mission_arm")),
+        ),
+        (
+            "px4_mission_pilot",
+            Box::new(move || matrix_flight(s, FlyMode::Mission, Start::Pilot, "px4_mission_pilot")),
+        ),
+        (
+            "px4_guided_arm",
+            Box::new(move || matrix_flight(s, FlyMode::Guided, Start::Arm, "px4_guided_arm")),
+        ),
+        (
+            "px4_guided_pilot",
+            Box::new(move || matrix_flight(s, FlyMode::Guided, Start::Pilot, "px4_guided_pilot")),
+        ),
+        (
+            "px4_takeover",
+            Box::new(move || takeover(s, "px4_takeover")),
+        ),
+        (
+            "px4_sigterm_mid_flight",
+            Box::new(move || sigterm_mid_flight(s, FlyMode::Guided, "px4_sigterm_mid_flight")),
+        ),
+        (
+            "px4_sigterm_before_flight",
+            Box::new(|| px4_sigterm_before_flight("px4_sigterm_before_flight")),
+        ),
+        (
+            "px4_drift_replan",
+            Box::new(|| px4_drift_replan("px4_drift_replan")),
+        ),
+        (
+            "px4_fog_replan_udp_json",
+            Box::new(|| fog_replan_udp_json("px4_fog_replan_udp_json")),
+        ),
+        (
+            "px4_fog_replan_named_value_float",
+            Box::new(|| fog_replan_named_value_float("px4_fog_replan_named_value_float")),
+        ),
+    ]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Authority and shutdown (issue 10 items 1, 2, 8)
+
+/// How long the daemon may take to react to a mode change it has been shown (one HEARTBEAT
+/// passed to it): messages already queued (a 10 Hz stream: one or two setpoints).
+const REACTION: Duration = Duration::from_millis(500);
+
+fn describe(recs: &[Rec]) -> Vec<String> {
+    recs.iter()
+        .take(8)
+        .map(|r| format!("{} {:?}", r.name(), r.msg))
+        .collect()
+}
+
+/// Guided `--arm`; at plan time 8 s the test's link switches to a hold mode (a pilot's
+/// takeover): ArduCopter BRAKE (its LOITER follows the throttle stick, which SITL leaves at
+/// the bottom: it would descend), PX4 AUTO.LOITER.
+fn takeover(stack: Stack, test: &str) {
+    let Some(mut fl) = Flight::start(stack, FlyMode::Guided, Start::Arm, &[], test) else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
     );
+    let t_switch = Instant::now();
+    fl.link
+        .set_mode(Mode::Brake)
+        .unwrap_or_else(|e| panic!("{test}: pilot's hold mode: {e}\n{}", fl.explain()));
+    let loiter = stack.custom_mode(Mode::Brake);
+    // The relay's copy of the HEARTBEAT may come a little after the judge link's.
+    let seen = wait_for(Duration::from_secs(3), || {
+        fl.relay.daemon_saw_mode(loiter, t_switch)
+    })
+    .unwrap_or_else(|| panic!("{test}: the relay passed no heartbeat of the pilot's mode"));
+    let (code, timed_out) = fl.daemon.wait(Duration::from_secs(20));
+    let after = fl.relay.commands_since(seen + REACTION);
+    let summary = fl.daemon.summary().unwrap_or_default();
+    println!(
+        "SITL-TAKEOVER stack={} daemon_commands_after_takeover={} exit={code:?} outcome={} \
+         seen_after_s={:.2} test={test}",
+        stack.name(),
+        after.len(),
+        summary["outcome"],
+        seen.duration_since(t_switch).as_secs_f64()
+    );
+    assert!(
+        after.is_empty(),
+        "{test}: the daemon kept commanding after the pilot's mode change (seen {:.2} s after the \
+         switch): {} messages, first {:?}\n{}",
+        seen.duration_since(t_switch).as_secs_f64(),
+        after.len(),
+        describe(&after),
+        fl.explain()
+    );
+    assert!(
+        !timed_out,
+        "{test}: still running 20 s after the takeover\n{}",
+        fl.explain()
+    );
+    // The vehicle stayed in the pilot's mode, armed, and holds.
+    let changed: Vec<(Instant, bool, u32)> = fl
+        .link
+        .heartbeats()
+        .into_iter()
+        .filter(|(t, _, m)| *t > seen + REACTION && *m != loiter)
+        .collect();
+    assert!(
+        changed.is_empty(),
+        "{test}: the vehicle left the pilot's mode: {:?}\n{}",
+        changed.first().map(|c| stack.mode_name(c.2)),
+        fl.explain()
+    );
+    fl.assert_holding(4.0);
+    assert_eq!(
+        summary["outcome"],
+        "pilot_took_over",
+        "{test}: {summary}\n{}",
+        fl.explain()
+    );
+    assert_eq!(code, Some(5), "{test}: exit code\n{}", fl.explain());
+    // Still nothing but HEARTBEAT, over the whole hold.
+    let after = fl.relay.commands_since(seen + REACTION);
+    assert!(after.is_empty(), "{test}: later: {:?}", describe(&after));
+}
+
+/// SIGTERM to a flying daemon; it must end with exit 0, outcome signal, the vehicle holding.
+fn sigterm_now(fl: &mut Flight, phase: &str) {
+    let test = fl.test.clone();
+    let stack = fl.stack;
+    let t_sig = Instant::now();
+    fl.daemon.signal(SIGTERM);
+    let (code, timed_out) = fl.daemon.wait(Duration::from_secs(30));
+    let took = t_sig.elapsed().as_secs_f64();
+    assert!(
+        !timed_out,
+        "{test}: no exit 30 s after SIGTERM\n{}",
+        fl.explain()
+    );
+    let summary = fl.daemon.summary().unwrap_or_default();
+    println!(
+        "SITL-SIGTERM stack={} mode={} phase={phase} exit={code:?} exit_after_s={took:.2} \
+         outcome={} test={test}",
+        stack.name(),
+        fl.mode.arg(),
+        summary["outcome"]
+    );
+    assert_eq!(code, Some(0), "{test}: exit code\n{}", fl.explain());
+    assert_eq!(summary["outcome"], "signal", "{test}: {summary}");
+    // Ends holding: not descending, not flying on, in a hold mode the daemon commanded.
+    fl.assert_holding(4.0);
+    let m = fl.link.custom_mode().unwrap_or(0);
+    assert!(
+        m == stack.custom_mode(Mode::Brake) || m == stack.custom_mode(Mode::Loiter),
+        "{test}: mode after SIGTERM {}",
+        stack.mode_name(m)
+    );
+}
+
+fn sigterm_mid_flight(stack: Stack, mode: FlyMode, test: &str) {
+    let Some(mut fl) = Flight::start(stack, mode, Start::Arm, &[], test) else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(10.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
+    );
+    sigterm_now(&mut fl, "flight");
+}
+
+/// ArduCopter, mission mode `--arm`: at plan time 2 s the judge link sets SIM_WIND_SPD 10 m/s
+/// from the north (SIM_WIND_DIR 0; the plan flies east), the vehicle is pushed off and the
+/// daemon re-plans for drift and uploads while AUTO flies; 3 s after that re-plan took over,
+/// SIGTERM: the vehicle ends holding in the wind.
+fn arducopter_wind_drift_then_sigterm(test: &str) {
+    let Some(mut fl) = Flight::start(Stack::ArduCopter, FlyMode::Mission, Start::Arm, &[], test)
+    else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(2.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
+    );
+    let wind_s = fl.daemon.plan_time().unwrap_or(2.0);
+    assert!(
+        fl.link.set_param("SIM_WIND_DIR", 0.0) && fl.link.set_param("SIM_WIND_SPD", 10.0),
+        "{test}: PARAM_SET SIM_WIND_* not echoed"
+    );
+    let replanned = wait_for(Duration::from_secs(40), || {
+        fl.daemon
+            .status()
+            .last()
+            .filter(|(_, v)| v["plan_generation"].as_u64().unwrap_or(0) >= 1)
+            .map(|(t, _)| *t)
+    });
+    assert!(
+        replanned.is_some(),
+        "{test}: no re-plan within 40 s of the wind\n{}",
+        fl.explain()
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    sigterm_now(&mut fl, "flight-after-drift-replan");
+    let summary = fl.daemon.summary().unwrap_or_default();
+    let drift = replans_with(&summary, "drift");
+    println!(
+        "SITL-DRIFT stack=arducopter wind_set_s={wind_s:.1} drift_replans={} first_at_s={} \
+         replans={} test={test}",
+        drift.len(),
+        drift.first().map_or(Value::Null, |r| r["at_s"].clone()),
+        summary["replans"]
+    );
+    assert!(
+        !drift.is_empty(),
+        "{test}: no drift re-plan under the wind: {summary}"
+    );
+}
+
+/// SIGTERM while connecting (no vehicle on the port), then on PX4 just after it found the
+/// autopilot (planning), at the daemon's first MISSION_COUNT (the initial upload, seen on the
+/// relay) and at its first arm command: each a clean exit (code 0, not the signal's default
+/// action) within 10 s, nothing flies, and after the upload phase the vehicle holds the mission
+/// it held before (seeded by a first flightless run) or the whole new one.
+fn px4_sigterm_before_flight(test: &str) {
+    let mission_file = short_mission_file();
+    let dir = tempfile::tempdir().unwrap();
+    // Connect: nobody answers.
+    {
+        let port = common::free_udp_port();
+        let url = format!("udpin:127.0.0.1:{port}");
+        let mut d = Daemon::spawn(
+            &[
+                "--log",
+                "info",
+                "run",
+                &mission_file,
+                "--connect",
+                &url,
+                "--arm",
+            ],
+            dir.path(),
+        );
+        assert!(
+            wait_for(Duration::from_secs(10), || d
+                .stderr()
+                .contains("connecting")
+                .then_some(()))
+            .is_some(),
+            "{test}: no 'connecting' log line\n{}",
+            d.explain()
+        );
+        std::thread::sleep(Duration::from_millis(300));
+        let t = Instant::now();
+        d.signal(SIGTERM);
+        let (code, timed_out) = d.wait(Duration::from_secs(10));
+        println!(
+            "SITL-SIGTERM phase=connect exit={code:?} exit_after_s={:.2} test={test}",
+            t.elapsed().as_secs_f64()
+        );
+        assert!(
+            !timed_out && code == Some(0),
+            "{test}: connect phase: exit {code:?}\n{}",
+            d.explain()
+        );
+    }
+    let mission = load_mission(&mission_file);
+    let Some(sitl) = Sitl::start(Stack::Px4, mission.site.source, test) else {
+        return;
+    };
+    let link = sitl.link(skyrelay::mission::geo::LocalFrame::from_mission(&mission));
+    link.wait_ready(&sitl);
+    let before = link.mission_count();
+    for phase in ["planning", "upload", "arming"] {
+        let relay = Relay::start(&sitl);
+        let url = relay.daemon_url();
+        let mut d = Daemon::spawn(
+            &[
+                "--log",
+                "info",
+                "run",
+                &mission_file,
+                "--connect",
+                &url,
+                "--arm",
+                "--mode",
+                "mission",
+                "--status-json",
+            ],
+            dir.path(),
+        );
+        let hit = wait_for(Duration::from_secs(60), || match phase {
+            "planning" => d.stderr().contains("autopilot found").then_some(()),
+            _ => relay
+                .daemon_sent()
+                .into_iter()
+                .find(|r| match (&r.msg, phase) {
+                    (MavMessage::MISSION_COUNT(_), "upload") => true,
+                    (MavMessage::COMMAND_LONG(c), "arming") => c.command as u32 == 400,
+                    _ => false,
+                })
+                .map(|_| ()),
+        });
+        assert!(
+            hit.is_some(),
+            "{test}: {phase}: never reached\n{}",
+            d.explain()
+        );
+        let t = Instant::now();
+        d.signal(SIGTERM);
+        let (code, timed_out) = d.wait(Duration::from_secs(10));
+        let summary = d.summary().unwrap_or_default();
+        println!(
+            "SITL-SIGTERM stack=px4 phase={phase} exit={code:?} exit_after_s={:.2} outcome={} \
+             vehicle_mission={} test={test}",
+            t.elapsed().as_secs_f64(),
+            summary["outcome"],
+            summary["vehicle_mission"]
+        );
+        assert!(
+            !timed_out && code == Some(0),
+            "{test}: {phase} phase: exit {code:?}\n{}",
+            d.explain()
+        );
+        // Nothing flies: no takeoff / mission start / arming / mode change sent after the
+        // signal, and the vehicle stays on the ground.
+        let late: Vec<Rec> = relay
+            .commands_since(t + REACTION)
+            .into_iter()
+            .filter(|r| {
+                matches!(&r.msg, MavMessage::COMMAND_LONG(c)
+                if matches!(c.command as u32, 22 | 300 | 176 | 400))
+            })
+            .collect();
+        assert!(
+            late.is_empty(),
+            "{test}: {phase}: sent after SIGTERM: {:?}",
+            describe(&late)
+        );
+        let h = link.height().unwrap_or(0.0);
+        assert!(
+            h < 1.0,
+            "{test}: {phase}: the vehicle is {h:.1} m up after SIGTERM"
+        );
+        // What the vehicle holds after the phase: before the upload, what it held; after a
+        // cut upload, that or the whole mission (PX4 swaps in a mission only when complete).
+        let now = link.mission_count();
+        match phase {
+            "planning" => assert_eq!(now, before, "{test}: planning: the mission changed"),
+            "upload" => assert!(
+                now == before || now.is_some_and(|n| n > 2),
+                "{test}: upload: the vehicle holds {now:?} items (before {before:?})"
+            ),
+            _ => {}
+        }
+        // Disarmed (the daemon disarms what it armed, or PX4 after COM_DISARM_PRFLT).
+        let disarmed = wait_for(Duration::from_secs(15), || (!link.armed()).then_some(()));
+        assert!(
+            disarmed.is_some(),
+            "{test}: {phase}: still armed 15 s after SIGTERM"
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Re-plans on PX4
+
+/// drift_m and drift_hold_s of tests/data/daemon-short.toml.
+const DRIFT_M: f64 = 25.0;
+const DRIFT_HOLD_S: f64 = 3.0;
+
+fn replans_with(summary: &Value, what: &str) -> Vec<Value> {
+    summary["replans"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter(|r| r["reason"].as_str().unwrap_or("").contains(what))
+                .cloned()
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Guided `--arm`; at plan time 5 s the test's link lowers MPC_XY_VEL_MAX to 4 m/s, the
+/// vehicle falls behind the 10 m/s plan: a drift re-plan drift_hold_s after it went beyond
+/// drift_m, seen from the judge link.
+fn px4_drift_replan(test: &str) {
+    let Some(mut fl) = Flight::start(Stack::Px4, FlyMode::Guided, Start::Arm, &[], test) else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(5.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
+    );
+    assert!(
+        fl.link.set_param("MPC_XY_VEL_MAX", 4.0),
+        "{test}: PARAM_SET MPC_XY_VEL_MAX not echoed"
+    );
+    let (code, _) = fl.finish();
+    let summary = fl.daemon.summary().unwrap_or_default();
+    let drift = replans_with(&summary, "drift");
+    assert!(
+        !drift.is_empty(),
+        "{test}: no drift re-plan: {summary}\n{}",
+        fl.explain()
+    );
+    let at = drift[0]["triggered_s"]
+        .as_f64()
+        .or(drift[0]["at_s"].as_f64())
+        .unwrap();
+    // From the test's telemetry: when the vehicle first went beyond drift_m from the plan
+    // and stayed there up to the trigger.
+    let epoch = fl.daemon.plan_epoch().expect("plan epoch");
+    let mut since: Option<f64> = None;
+    for (t, p) in fl.link.positions() {
+        let Some(pt) = t.checked_duration_since(epoch).map(|d| d.as_secs_f64()) else {
+            continue;
+        };
+        if pt > at {
+            break;
+        }
+        let Some(q) = fl.plan.at(pt) else { continue };
+        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+        if d > DRIFT_M {
+            since.get_or_insert(pt);
+        } else {
+            since = None;
+        }
+    }
+    println!(
+        "SITL-DRIFT stack=px4 triggered_s={at:.2} beyond_drift_since_s={since:?} \
+         daemon_drift_since_s={} exit={code:?} outcome={} test={test}",
+        drift[0]["drift_since_s"], summary["outcome"]
+    );
+    let since = since.unwrap_or_else(|| {
+        panic!(
+            "{test}: the vehicle was never {DRIFT_M} m off the plan before the re-plan at {at:.1} s"
+        )
+    });
+    let lag = at - since;
+    assert!(
+        (DRIFT_HOLD_S - 1.0..=DRIFT_HOLD_S + 2.0).contains(&lag),
+        "{test}: re-plan {lag:.2} s after the vehicle went beyond {DRIFT_M} m (hold {DRIFT_HOLD_S} s)"
+    );
+    assert!(
+        matches!(summary["outcome"].as_str(), Some("horizon_end")),
+        "{test}: {summary}"
+    );
+}
+
+/// The fog re-plan; `inject` sends FSO_VIS 0.2 km at plan time 8 s; afterwards the vehicle,
+/// from the judge link, flies closer to S than the first plan would have.
+fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
+    let Some(mut fl) = Flight::start(Stack::Px4, FlyMode::Guided, Start::Arm, extra, test) else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
+    );
+    let t_sent = Instant::now();
+    let sent_s = fl.daemon.plan_time().unwrap();
+    inject(&fl);
+    let (code, _) = fl.finish();
+    let summary = fl.daemon.summary().unwrap_or_default();
+    let fog = replans_with(&summary, "visibility");
+    assert!(
+        !fog.is_empty(),
+        "{test}: no visibility re-plan: {summary}\n{}",
+        fl.explain()
+    );
+    let at = fog[0]["at_s"].as_f64().unwrap();
+    let epoch = fl.daemon.plan_epoch().expect("plan epoch");
+    let (mut dv, mut dp, mut n) = (0.0, 0.0, 0);
+    for (t, p) in fl.link.positions() {
+        if t < t_sent {
+            continue;
+        }
+        let pt = t.duration_since(epoch).as_secs_f64();
+        if pt < at + 8.0 {
+            continue;
+        }
+        let Some(q) = fl.plan.at(pt) else { continue };
+        dv += p[0].hypot(p[1]);
+        dp += q[0].hypot(q[1]);
+        n += 1;
+    }
+    assert!(n > 50, "{test}: {n} positions after the re-plan");
+    let (dv, dp) = (dv / n as f64, dp / n as f64);
+    println!(
+        "SITL-FOG stack=px4 sent_s={sent_s:.2} replan_at_s={at:.2} vehicle_mean_dist_from_S_m={dv:.1} \
+         first_plan_mean_dist_m={dp:.1} exit={code:?} outcome={} test={test}",
+        summary["outcome"]
+    );
+    assert!(
+        at - sent_s < 5.0,
+        "{test}: re-plan at {at:.1} s for an estimate sent at {sent_s:.1} s"
+    );
+    assert!(
+        dv < dp - 5.0,
+        "{test}: after the fog re-plan the vehicle is {dv:.1} m from S on average, the first plan {dp:.1} m"
+    );
+    assert_eq!(code, Some(0), "{test}\n{}", fl.explain());
+}
+
+fn fog_replan_udp_json(test: &str) {
+    let port = common::free_udp_port();
+    let est = format!("udp:127.0.0.1:{port}");
+    fog_replan(test, &["--estimates", &est], |_| {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.send_to(b"{\"FSO_VIS\": 0.2}\n", ("127.0.0.1", port))
+            .unwrap();
+    });
+}
+
+/// NAMED_VALUE_FLOAT "FSO_VIS" from component 191 of the vehicle's system (an onboard sensor
+/// process), injected by the relay into the daemon's link next to the vehicle's own traffic.
+fn fog_replan_named_value_float(test: &str) {
+    fog_replan(test, &[], |fl| {
+        let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+            time_boot_ms: 0,
+            value: 0.2,
+            name: "FSO_VIS".into(),
+        });
+        for _ in 0..3 {
+            fl.relay.inject_to_daemon(fl.link.target.0, 191, &msg);
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    });
 }
