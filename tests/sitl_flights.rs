@@ -322,7 +322,7 @@ fn arducopter_wind_drift_then_sigterm(test: &str) {
 /// action) within 10 s, nothing flies, and after the upload phase the vehicle holds the mission
 /// it held before (seeded by a first flightless run) or the whole new one.
 fn px4_sigterm_before_flight(test: &str) {
-    let mission_file = short_mission_file();
+    let mission_file = short_mission_file_for(Stack::Px4);
     let dir = tempfile::tempdir().unwrap();
     // Connect: nobody answers.
     {
@@ -550,8 +550,21 @@ fn px4_drift_replan(test: &str) {
 
 /// The fog re-plan; `inject` sends FSO_VIS 0.2 km at plan time 8 s; afterwards the vehicle,
 /// from the judge link, flies closer to S than the first plan would have.
+///
+/// The bundled 10 m/s mission with `--vehicle-limits ignore`: the 7.5 m/s PX4 copy flies at
+/// its speed limit all the way under fog too (the re-plan does not change its shape: 199.9 m
+/// against 200.0 m from S), the 10 m/s one turns back toward S.
 fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
-    let Some(mut fl) = Flight::start(Stack::Px4, FlyMode::Guided, Start::Arm, extra, test) else {
+    let mut args = vec!["--vehicle-limits", "ignore"];
+    args.extend_from_slice(extra);
+    let Some(mut fl) = Flight::start_mission(
+        Stack::Px4,
+        FlyMode::Guided,
+        Start::Arm,
+        &args,
+        test,
+        &short_mission_file(),
+    ) else {
         return;
     };
     assert!(

@@ -8,6 +8,7 @@ use super::status::Outcome;
 use super::RunMode;
 use crate::mavlink::guided::{self, SetpointNed, SetpointSource};
 use crate::mission::geo::LocalFrame;
+use crate::mission::setpoints::feed_forward_accel;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::watch;
@@ -24,6 +25,7 @@ pub(super) fn plan_setpoint(
     frame: &LocalFrame,
     origin: [f64; 3],
     a_max: f64,
+    drag_per_s: f64,
     tau: f64,
 ) -> SetpointNed {
     // S in the vehicle's LOCAL_NED frame is minus the origin's position relative to S.
@@ -34,7 +36,7 @@ pub(super) fn plan_setpoint(
         return SetpointNed {
             pos: sp.pos_ned,
             vel: sp.vel_ned,
-            acc: sp.acc_ned,
+            acc: feed_forward_accel(sp.acc_ned, sp.vel_ned, drag_per_s),
         };
     }
     let sp = crate::mission::setpoints::setpoint_at(&plan.plan, frame, end - plan.t0_s, offset);
@@ -56,10 +58,11 @@ pub(super) fn plan_setpoint(
     if tau - end >= t_stop {
         return SetpointNed::hold(pos);
     }
+    let vel = [u[0] * vs, u[1] * vs, 0.0];
     SetpointNed {
         pos,
-        vel: [u[0] * vs, u[1] * vs, 0.0],
-        acc: [-u[0] * a_max, -u[1] * a_max, 0.0],
+        vel,
+        acc: feed_forward_accel([-u[0] * a_max, -u[1] * a_max, 0.0], vel, drag_per_s),
     }
 }
 
@@ -68,6 +71,14 @@ pub(super) fn hold_source(pos: [f64; 3]) -> SetpointSource {
 }
 
 impl Flight {
+    /// The airframe's linear drag per unit mass fed forward with the guided stream's
+    /// acceleration, 1/s: PX4 SIH's SIH_KDV / SIH_MASS from the vehicle limits read after
+    /// connect (1 /s on PX4 1.14's sihsim_quadx: without it PX4's position controller, which
+    /// models no drag, lags the plan); 0 elsewhere and with `--vehicle-limits ignore`.
+    fn drag_per_s(&self) -> f64 {
+        self.checks.limits.as_ref().map_or(0.0, |l| l.drag_per_s)
+    }
+
     /// Seconds the braking after the active plan's end takes.
     fn brake_time_s(&self) -> f64 {
         let k = self.active.sample(self.active.end_s());
@@ -84,6 +95,7 @@ impl Flight {
         let frame = self.frame;
         let origin = self.origin_ned;
         let a_max = self.cfg.mission.vehicle.a_max_mps2;
+        let drag = self.drag_per_s();
         let shift = self
             .epoch
             .map_or(0.0, |e| (e - self.stream_epoch).as_secs_f64());
@@ -93,7 +105,7 @@ impl Flight {
                 Some(n) if tau >= n.t0_s => n,
                 _ => &old,
             };
-            plan_setpoint(p, &frame, origin, a_max, tau)
+            plan_setpoint(p, &frame, origin, a_max, drag, tau)
         })
     }
 
@@ -104,6 +116,7 @@ impl Flight {
             &self.frame,
             self.origin_ned,
             self.cfg.mission.vehicle.a_max_mps2,
+            self.drag_per_s(),
             0.0,
         )
     }
@@ -208,7 +221,7 @@ mod tests {
         let p = ActivePlan::new(line_plan(&m, 10, 10.0), 5.0, 0);
         let a_max = 2.0;
         let origin = [1.0, -2.0, 0.5];
-        let at = |tau| plan_setpoint(&p, &frame, origin, a_max, tau);
+        let at = |tau| plan_setpoint(&p, &frame, origin, a_max, 0.0, tau);
         let end = at(15.0);
         assert!((end.vel[1] - 10.0).abs() < 1e-9, "{end:?}");
         let dt = 0.1;
@@ -234,5 +247,29 @@ mod tests {
         let start = at(5.0);
         assert!((start.pos[0] + 1.0).abs() < 1e-6 && (start.pos[1] - 2.0).abs() < 1e-6);
         assert!((start.pos[2] - (-(m.site.altitude_m) - 0.5)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_stream_feeds_the_drag_forward_at_the_plans_velocity() {
+        let m = mission();
+        let frame = LocalFrame::from_mission(&m);
+        let p = ActivePlan::new(line_plan(&m, 10, 10.0), 0.0, 0);
+        let origin = [0.0; 3];
+        for tau in [3.0, 9.5, 11.0] {
+            let plain = plan_setpoint(&p, &frame, origin, 2.0, 0.0, tau);
+            let fed = plan_setpoint(&p, &frame, origin, 2.0, 1.0, tau);
+            assert_eq!(plain.pos, fed.pos);
+            assert_eq!(plain.vel, fed.vel);
+            for k in 0..2 {
+                assert!(
+                    (fed.acc[k] - (plain.acc[k] + plain.vel[k])).abs() < 1e-12,
+                    "{tau}: {plain:?} {fed:?}"
+                );
+            }
+            assert_eq!(fed.acc[2], plain.acc[2]);
+        }
+        // Cruising east at 10 m/s: 10 m/s² of drag to overcome.
+        let c = plan_setpoint(&p, &frame, origin, 2.0, 1.0, 3.0);
+        assert!((c.acc[1] - 10.0).abs() < 1e-6, "{c:?}");
     }
 }

@@ -1632,22 +1632,22 @@ impl Bounds {
             max_m: gx,
             ratio: mode.ratio_goal(),
         };
-        // Measured 19:05-19:12 UTC (load average 7-10): ArduCopter guided 0.50-0.51 / 1.94-1.96 m,
+        // Measured 19:05-19:45 UTC (load average 7-10): ArduCopter guided 0.50-0.51 / 1.80-1.96 m,
         // ratio 1.002 (goals met); ArduCopter mission 17.9-18.3 / 43.6-44.2 m, ratio 0.37 (a
         // vehicle hovering at S scores 0.33: the tracking bound is what fails a broken flight
-        // there); PX4 guided 13.6-16.6 / 22.7-24.2 m, ratio 0.87-0.89 (the bundled 10 m/s plan is
-        // beyond SIH's 9.8 m/s top speed); PX4 mission 14.4-16.5 / 32.5-37.3 m, ratio 0.71-0.75.
+        // there); PX4 guided (daemon-short-px4.toml, 7.5 m/s, drag fed forward) 0.60-0.71 /
+        // 1.34-2.96 m, ratio 0.998-0.999; PX4 mission 15.2-15.4 / 28.3-28.4 m, ratio 0.835.
         match (stack, mode) {
             (Stack::ArduCopter, FlyMode::Guided) => goal,
             (Stack::Px4, FlyMode::Guided) => Bounds {
-                mean_m: 25.0,
-                max_m: 50.0,
-                ratio: 0.75,
+                mean_m: gm,
+                max_m: 5.0,
+                ratio: mode.ratio_goal(),
             },
             (Stack::Px4, FlyMode::Mission) => Bounds {
                 mean_m: 40.0,
                 max_m: 90.0,
-                ratio: 0.55,
+                ratio: 0.70,
             },
             (Stack::ArduCopter, FlyMode::Mission) => Bounds {
                 mean_m: 40.0,
@@ -1671,6 +1671,8 @@ pub struct Flight {
     pub daemon: Daemon,
     pub plan: PlannedPath,
     pub test: String,
+    /// The mission file flown.
+    pub mission_file: String,
 }
 
 impl Flight {
@@ -1683,7 +1685,26 @@ impl Flight {
         extra: &[&str],
         test: &str,
     ) -> Option<Self> {
-        let mission_file = short_mission_file_for(stack);
+        Self::start_mission(
+            stack,
+            mode,
+            start,
+            extra,
+            test,
+            &short_mission_file_for(stack),
+        )
+    }
+
+    /// [`Flight::start`] with another mission file.
+    pub fn start_mission(
+        stack: Stack,
+        mode: FlyMode,
+        start: Start,
+        extra: &[&str],
+        test: &str,
+        mission_file: &str,
+    ) -> Option<Self> {
+        let mission_file = mission_file.to_string();
         let mission = load_mission(&mission_file);
         let plan = PlannedPath::dry_run(&mission_file);
         let sitl = Sitl::start(stack, mission.site.source, test)?;
@@ -1719,6 +1740,7 @@ impl Flight {
             daemon,
             plan,
             test: test.to_string(),
+            mission_file,
         })
     }
 
@@ -1981,7 +2003,11 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
     let brake_m = match mode {
         FlyMode::Guided => {
             let v = fl.plan.end_speed();
-            v * v / (2.0 * load_mission(&short_mission_file()).vehicle.a_max_mps2)
+            v * v
+                / (2.0
+                    * load_mission(&short_mission_file_for(stack))
+                        .vehicle
+                        .a_max_mps2)
         }
         FlyMode::Mission => 0.0,
     };
@@ -2085,7 +2111,7 @@ impl Flight {
             .checked_duration_since(first)
             .ok_or("plan epoch before the first fix")?
             .as_secs_f64();
-        let mission = load_mission(&short_mission_file());
+        let mission = load_mission(&self.mission_file);
         let s = score_file(
             &mission,
             &path,
