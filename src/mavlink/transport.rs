@@ -153,6 +153,24 @@ pub struct Link {
     _tasks: Arc<Tasks>,
 }
 
+/// The next message on `rx` before `end`, or `None` once `end` passes; a receiver that lagged
+/// skips ahead, a closed link is [`LinkError::Closed`].
+pub async fn recv_before(
+    rx: &mut broadcast::Receiver<Received>,
+    end: tokio::time::Instant,
+) -> Result<Option<Received>, LinkError> {
+    loop {
+        match tokio::time::timeout_at(end, rx.recv()).await {
+            Err(_) => return Ok(None),
+            Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
+            Ok(Err(broadcast::error::RecvError::Closed)) => {
+                return Err(LinkError::Closed("link dropped".into()))
+            }
+            Ok(Ok(r)) => return Ok(Some(r)),
+        }
+    }
+}
+
 /// Parses `SYS:COMP`.
 pub fn parse_target(value: &str) -> Result<(u8, u8), LinkError> {
     let bad = |reason: &str| LinkError::BadTarget {
@@ -399,32 +417,22 @@ impl Link {
             }
             let deadline = tokio::time::Instant::now() + timeout;
             send_next = true;
-            loop {
-                let got = tokio::time::timeout_at(deadline, rx.recv()).await;
-                match got {
-                    Err(_) => break,
-                    Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
-                    Ok(Err(broadcast::error::RecvError::Closed)) => {
-                        return Err(LinkError::Closed("link dropped".into()))
+            while let Some(m) = recv_before(&mut rx, deadline).await? {
+                let (h, msg) = &*m;
+                if h.system_id != u32::from(target.system) {
+                    continue;
+                }
+                if let MavMessage::COMMAND_ACK(ack) = msg {
+                    if ack.command != command
+                        || !self.is_for_us(ack.target_system, ack.target_component)
+                    {
+                        continue;
                     }
-                    Ok(Ok(m)) => {
-                        let (h, msg) = &*m;
-                        if h.system_id != u32::from(target.system) {
-                            continue;
-                        }
-                        if let MavMessage::COMMAND_ACK(ack) = msg {
-                            if ack.command != command
-                                || !self.is_for_us(ack.target_system, ack.target_component)
-                            {
-                                continue;
-                            }
-                            if ack.result == MavResult::MAV_RESULT_IN_PROGRESS {
-                                send_next = false;
-                                break;
-                            }
-                            return Ok(ack.result);
-                        }
+                    if ack.result == MavResult::MAV_RESULT_IN_PROGRESS {
+                        send_next = false;
+                        break;
                     }
+                    return Ok(ack.result);
                 }
             }
         }

@@ -9,10 +9,11 @@
 use crate::autopilot::Autopilot;
 use crate::config::Scheme;
 use crate::mission::geo::LocalFrame;
+use crate::mission::plot::{self, Line, Panel};
 use crate::mission::setpoints::{self, LimitError, LimitsUsed, Setpoint};
 use crate::mission::waypoints::{self, MissionOptions, MissionPlan, WaypointError};
 use crate::mission::wpl;
-use crate::trajectory::Plan;
+use crate::trajectory::{Plan, Slot};
 use num_traits::ToPrimitive;
 use serde_json::{json, Value};
 use std::fmt::{self, Write as _};
@@ -484,162 +485,79 @@ fn round7(v: f64) -> f64 {
     (v * 1e7).round() / 1e7
 }
 
-fn span(vals: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in vals.filter(|v| v.is_finite()) {
-        lo = lo.min(v);
-        hi = hi.max(v);
-    }
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    let pad = ((hi - lo) * 0.05).max(1e-9 + hi.abs() * 0.01).max(1.0e-6);
-    (lo - pad, hi + pad)
-}
-
 /// plan.svg: x(t) and y(t) with the mission's waypoints (like the paper's trajectory figures),
 /// the relay queue Q(t), and both links' rates over time.
 pub fn plan_svg(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
-    use plotters::prelude::*;
-    let perr = |e: &dyn std::fmt::Display| ExportError::Plot(e.to_string());
+    use plotters::style::{Color, RGBColor, BLACK, BLUE, CYAN, GREEN, MAGENTA, RED};
     let slots = &plan.slots;
     let t0 = slots.first().map_or(0.0, |s| s.t_s);
     let t1 = plan.end_time_s().max(t0 + 1e-3);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (1000, 1100)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| perr(&e))?;
-        let title = format!(
-            "{} — {} — {:.4e} bit/s average throughput",
-            plan.parameters.name, plan.summary.scheme, plan.summary.avg_throughput_bps
-        );
-        let root = root
-            .titled(&title, ("sans-serif", 20))
-            .map_err(|e| perr(&e))?;
-        let areas = root.split_evenly((3, 1));
+    let title = format!(
+        "{} — {} — {:.4e} bit/s average throughput",
+        plan.parameters.name, plan.summary.scheme, plan.summary.avg_throughput_bps
+    );
+    let series = |f: fn(&Slot) -> f64| slots.iter().map(|s| (s.t_s, f(s))).collect::<Vec<_>>();
+    let dist = plan.parameters.destination_distance_m();
 
-        // (a) trajectory.
-        let (lo, hi) = span(
-            slots
-                .iter()
-                .flat_map(|s| [s.x_m, s.y_m])
-                .chain([0.0, plan.parameters.destination_distance_m()]),
-        );
-        let mut c = ChartBuilder::on(&areas[0])
-            .margin(12)
-            .x_label_area_size(35)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t0..t1, lo..hi)
-            .map_err(|e| perr(&e))?;
-        c.configure_mesh()
-            .x_desc("t (s)")
-            .y_desc("position (m)")
-            .draw()
-            .map_err(|e| perr(&e))?;
-        c.draw_series(LineSeries::new(slots.iter().map(|s| (s.t_s, s.x_m)), &BLUE))
-            .map_err(|e| perr(&e))?
-            .label("x(t): toward D")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
-        c.draw_series(LineSeries::new(
-            slots.iter().map(|s| (s.t_s, s.y_m)),
-            &GREEN,
-        ))
-        .map_err(|e| perr(&e))?
-        .label("y(t)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREEN));
-        let wps: Vec<(f64, f64)> = mp
-            .waypoints
+    // (a) trajectory.
+    let legs: Vec<(f64, f64)> = mp
+        .waypoints
+        .iter()
+        .flat_map(|w| [(w.arrival_s, w.x_m), (w.departure_s(), w.x_m)])
+        .collect();
+    let trajectory = Panel::new(
+        "position (m)",
+        plot::span(slots.iter().flat_map(|s| [s.x_m, s.y_m]).chain([0.0, dist])),
+        vec![
+            Line::new("x(t): toward D", BLUE, 1, series(|s| s.x_m)),
+            Line::new("y(t)", GREEN, 1, series(|s| s.y_m)),
+            Line::new(
+                format!("mission legs x ({} waypoints)", mp.waypoints.len()),
+                RED,
+                1,
+                legs,
+            )
+            .with_dots(mp.waypoints.iter().map(|w| (w.arrival_s, w.x_m)).collect()),
+            Line::new("D", BLACK.mix(0.4), 1, vec![(t0, dist), (t1, dist)]),
+        ],
+    );
+
+    // (b) queue.
+    let (_, qhi) = plot::span(slots.iter().map(|s| s.queue_bits / 1e6).chain([0.0]));
+    let queue = Panel::new(
+        "queue Q (Mbit)",
+        (0.0, qhi.max(1e-3)),
+        vec![Line::new(
+            "Q(t)",
+            MAGENTA,
+            1,
+            series(|s| s.queue_bits / 1e6),
+        )],
+    );
+
+    // (c) rates.
+    let (_, rhi) = plot::span(
+        slots
             .iter()
-            .flat_map(|w| [(w.arrival_s, w.x_m), (w.departure_s(), w.x_m)])
-            .collect();
-        c.draw_series(LineSeries::new(wps.iter().copied(), RED.stroke_width(1)))
-            .map_err(|e| perr(&e))?
-            .label(format!("mission legs x ({} waypoints)", mp.waypoints.len()))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
-        c.draw_series(
-            mp.waypoints
-                .iter()
-                .map(|w| Circle::new((w.arrival_s, w.x_m), 3, RED.filled())),
-        )
-        .map_err(|e| perr(&e))?;
-        let dist = plan.parameters.destination_distance_m();
-        c.draw_series(LineSeries::new([(t0, dist), (t1, dist)], BLACK.mix(0.4)))
-            .map_err(|e| perr(&e))?
-            .label("D")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| perr(&e))?;
-
-        // (b) queue.
-        let (_, qhi) = span(slots.iter().map(|s| s.queue_bits / 1e6).chain([0.0]));
-        let mut c = ChartBuilder::on(&areas[1])
-            .margin(12)
-            .x_label_area_size(35)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t0..t1, 0.0..qhi.max(1e-3))
-            .map_err(|e| perr(&e))?;
-        c.configure_mesh()
-            .x_desc("t (s)")
-            .y_desc("queue Q (Mbit)")
-            .draw()
-            .map_err(|e| perr(&e))?;
-        c.draw_series(LineSeries::new(
-            slots.iter().map(|s| (s.t_s, s.queue_bits / 1e6)),
-            &MAGENTA,
-        ))
-        .map_err(|e| perr(&e))?
-        .label("Q(t)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], MAGENTA));
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| perr(&e))?;
-
-        // (c) rates.
-        let (_, rhi) = span(
-            slots
-                .iter()
-                .flat_map(|s| [s.r_fso_bps, s.r_rf_bps, s.c_sr_bps, s.c_rd_bps])
-                .map(|v| v / 1e6)
-                .chain([0.0]),
-        );
-        let mut c = ChartBuilder::on(&areas[2])
-            .margin(12)
-            .x_label_area_size(35)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t0..t1, 0.0..rhi.max(1e-3))
-            .map_err(|e| perr(&e))?;
-        c.configure_mesh()
-            .x_desc("t (s)")
-            .y_desc("rate (Mbit/s)")
-            .draw()
-            .map_err(|e| perr(&e))?;
-        type Column = fn(&crate::trajectory::Slot) -> f64;
-        let series: [(&str, RGBColor, Column); 4] = [
-            ("R_FSO (S→R link)", BLUE, |s| s.r_fso_bps),
-            ("R_RF (R→D link)", RED, |s| s.r_rf_bps),
-            ("C_SR (planned)", CYAN, |s| s.c_sr_bps),
-            ("C_RD (planned)", RGBColor(255, 140, 0), |s| s.c_rd_bps),
-        ];
-        for (label, color, f) in series {
-            c.draw_series(LineSeries::new(
-                slots.iter().map(|s| (s.t_s, f(s) / 1e6)),
-                color,
-            ))
-            .map_err(|e| perr(&e))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| perr(&e))?;
-        root.present().map_err(|e| perr(&e))?;
-    }
-    Ok(svg)
+            .flat_map(|s| [s.r_fso_bps, s.r_rf_bps, s.c_sr_bps, s.c_rd_bps])
+            .map(|v| v / 1e6)
+            .chain([0.0]),
+    );
+    let rates = Panel::new(
+        "rate (Mbit/s)",
+        (0.0, rhi.max(1e-3)),
+        vec![
+            Line::new("R_FSO (S→R link)", BLUE, 1, series(|s| s.r_fso_bps / 1e6)),
+            Line::new("R_RF (R→D link)", RED, 1, series(|s| s.r_rf_bps / 1e6)),
+            Line::new("C_SR (planned)", CYAN, 1, series(|s| s.c_sr_bps / 1e6)),
+            Line::new(
+                "C_RD (planned)",
+                RGBColor(255, 140, 0),
+                1,
+                series(|s| s.c_rd_bps / 1e6),
+            ),
+        ],
+    );
+    plot::stacked_svg(&title, "t (s)", (t0, t1), &[trajectory, queue, rates])
+        .map_err(ExportError::Plot)
 }

@@ -6,7 +6,7 @@
 //! [`check_limits`] proves it sample by sample. Positions are NED relative to S plus the
 //! caller's offset of S from the vehicle's LOCAL_NED origin (the EKF origin; the mock uses
 //! home); the flight height is constant, so the vertical velocity and acceleration are 0.
-//! The MAVLink message itself is [`crate::mavlink::guided::setpoint`].
+//! The MAVLink message itself is built by the protocol layer (`mavlink::guided::setpoint`).
 
 use crate::mission::geo::LocalFrame;
 use crate::trajectory::Plan;

@@ -83,15 +83,7 @@ impl DownloadMachine {
     }
 
     fn item_timer(&self) -> Duration {
-        if self.cfg.adaptive_timeout {
-            self.rtt.timer(
-                self.cfg.min_item_timeout,
-                self.cfg.item_timeout,
-                self.backoff,
-            )
-        } else {
-            self.cfg.item_timeout
-        }
+        self.cfg.item_timer(&self.rtt, self.backoff)
     }
 
     /// Advances the machine by one event that happened at `now` (see

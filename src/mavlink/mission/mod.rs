@@ -49,7 +49,7 @@ pub use rtt::RttEstimator;
 pub use upload::{AckState, UploadMachine, UploadOutcome, SILENT_BURST, SPECULATION_WINDOW};
 pub use verify::{compare_missions, confirms_current, next_nav};
 
-use super::transport::{Link, LinkError};
+use super::transport::{recv_before, Link, LinkError};
 use crate::autopilot::Autopilot;
 use ::mavlink::dialects::common::{
     MavCmd, MavMessage, MavMissionResult, MavMissionType, MavResult, MISSION_CLEAR_ALL_DATA,
@@ -57,7 +57,6 @@ use ::mavlink::dialects::common::{
 };
 use driver::{drive, relevant, target_of};
 use std::time::Duration;
-use tokio::sync::broadcast;
 
 /// Timeouts, retry budget and options of the mission protocol.
 #[derive(Debug, Clone)]
@@ -119,6 +118,16 @@ impl Default for UploadConfig {
 }
 
 impl UploadConfig {
+    /// The item timer to arm: measured from `rtt`, doubled per timeout in a row (`backoff`),
+    /// when [`Self::adaptive_timeout`] is on, else the fixed `item_timeout`.
+    pub(crate) fn item_timer(&self, rtt: &RttEstimator, backoff: u32) -> Duration {
+        if self.adaptive_timeout {
+            rtt.timer(self.min_item_timeout, self.item_timeout, backoff)
+        } else {
+            self.item_timeout
+        }
+    }
+
     /// Checks every field; errors name the field and the allowed range.
     pub fn validate(&self) -> Result<(), MissionError> {
         let check = |field: &'static str, d: Duration| {
@@ -330,32 +339,23 @@ pub async fn clear(link: &Link, cfg: &UploadConfig) -> Result<(), MissionError> 
     for attempt in 0..=cfg.retries {
         link.send(&msg).await.map_err(link_err)?;
         let end = tokio::time::Instant::now() + cfg.ack_timeout;
-        loop {
-            match tokio::time::timeout_at(end, rx.recv()).await {
-                Err(_) => break,
-                Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
-                Ok(Err(broadcast::error::RecvError::Closed)) => {
-                    return Err(link_err(LinkError::Closed("link dropped".into())))
+        while let Some(r) = recv_before(&mut rx, end).await.map_err(link_err)? {
+            if !relevant(link, tgt, &r) {
+                continue;
+            }
+            if let MavMessage::MISSION_ACK(a) = &r.1 {
+                if a.mission_type != cfg.mission_type {
+                    continue;
                 }
-                Ok(Ok(r)) => {
-                    if !relevant(link, tgt, &r) {
-                        continue;
-                    }
-                    if let MavMessage::MISSION_ACK(a) = &r.1 {
-                        if a.mission_type != cfg.mission_type {
-                            continue;
-                        }
-                        return match a.mavtype {
-                            MavMissionResult::MAV_MISSION_ACCEPTED => Ok(()),
-                            res => Err(MissionError::rejected(
-                                Step::Clear,
-                                res,
-                                None,
-                                PreviousMission::Intact,
-                            )),
-                        };
-                    }
-                }
+                return match a.mavtype {
+                    MavMissionResult::MAV_MISSION_ACCEPTED => Ok(()),
+                    res => Err(MissionError::rejected(
+                        Step::Clear,
+                        res,
+                        None,
+                        PreviousMission::Intact,
+                    )),
+                };
             }
         }
         tracing::debug!("MISSION_CLEAR_ALL attempt {} unanswered", attempt + 1);
@@ -428,40 +428,24 @@ pub async fn set_current_in(
             link.send(&legacy).await.map_err(link_err)?;
         }
         let end = tokio::time::Instant::now() + cfg.ack_timeout;
-        loop {
-            match tokio::time::timeout_at(end, rx.recv()).await {
-                Err(_) => break,
-                Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
-                Ok(Err(broadcast::error::RecvError::Closed)) => {
-                    return Err(link_err(LinkError::Closed("link dropped".into())))
+        while let Some(r) = recv_before(&mut rx, end).await.map_err(link_err)? {
+            if r.0.system_id != u32::from(tgt.0) {
+                continue;
+            }
+            match &r.1 {
+                MavMessage::COMMAND_ACK(a)
+                    if a.command == MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT
+                        && a.result == MavResult::MAV_RESULT_ACCEPTED
+                        && link.is_for_us(a.target_system, a.target_component) =>
+                {
+                    acked = true;
                 }
-                Ok(Ok(r)) => {
-                    if r.0.system_id != u32::from(tgt.0) {
-                        continue;
-                    }
-                    match &r.1 {
-                        MavMessage::COMMAND_ACK(a)
-                            if a.command == MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT
-                                && a.result == MavResult::MAV_RESULT_ACCEPTED
-                                && link.is_for_us(a.target_system, a.target_component) =>
-                        {
-                            acked = true;
-                        }
-                        MavMessage::MISSION_CURRENT(c)
-                            if acked
-                                && confirms_current(
-                                    autopilot,
-                                    mission,
-                                    seq,
-                                    !use_legacy,
-                                    c.seq,
-                                ) =>
-                        {
-                            return Ok(c.seq);
-                        }
-                        _ => {}
-                    }
+                MavMessage::MISSION_CURRENT(c)
+                    if acked && confirms_current(autopilot, mission, seq, !use_legacy, c.seq) =>
+                {
+                    return Ok(c.seq);
                 }
+                _ => {}
             }
         }
         if !use_legacy {

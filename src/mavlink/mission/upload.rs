@@ -223,15 +223,7 @@ impl UploadMachine {
 
     /// The item timer: measured (see [`UploadConfig::adaptive_timeout`]) or fixed.
     fn item_timer(&self) -> Duration {
-        if self.cfg.adaptive_timeout {
-            self.rtt.timer(
-                self.cfg.min_item_timeout,
-                self.cfg.item_timeout,
-                self.backoff,
-            )
-        } else {
-            self.cfg.item_timeout
-        }
+        self.cfg.item_timer(&self.rtt, self.backoff)
     }
 
     fn item_msg(&mut self, seq: u16) -> MavMessage {
