@@ -115,14 +115,14 @@ impl Autopilot {
     /// Mission dialect: an upload replaces the stored mission only when it completes (PX4 fills
     /// an inactive slot). ArduPilot truncates to the new count at MISSION_COUNT and writes items
     /// in place, so a failed upload leaves a partly overwritten mission.
-    pub fn atomic_upload(self) -> bool {
+    pub(crate) fn atomic_upload(self) -> bool {
         self == Autopilot::Px4
     }
 
     /// Mission dialect: MISSION_CURRENT reports the current NAV command only; making a DO_* /
     /// CONDITION_* item current starts the next NAV command after it (ArduPilot, checked on
     /// ArduCopter 4.5.7 SITL). PX4 reports the item set, whatever its command.
-    pub fn current_is_nav_only(self) -> bool {
+    pub(crate) fn current_is_nav_only(self) -> bool {
         self == Autopilot::Ardupilot
     }
 

@@ -112,11 +112,11 @@ pub struct Fso {
     /// Visibility V, km (Kim model).
     pub visibility_km: f64,
     /// Wavelength lambda_0, nm.
-    pub wavelength_nm: f64,
+    pub(crate) wavelength_nm: f64,
     /// B_FSO, Hz.
-    pub bandwidth_hz: f64,
+    pub(crate) bandwidth_hz: f64,
     /// Average electrical SNR gamma_FSO, dB.
-    pub asnr_db: f64,
+    pub(crate) asnr_db: f64,
     /// Average-to-peak ratio alpha_0, in (0, 1).
     pub average_to_peak: f64,
 }
@@ -137,19 +137,19 @@ impl Default for Fso {
 #[serde(default, deny_unknown_fields)]
 pub struct Rf {
     /// B_RF, Hz.
-    pub bandwidth_hz: f64,
+    pub(crate) bandwidth_hz: f64,
     /// Reference received SNR gamma with the UAV right above D, dB.
     pub reference_snr_db: f64,
     /// Path-loss exponent alpha-tilde (the RF rate uses (d^2)^(alpha-tilde/2)).
-    pub path_loss_exponent: f64,
+    pub(crate) path_loss_exponent: f64,
     /// LoS-probability parameter C.
-    pub los_c: f64,
+    pub(crate) los_c: f64,
     /// LoS-probability parameter D.
-    pub los_d: f64,
+    pub(crate) los_d: f64,
     /// NLoS attenuation kappa, in (0, 1].
-    pub nlos_kappa: f64,
+    pub(crate) nlos_kappa: f64,
     /// Elevation angle at which the homogeneous LoS probability P_LoS-bar is taken, degrees.
-    pub los_elevation_deg: f64,
+    pub(crate) los_elevation_deg: f64,
 }
 
 impl Default for Rf {
@@ -253,8 +253,8 @@ pub struct Planner {
     /// Hover point of static relaying; default: the FSO/RF rate-balance point.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub static_x_m: Option<f64>,
-    pub ferry_d1_m: f64,
-    pub ferry_d2_m: f64,
+    pub(crate) ferry_d1_m: f64,
+    pub(crate) ferry_d2_m: f64,
     pub max_iterations: u32,
     /// Relative improvement of the SCA objective below which the loop stops.
     pub tolerance: f64,
@@ -304,13 +304,13 @@ pub struct Replan {
     /// How long the error must stay above `drift_m` before a re-plan, seconds.
     pub drift_hold_s: f64,
     /// The drift trigger re-arms only once the error falls below this fraction of `drift_m`.
-    pub hysteresis: f64,
+    pub(crate) hysteresis: f64,
     /// Minimum time between two re-plans, seconds.
     pub min_interval_s: f64,
     /// Relative visibility change that triggers a re-plan.
-    pub visibility_rel: f64,
+    pub(crate) visibility_rel: f64,
     /// Reference-SNR change that triggers a re-plan, dB.
-    pub snr_db: f64,
+    pub(crate) snr_db: f64,
     /// After each warm re-plan, re-plan once more from the cold multi-start set
     /// `min_interval_s` later and keep that plan only when it beats the flying one by
     /// `refine_gain` (a warm start can settle on a poorer local optimum).

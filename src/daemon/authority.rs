@@ -72,7 +72,7 @@ impl Authority {
     /// Feeds one HEARTBEAT. Without authority yet, a vehicle armed in the daemon's `handed`
     /// mode hands it over. With authority, any other mode or a disarm loses it. Returns the
     /// loss when this HEARTBEAT caused it.
-    pub fn on_heartbeat(
+    pub(crate) fn on_heartbeat(
         &mut self,
         fw: Autopilot,
         hb: &Heartbeat,

@@ -5,7 +5,7 @@
 //!
 //! Every value is range-checked before it reaches the planner: a modem daemon that sends
 //! garbage gets a clear rejection in the log, never a panic or a plan built on NaN. Accepted
-//! values live in an [`EstimateStore`] and expire after `estimates.max_age_s`: an expired
+//! values live in an `EstimateStore` and expire after `estimates.max_age_s`: an expired
 //! value is dropped (logged) and the mission's own value applies again.
 
 use ::mavlink::dialects::common::MavMessage;
@@ -127,7 +127,7 @@ pub fn check(
 }
 
 /// A NAMED_VALUE_FLOAT from the vehicle's system: `Ok(None)` when the name is not ours.
-pub fn from_named_value(
+pub(crate) fn from_named_value(
     name: &str,
     value: f32,
     system: u8,
@@ -268,7 +268,7 @@ pub fn is_exposed(addr: &SocketAddr) -> bool {
 
 /// An estimate that reached its maximum age and was dropped.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Expired {
+pub(crate) struct Expired {
     pub kind: EstimateKind,
     pub value: f64,
     pub age: Duration,
@@ -278,7 +278,7 @@ pub struct Expired {
 /// while it is younger than `max_age`; after that it is gone and the mission's own value (the
 /// caller's fallback) applies again.
 #[derive(Debug, Clone)]
-pub struct EstimateStore {
+pub(crate) struct EstimateStore {
     max_age: Duration,
     latest: [Option<(f64, Instant)>; 3],
 }
@@ -307,10 +307,11 @@ impl EstimateStore {
     }
 
     /// A store for a mission: `estimates.max_age_s`.
-    pub fn for_mission(m: &crate::config::Mission) -> Self {
+    pub(crate) fn for_mission(m: &crate::config::Mission) -> Self {
         Self::new(Duration::from_secs_f64(m.estimates.max_age_s))
     }
 
+    #[cfg(test)]
     pub fn max_age(&self) -> Duration {
         self.max_age
     }
@@ -320,12 +321,14 @@ impl EstimateStore {
         self.latest[slot(e.kind)] = Some((e.value, at));
     }
 
+    #[cfg(test)]
     /// The value of `kind` if one arrived less than `max_age` before `now`.
     pub fn fresh(&self, kind: EstimateKind, now: Instant) -> Option<f64> {
         let (v, at) = self.latest[slot(kind)]?;
         (now.saturating_duration_since(at) < self.max_age).then_some(v)
     }
 
+    #[cfg(test)]
     /// The fresh value of `kind`, else `fallback` (the mission's value, or the plan's).
     pub fn value_or(&self, kind: EstimateKind, now: Instant, fallback: f64) -> f64 {
         self.fresh(kind, now).unwrap_or(fallback)
@@ -350,7 +353,7 @@ impl EstimateStore {
 
     /// [`expire`](Self::expire), logging each dropped value with the mission value that
     /// applies again (`mission_value(kind)`).
-    pub fn expire_and_log(
+    pub(crate) fn expire_and_log(
         &mut self,
         now: Instant,
         mission_value: impl Fn(EstimateKind) -> f64,
@@ -372,7 +375,7 @@ impl EstimateStore {
 
 /// The mission's own value of each estimate (what applies when none is fresh). The queue has
 /// no mission value in flight: the plan's own queue at the current slot is the caller's.
-pub fn mission_value(m: &crate::config::Mission, kind: EstimateKind) -> f64 {
+pub(crate) fn mission_value(m: &crate::config::Mission, kind: EstimateKind) -> f64 {
     match kind {
         EstimateKind::FsoVisibilityKm => m.fso.visibility_km,
         EstimateKind::RfSnrDb => m.rf.reference_snr_db,
@@ -382,7 +385,7 @@ pub fn mission_value(m: &crate::config::Mission, kind: EstimateKind) -> f64 {
 
 /// Receives JSON-line estimates on a UDP socket and forwards the accepted ones. Ends when the
 /// receiver is dropped. Datagrams may carry several lines; each is judged on its own.
-pub async fn udp_listener(
+pub(crate) async fn udp_listener(
     socket: tokio::net::UdpSocket,
     buffer_size_bits: f64,
     tx: tokio::sync::mpsc::Sender<Estimate>,

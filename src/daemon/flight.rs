@@ -29,7 +29,7 @@ use tokio::time::Instant;
 pub(super) type Rx = broadcast::Receiver<Received>;
 
 /// How long without a HEARTBEAT counts as lost.
-pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
+pub(crate) const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
 /// Bounds of the lead a re-plan plans ahead by (its expected trigger-to-switch latency), s.
 pub(super) const MIN_LEAD_S: f64 = 0.3;
 pub(super) const MAX_LEAD_S: f64 = 8.0;
@@ -44,7 +44,7 @@ pub(super) struct Measured {
     pub pos: [f64; 3],
     pub vel: [f64; 2],
     /// Vertical speed, up positive, m/s.
-    pub climb_mps: f64,
+    pub(crate) climb_mps: f64,
     pub at: Instant,
 }
 
@@ -55,7 +55,7 @@ pub(super) struct Flight {
     pub target: Target,
     pub fw: Autopilot,
     pub frame: LocalFrame,
-    pub active: Arc<ActivePlan>,
+    pub(crate) active: Arc<ActivePlan>,
     /// Guided mode: a plan waiting for its switch time.
     pub pending: Option<Arc<ActivePlan>>,
     /// Mission mode: the last mission known to be on the vehicle.
@@ -66,44 +66,44 @@ pub(super) struct Flight {
     pub checks: wiring::PlanChecks,
     /// Instant of mission time 0 (None until the flight starts).
     pub epoch: Option<Instant>,
-    pub stream_epoch: Instant,
+    pub(crate) stream_epoch: Instant,
     /// NED position of the vehicle's LOCAL_NED origin relative to S (guided mode).
-    pub origin_ned: [f64; 3],
+    pub(crate) origin_ned: [f64; 3],
     pub measured: Option<Measured>,
-    pub last_global: Option<(u32, [f64; 3])>,
+    pub(crate) last_global: Option<(u32, [f64; 3])>,
     /// Last fix as geodetic with its relative altitude.
-    pub last_fix: Option<(Geodetic, f64)>,
-    pub current_item: Option<u16>,
-    pub last_hb: Option<Heartbeat>,
+    pub(crate) last_fix: Option<(Geodetic, f64)>,
+    pub(crate) current_item: Option<u16>,
+    pub(crate) last_hb: Option<Heartbeat>,
     pub authority: Authority,
     pub state: FlightState,
-    pub policy: Policy,
+    pub(crate) policy: Policy,
     pub queue_bits: Option<f64>,
     /// The link estimates in force, each expiring after `estimates.max_age_s`.
-    pub estimate_store: estimates::EstimateStore,
+    pub(crate) estimate_store: estimates::EstimateStore,
     pub last_estimate: Option<(Estimate, Instant)>,
     pub errors: ErrorStats,
     pub records: Vec<ReplanRecord>,
     pub replan_failures: u32,
     pub upload_failures: u32,
-    pub hb_losses: u32,
+    pub(crate) hb_losses: u32,
     pub estimates_received: u32,
-    pub estimates_rejected: u32,
+    pub(crate) estimates_rejected: u32,
     /// Expected trigger-to-switch latency, s (the lead a re-plan plans ahead by).
-    pub lead_s: f64,
+    pub(crate) lead_s: f64,
     /// The lead of a refinement (a cold multi-start solve, like the first plan's).
-    pub cold_lead_s: f64,
+    pub(crate) cold_lead_s: f64,
     /// Refinements that found nothing better than the flying plan.
-    pub refines_rejected: u32,
+    pub(crate) refines_rejected: u32,
     pub stream: Option<watch::Sender<SetpointSource>>,
-    pub stream_task: Option<tokio::task::JoinHandle<()>>,
-    pub stream_stats: Arc<StreamStats>,
+    pub(crate) stream_task: Option<tokio::task::JoinHandle<()>>,
+    pub(crate) stream_stats: Arc<StreamStats>,
     /// The HEARTBEAT is lost: nothing is commanded until it is back.
     pub holding: bool,
     /// The re-plan in flight, if any.
     pub replan: Option<ReplanTask>,
     /// Tasks the run owns (estimates listener), drained at the end.
-    pub tasks: tokio::task::JoinSet<()>,
+    pub(crate) tasks: tokio::task::JoinSet<()>,
     /// Mission time at which the loop ended.
     pub flown_s: f64,
     pub takeover: Option<String>,
@@ -111,8 +111,8 @@ pub(super) struct Flight {
     pub error: Option<String>,
     /// The flown track, scored at the end (and as a running value in the status line).
     pub recorder: crate::record::FlightRecorder,
-    pub running_score: Option<crate::record::RunningScore>,
-    pub flown_score: Option<crate::record::FlightScore>,
+    pub(crate) running_score: Option<crate::record::RunningScore>,
+    pub(crate) flown_score: Option<crate::record::FlightScore>,
 }
 
 pub(super) fn log_state(from: FlightState, to: FlightState) -> FlightState {
@@ -200,12 +200,12 @@ impl Flight {
         self.epoch.map(|e| e.elapsed().as_secs_f64())
     }
 
-    pub fn set_state(&mut self, s: FlightState) {
+    pub(crate) fn set_state(&mut self, s: FlightState) {
         self.state = log_state(self.state, s);
     }
 
     /// The mode the daemon flies in for its run mode.
-    pub fn flight_mode(&self) -> FlightMode {
+    pub(crate) fn flight_mode(&self) -> FlightMode {
         match self.cfg.mode {
             RunMode::Guided => FlightMode::Guided,
             RunMode::Mission => FlightMode::Mission,
@@ -299,7 +299,7 @@ impl Flight {
     }
 
     /// Someone else took control: stop commanding at once (stream, re-plan), say so.
-    pub fn on_authority_lost(&mut self, lost: Lost) {
+    pub(crate) fn on_authority_lost(&mut self, lost: Lost) {
         tracing::warn!(reason = %lost, "control authority lost: the daemon stops commanding the vehicle");
         self.takeover = Some(lost.to_string());
         if let Some(t) = self.stream_task.take() {
@@ -316,7 +316,7 @@ impl Flight {
         self.print_status();
     }
 
-    pub fn on_estimate(&mut self, e: Estimate) {
+    pub(crate) fn on_estimate(&mut self, e: Estimate) {
         self.estimates_received += 1;
         tracing::debug!(name = e.kind.wire_name(), value = e.value, source = ?e.source, "estimate");
         match e.kind {
@@ -369,7 +369,7 @@ impl Flight {
         }
     }
 
-    pub fn hb_age(&self) -> Option<Duration> {
+    pub(crate) fn hb_age(&self) -> Option<Duration> {
         self.link.last_target_heartbeat().map(|t| t.elapsed())
     }
 
@@ -488,7 +488,7 @@ impl Flight {
         }
     }
 
-    pub fn print_status(&mut self) {
+    pub(crate) fn print_status(&mut self) {
         if !self.cfg.status_json {
             return;
         }
@@ -646,13 +646,13 @@ impl Flight {
     }
 
     /// Whether the daemon may send setpoints or missions now.
-    pub fn may_command(&self) -> bool {
+    pub(crate) fn may_command(&self) -> bool {
         self.authority.holds()
     }
 
     /// Re-uploads the last valid mission after a cut or failed upload, where authority allows
     /// (ArduPilot writes items in place; PX4 keeps its previous mission and needs nothing).
-    pub async fn restore_mission(&mut self) {
+    pub(crate) async fn restore_mission(&mut self) {
         if self.fw != Autopilot::Ardupilot || !self.may_command() {
             return;
         }

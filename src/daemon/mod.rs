@@ -2,16 +2,16 @@
 //!
 //! A run goes startup → takeoff → flight loop → stop, with one cancellation token
 //! ([`shutdown::Shutdown`]) through every wait and every task owned by the run:
-//! - [`startup`]: connect, discover the autopilot, telemetry rates, estimates listener, the
+//! - `startup`: connect, discover the autopilot, telemetry rates, estimates listener, the
 //!   initial plan, position and home, the initial mission upload (mission mode);
-//! - [`takeoff`]: the per-autopilot sequences that get the vehicle to the plan's start (with
+//! - `takeoff`: the per-autopilot sequences that get the vehicle to the plan's start (with
 //!   `--arm`), or the wait for a pilot to hand over;
-//! - [`flight`]: the loop that owns time: plan clock, drift, estimates, control authority,
+//! - `flight`: the loop that owns time: plan clock, drift, estimates, control authority,
 //!   heartbeat loss, and the stop;
-//! - [`replan_task`]: one owned re-plan task at a time (solve, build, upload, set current), its
+//! - `replan_task`: one owned re-plan task at a time (solve, build, upload, set current), its
 //!   typed errors carrying what the vehicle now holds;
-//! - [`stream`]: the guided-mode setpoint source (plan, switch, brake, hold);
-//! - [`authority`]: who controls the vehicle (pure); [`policy`]: when to re-plan (pure);
+//! - `stream`: the guided-mode setpoint source (plan, switch, brake, hold);
+//! - [`authority`]: who controls the vehicle (pure); `policy`: when to re-plan (pure);
 //!   [`replan`]: the plan clock, tracking error and the re-plan Mission (pure);
 //!   [`estimates`]: link estimates; [`status`]: status lines and the summary;
 //!   [`wiring`]: the daemon's calls into the mission builder and the mission protocol.
@@ -20,7 +20,7 @@ pub mod authority;
 pub mod error;
 pub mod estimates;
 mod flight;
-pub mod policy;
+pub(crate) mod policy;
 pub mod replan;
 mod replan_task;
 pub mod shutdown;
@@ -67,7 +67,7 @@ pub type Planner =
 
 /// skyrelay's planner: `plan::make_plan` for the first plan, `plan::make_plan_warm` (warm
 /// start from the plan flying now, cold fallback) for a re-plan.
-pub fn default_planner() -> Planner {
+pub(crate) fn default_planner() -> Planner {
     Arc::new(|m: &Mission, warm: Option<(&Plan, f64)>| {
         match warm {
             Some((prev, t_now_s)) => crate::plan::make_plan_warm(m, prev, t_now_s),
@@ -104,7 +104,7 @@ pub struct RunConfig {
     pub target_timeout: Duration,
     /// Bound on waiting for the flight to start (pilot, takeoff, reaching the start point).
     pub start_timeout: Duration,
-    /// The planner (default: [`default_planner`]).
+    /// The planner (default: `default_planner`).
     pub planner: Planner,
     /// Folder the flight record (`flight.json`, `flight.svg`) is written to at the end of a
     /// flight, whatever its outcome (None: no record).

@@ -10,12 +10,12 @@ use serde::Serialize;
 
 /// Why a re-plan was started (several can hold at once).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-pub struct Reasons {
+pub(crate) struct Reasons {
     pub drift: bool,
     pub visibility: bool,
-    pub snr: bool,
+    pub(crate) snr: bool,
     /// Heartbeat came back after a hold: the plan must restart from where the vehicle is.
-    pub resume: bool,
+    pub(crate) resume: bool,
     /// A cold multi-start re-plan after a warm one (`replan.refine`): kept only if better.
     pub refine: bool,
 }
@@ -25,7 +25,7 @@ impl Reasons {
         self.drift || self.visibility || self.snr || self.resume || self.refine
     }
     /// Only a refinement: no condition of the flight asks for a new plan.
-    pub fn refine_only(&self) -> bool {
+    pub(crate) fn refine_only(&self) -> bool {
         self.refine && !(self.drift || self.visibility || self.snr || self.resume)
     }
 }
@@ -57,12 +57,12 @@ impl std::fmt::Display for Reasons {
 
 /// Bounded exponential backoff for failed re-plans and uploads.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Backoff {
-    pub base_s: f64,
-    pub max_s: f64,
+pub(crate) struct Backoff {
+    pub(crate) base_s: f64,
+    pub(crate) max_s: f64,
     /// Consecutive failures after which the trigger is dropped (it fires again only when its
     /// condition is met anew).
-    pub max_attempts: u32,
+    pub(crate) max_attempts: u32,
     failures: u32,
     not_before: f64,
 }
@@ -97,6 +97,7 @@ impl Backoff {
     pub fn ready(&self, t: f64) -> bool {
         t >= self.not_before
     }
+    #[cfg(test)]
     pub fn failures(&self) -> u32 {
         self.failures
     }
@@ -104,7 +105,7 @@ impl Backoff {
 
 /// The re-plan trigger state machine.
 #[derive(Debug, Clone)]
-pub struct Policy {
+pub(crate) struct Policy {
     cfg: Replan,
     /// Drift trigger armed (error has been below hysteresis·drift_m since the last drift re-plan).
     drift_armed: bool,
@@ -145,7 +146,7 @@ impl Policy {
     }
 
     /// Feeds one tracking-error sample at plan time `t`.
-    pub fn on_tracking_error(&mut self, t: f64, err_m: f64) {
+    pub(crate) fn on_tracking_error(&mut self, t: f64, err_m: f64) {
         if !err_m.is_finite() {
             return;
         }
@@ -172,19 +173,19 @@ impl Policy {
         }
     }
 
-    pub fn on_visibility(&mut self, vis_km: f64) {
+    pub(crate) fn on_visibility(&mut self, vis_km: f64) {
         self.vis_km = vis_km;
     }
-    pub fn on_snr(&mut self, snr_db: f64) {
+    pub(crate) fn on_snr(&mut self, snr_db: f64) {
         self.snr_db = snr_db;
     }
     /// Asks for a re-plan from the measured state (after a heartbeat-loss hold).
-    pub fn request_resume(&mut self) {
+    pub(crate) fn request_resume(&mut self) {
         self.resume = true;
     }
 
     /// Since when the tracking error has been above `drift_m` without a break, if it is.
-    pub fn drift_since(&self) -> Option<f64> {
+    pub(crate) fn drift_since(&self) -> Option<f64> {
         self.above_since
     }
 
@@ -194,7 +195,7 @@ impl Policy {
     }
 
     /// Which conditions hold at `t`, ignoring the interval and backoff gates.
-    pub fn conditions(&self, t: f64) -> Reasons {
+    pub(crate) fn conditions(&self, t: f64) -> Reasons {
         let hold = self.drift_hold_needed_s();
         let drift = self.above_since.is_some_and(|t0| t - t0 >= hold);
         let visibility =
@@ -210,7 +211,7 @@ impl Policy {
     }
 
     /// A re-plan to start now, if any condition holds and the gates are open.
-    pub fn poll(&mut self, t: f64) -> Option<Reasons> {
+    pub(crate) fn poll(&mut self, t: f64) -> Option<Reasons> {
         let r = self.conditions(t);
         if !r.any() || !self.backoff.ready(t) {
             return None;
@@ -244,7 +245,7 @@ impl Policy {
 
     /// The refinement started at `t` found no plan better than the flying one by
     /// `refine_gain`: the flying plan stays, and nothing is retried.
-    pub fn refine_rejected(&mut self) {
+    pub(crate) fn refine_rejected(&mut self) {
         self.refine = false;
     }
 

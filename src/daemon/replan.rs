@@ -8,16 +8,16 @@ use crate::config::{Mission, PlanarState};
 use crate::trajectory::{Kinematics, Plan};
 
 /// Fewer whole slots than this left: no re-plan (the planner needs room to act).
-pub const MIN_REPLAN_SLOTS: usize = 5;
+pub(crate) const MIN_REPLAN_SLOTS: usize = 5;
 
 /// A plan and the mission time its slot 0 sits at.
 #[derive(Debug, Clone)]
 pub struct ActivePlan {
     pub plan: Plan,
     /// Mission time of the plan's slot 0, seconds.
-    pub t0_s: f64,
+    pub(crate) t0_s: f64,
     /// How many re-plans led to this one (0 = the plan made on the ground).
-    pub generation: u32,
+    pub(crate) generation: u32,
 }
 
 impl ActivePlan {
@@ -53,7 +53,7 @@ impl ActivePlan {
     /// The plan's own planned delivery rate (mean C_RD) over its communication slots from
     /// mission time `tau` + 1.5 slots on, bit/s: what it delivers over the slots a plan made
     /// at `tau` averages (its n = 2..N'). NaN when no such slot is left.
-    pub fn planned_throughput_after(&self, tau: f64) -> f64 {
+    pub(crate) fn planned_throughput_after(&self, tau: f64) -> f64 {
         let dt = self.plan.slot_s();
         let from = tau - self.t0_s + 1.5 * dt;
         let last = self.plan.slots.len().saturating_sub(2); // slot N (N+1 carries no traffic)
@@ -71,7 +71,7 @@ impl ActivePlan {
     }
 
     /// Mean ground distance from S of the plan's slots at or after mission time `tau`, metres.
-    pub fn mean_distance_from_source_after(&self, tau: f64) -> f64 {
+    pub(crate) fn mean_distance_from_source_after(&self, tau: f64) -> f64 {
         let rel = tau - self.t0_s - 1e-9;
         let (sum, n) = self
             .plan
@@ -118,7 +118,7 @@ pub struct ReplanStart {
 /// Propagates a measured state `lead_s` seconds ahead at constant velocity (the time the
 /// solve and upload take), and clamps the speed to V_max so the paper's initial-state
 /// constraint |v_I| <= V_max is feasible.
-pub fn propagate(state: PlanarState, lead_s: f64, v_max: f64) -> PlanarState {
+pub(crate) fn propagate(state: PlanarState, lead_s: f64, v_max: f64) -> PlanarState {
     let lead = if lead_s.is_finite() {
         lead_s.max(0.0)
     } else {

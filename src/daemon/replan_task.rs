@@ -108,7 +108,7 @@ impl ReplanTask {
     }
 
     /// Cuts the task now. Returns what the vehicle may hold when an upload was in progress.
-    pub fn abort(self, fw: Autopilot) -> Option<String> {
+    pub(crate) fn abort(self, fw: Autopilot) -> Option<String> {
         self.handle.abort();
         (self.phase.load(Ordering::SeqCst) == PHASE_UPLOADING).then(|| wiring::held_after_cut(fw))
     }

@@ -37,7 +37,7 @@ impl Shutdown {
         s
     }
 
-    pub fn is_triggered(&self) -> bool {
+    pub(crate) fn is_triggered(&self) -> bool {
         *self.rx.borrow()
     }
 
@@ -49,7 +49,7 @@ impl Shutdown {
     }
 
     /// Runs `fut` unless the shutdown comes first (then `None`; `fut` is dropped).
-    pub async fn or_cancel<T>(&mut self, fut: impl Future<Output = T>) -> Option<T> {
+    pub(crate) async fn or_cancel<T>(&mut self, fut: impl Future<Output = T>) -> Option<T> {
         if self.is_triggered() {
             return None;
         }

@@ -25,7 +25,7 @@ pub enum FlightState {
 pub struct LastEstimate {
     pub name: &'static str,
     pub value: f64,
-    pub age_s: f64,
+    pub(crate) age_s: f64,
 }
 
 impl LastEstimate {
@@ -46,22 +46,22 @@ pub struct Status {
     pub state: FlightState,
     pub tracking_error_m: Option<f64>,
     /// Mission item the vehicle reports as current (mission mode).
-    pub current_item: Option<u16>,
+    pub(crate) current_item: Option<u16>,
     pub replans: u32,
     pub plan_generation: u32,
     pub last_estimate: Option<LastEstimate>,
-    pub heartbeat_age_s: Option<f64>,
+    pub(crate) heartbeat_age_s: Option<f64>,
     /// Whether the daemon holds control authority (it commands nothing without it).
     pub authority: &'static str,
     /// The running flown score (exact, over the slots flown so far) beside the first plan's.
     pub flown_avg_throughput_bps: Option<f64>,
     pub planned_avg_throughput_bps: Option<f64>,
-    pub flown_ratio: Option<f64>,
+    pub(crate) flown_ratio: Option<f64>,
 }
 
 /// Accumulates tracking-error statistics over a flight.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct ErrorStats {
+pub(crate) struct ErrorStats {
     pub samples: u64,
     pub max_m: f64,
     sum_m: f64,
@@ -113,7 +113,7 @@ pub struct ReplanRecord {
     pub reason: String,
     pub solve_ms: f64,
     /// Trigger to new mission acknowledged (mission mode) or stream switched (guided), ms.
-    pub latency_ms: f64,
+    pub(crate) latency_ms: f64,
     pub avg_throughput_bps: f64,
     pub items_uploaded: usize,
     /// Mean ground distance from S of the remaining plan before / after, metres.
@@ -134,13 +134,13 @@ pub struct RunSummary {
     pub tracking_error_max_m: f64,
     pub heartbeat_losses: u32,
     /// Average throughput of the plan flying at the end (its own horizon), bit/s.
-    pub final_plan_avg_throughput_bps: f64,
+    pub(crate) final_plan_avg_throughput_bps: f64,
     pub estimates_received: u32,
-    pub estimates_rejected: u32,
+    pub(crate) estimates_rejected: u32,
     /// Refinements (cold re-plans after a warm one) that did not beat the flying plan.
     pub refinements_rejected: u32,
     /// Guided mode: setpoints sent.
-    pub setpoints_sent: u64,
+    pub(crate) setpoints_sent: u64,
     /// Why the daemon stopped commanding, when someone else took control.
     pub takeover: Option<String>,
     /// What the vehicle holds at the end, when an upload did not complete cleanly.
@@ -151,13 +151,13 @@ pub struct RunSummary {
     /// estimates in force), beside the first plan's own score, bit/s; and the record's path.
     pub flown_avg_throughput_bps: Option<f64>,
     pub planned_avg_throughput_bps: Option<f64>,
-    pub flown_ratio: Option<f64>,
-    pub flight_record: Option<String>,
+    pub(crate) flown_ratio: Option<f64>,
+    pub(crate) flight_record: Option<String>,
 }
 
 impl RunSummary {
     /// The summary of a run that ended before its flight started (nothing was flown).
-    pub fn not_flown(outcome: Outcome, mode: &'static str) -> RunSummary {
+    pub(crate) fn not_flown(outcome: Outcome, mode: &'static str) -> RunSummary {
         RunSummary {
             outcome,
             mode,

@@ -15,11 +15,11 @@ use mavlink::dialects::common::MavCmd;
 pub struct MissionItems {
     pub mission: MissionPlan,
     /// Mission time of the plan's time 0.
-    pub t0_s: f64,
+    pub(crate) t0_s: f64,
     /// Seq of the NAV_TAKEOFF item, if the mission has one.
     pub takeoff_seq: Option<u16>,
     /// Seq of the start waypoint (the plan's position at its time 0, the first NAV_WAYPOINT).
-    pub start_seq: Option<u16>,
+    pub(crate) start_seq: Option<u16>,
 }
 
 impl MissionItems {
@@ -97,7 +97,7 @@ pub struct PlanChecks {
 impl PlanChecks {
     /// The checks with home at `home` for `mission` (local frame `frame`): its position in the
     /// plan's frame and the flight height above it.
-    pub fn with_home(&self, mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {
+    pub(crate) fn with_home(&self, mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {
         let p = frame.geodetic_to_local(home);
         PlanChecks {
             limits: self.limits.clone(),
@@ -142,7 +142,7 @@ impl From<Refused> for super::DaemonError {
 }
 
 /// What the vehicle may hold after an upload was cut midway (by a stop or a takeover).
-pub fn held_after_cut(fw: Autopilot) -> String {
+pub(crate) fn held_after_cut(fw: Autopilot) -> String {
     match fw {
         Autopilot::Px4 => "its previous mission (PX4 keeps it until an upload completes)".into(),
         Autopilot::Ardupilot => {

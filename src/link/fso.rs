@@ -9,7 +9,7 @@
 use std::f64::consts::{E, LN_2, PI};
 
 /// Size-distribution coefficient p of the Kim model for visibility `v_km` (paper: [System_3]).
-pub fn kim_p(v_km: f64) -> f64 {
+pub(crate) fn kim_p(v_km: f64) -> f64 {
     if v_km > 50.0 {
         1.6
     } else if v_km > 6.0 {
@@ -24,18 +24,18 @@ pub fn kim_p(v_km: f64) -> f64 {
 }
 
 /// β_dB = 3.91/V · (λ0/550 nm)^(−p), dB/km (paper, below (channel_FSO)).
-pub fn beta_db_per_km(v_km: f64, wavelength_nm: f64) -> f64 {
+pub(crate) fn beta_db_per_km(v_km: f64, wavelength_nm: f64) -> f64 {
     3.91 / v_km * (wavelength_nm / 550.0).powf(-kim_p(v_km))
 }
 
 /// β = β_dB·ln10/10⁴, 1/m (paper, below (channel_FSO), as printed).
-pub fn beta_per_m(v_km: f64, wavelength_nm: f64) -> f64 {
+pub(crate) fn beta_per_m(v_km: f64, wavelength_nm: f64) -> f64 {
     beta_db_per_km(v_km, wavelength_nm) * std::f64::consts::LN_10 / 1e4
 }
 
 /// μ*: the root of α0 = 1/μ − e^(−μ)/(1 − e^(−μ)) for 0 < α0 < 1/2 (paper, below (k1)).
 /// The right-hand side falls monotonically from 1/2 (μ→0) to 0 (μ→∞); solved by bisection.
-pub fn mu_star(alpha0: f64) -> Option<f64> {
+pub(crate) fn mu_star(alpha0: f64) -> Option<f64> {
     if !(alpha0 > 0.0 && alpha0 < 0.5) {
         return None;
     }
@@ -62,7 +62,7 @@ pub fn mu_star(alpha0: f64) -> Option<f64> {
 }
 
 /// k1 (paper eq. (k1)) from the average-to-peak ratio α0 and γ_FSO².
-pub fn k1(alpha0: f64, gamma_sq: f64) -> Option<f64> {
+pub(crate) fn k1(alpha0: f64, gamma_sq: f64) -> Option<f64> {
     if alpha0 > 0.0 && alpha0 < 0.5 {
         let mu = mu_star(alpha0)?;
         let r = (-(-mu).exp_m1()) / mu;
@@ -78,10 +78,10 @@ pub fn k1(alpha0: f64, gamma_sq: f64) -> Option<f64> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FsoLink {
     /// B_FSO/(2 ln 2), bit/s per nat.
-    pub scale_bps: f64,
-    pub k1: f64,
+    pub(crate) scale_bps: f64,
+    pub(crate) k1: f64,
     /// k2 = 2β, 1/m (paper eq. (k2)).
-    pub k2_per_m: f64,
+    pub(crate) k2_per_m: f64,
 }
 
 impl FsoLink {
@@ -107,7 +107,7 @@ impl FsoLink {
     }
 
     /// dR_FSO/dd, bit/s per metre (negative).
-    pub fn slope(&self, d_m: f64) -> f64 {
+    pub(crate) fn slope(&self, d_m: f64) -> f64 {
         let s = self.k1 * (-self.k2_per_m * d_m).exp();
         -self.scale_bps * self.k2_per_m * s / (1.0 + s)
     }

@@ -18,7 +18,7 @@ pub struct Links {
     /// UAV altitude H above S and D, m.
     pub altitude_m: f64,
     /// Ground distance L from S to D, m.
-    pub l_m: f64,
+    pub(crate) l_m: f64,
 }
 
 impl Links {
@@ -49,12 +49,12 @@ impl Links {
     }
 
     /// |q_R − q_S| (3-D), m.
-    pub fn dist_s(&self, x: f64, y: f64) -> f64 {
+    pub(crate) fn dist_s(&self, x: f64, y: f64) -> f64 {
         (x * x + y * y + self.altitude_m * self.altitude_m).sqrt()
     }
 
     /// |q_D − q_R|² (3-D), m².
-    pub fn dist2_d(&self, x: f64, y: f64) -> f64 {
+    pub(crate) fn dist2_d(&self, x: f64, y: f64) -> f64 {
         let dx = x - self.l_m;
         dx * dx + y * y + self.altitude_m * self.altitude_m
     }

@@ -9,12 +9,12 @@
 use std::f64::consts::LN_2;
 
 /// LoS probability P_LoS(θ) = 1/(1 + C·exp(−D(θ − C))), θ in degrees (paper, below (R_RF_0)).
-pub fn p_los(theta_deg: f64, c: f64, d: f64) -> f64 {
+pub(crate) fn p_los(theta_deg: f64, c: f64, d: f64) -> f64 {
     1.0 / (1.0 + c * (-d * (theta_deg - c)).exp())
 }
 
 /// P̂_LoS = P_LoS + (1 − P_LoS)·κ (paper, below (R_RF_0)).
-pub fn p_los_hat(theta_deg: f64, c: f64, d: f64, kappa: f64) -> f64 {
+pub(crate) fn p_los_hat(theta_deg: f64, c: f64, d: f64, kappa: f64) -> f64 {
     let p = p_los(theta_deg, c, d);
     p + (1.0 - p) * kappa
 }
@@ -23,11 +23,11 @@ pub fn p_los_hat(theta_deg: f64, c: f64, d: f64, kappa: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RfLink {
     /// B_RF/ln 2, bit/s per nat.
-    pub scale_bps: f64,
+    pub(crate) scale_bps: f64,
     /// γ0 = γ̃0·P̄_LoS, in m^α̃.
-    pub gamma0: f64,
+    pub(crate) gamma0: f64,
     /// α = α̃/2.
-    pub alpha: f64,
+    pub(crate) alpha: f64,
 }
 
 impl RfLink {
@@ -61,7 +61,7 @@ impl RfLink {
     ///
     /// Valid globally because R_RF is convex in z (d²R/dz² = B/ln2·αγ0((α+1)z^α + γ0)
     /// /(z^(α+1) + γ0 z)² > 0), and concave in position because z is convex in q and B ≥ 0.
-    pub fn taylor(&self, z0_m2: f64) -> (f64, f64) {
+    pub(crate) fn taylor(&self, z0_m2: f64) -> (f64, f64) {
         let za = z0_m2.powf(self.alpha);
         let b = self.scale_bps * self.gamma0 * self.alpha / ((self.gamma0 + za) * z0_m2);
         (self.rate(z0_m2), b)

@@ -28,14 +28,14 @@ pub enum FlightMode {
     Loiter,
 }
 
-pub const ARDUCOPTER_AUTO: u32 = 3;
-pub const ARDUCOPTER_GUIDED: u32 = 4;
-pub const ARDUCOPTER_LOITER: u32 = 5;
-pub const ARDUCOPTER_BRAKE: u32 = 17;
-pub const PX4_MAIN_AUTO: u32 = 4;
-pub const PX4_MAIN_OFFBOARD: u32 = 6;
-pub const PX4_SUB_AUTO_LOITER: u32 = 3;
-pub const PX4_SUB_AUTO_MISSION: u32 = 4;
+pub(crate) const ARDUCOPTER_AUTO: u32 = 3;
+pub(crate) const ARDUCOPTER_GUIDED: u32 = 4;
+pub(crate) const ARDUCOPTER_LOITER: u32 = 5;
+pub(crate) const ARDUCOPTER_BRAKE: u32 = 17;
+pub(crate) const PX4_MAIN_AUTO: u32 = 4;
+pub(crate) const PX4_MAIN_OFFBOARD: u32 = 6;
+pub(crate) const PX4_SUB_AUTO_LOITER: u32 = 3;
+pub(crate) const PX4_SUB_AUTO_MISSION: u32 = 4;
 
 /// HEARTBEAT.custom_mode for a mode: ArduPilot's mode number, or PX4's packed
 /// `(main << 16) | (sub << 24)`.
@@ -74,7 +74,7 @@ pub fn in_mode(fw: Autopilot, hb: &Heartbeat, mode: FlightMode) -> bool {
 }
 
 /// MAV_CMD_COMPONENT_ARM_DISARM parameters (p1 = 1 arm / 0 disarm; never forced).
-pub fn arm_params(arm: bool) -> (MavCmd, [f32; 7]) {
+pub(crate) fn arm_params(arm: bool) -> (MavCmd, [f32; 7]) {
     (
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -97,7 +97,7 @@ pub fn set_mode_params(fw: Autopilot, mode: FlightMode) -> (MavCmd, [f32; 7]) {
 }
 
 /// MAV_CMD_NAV_TAKEOFF to `alt_rel_m` above home (p7); position and yaw unchanged (NaN).
-pub fn takeoff_params(alt_rel_m: f32) -> (MavCmd, [f32; 7]) {
+pub(crate) fn takeoff_params(alt_rel_m: f32) -> (MavCmd, [f32; 7]) {
     (
         MavCmd::MAV_CMD_NAV_TAKEOFF,
         [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt_rel_m],
@@ -105,7 +105,7 @@ pub fn takeoff_params(alt_rel_m: f32) -> (MavCmd, [f32; 7]) {
 }
 
 /// MAV_CMD_SET_MESSAGE_INTERVAL: message `id` at `hz` (interval in µs).
-pub fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
+pub(crate) fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
     let us = if hz > 0.0 { 1e6 / hz } else { -1.0 };
     (
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -116,14 +116,14 @@ pub fn message_interval_params(id: u32, hz: f32) -> (MavCmd, [f32; 7]) {
 /// Position + velocity + acceleration feed-forward, yaw and yaw rate ignored: 3072 =
 /// YAW_IGNORE (1024) | YAW_RATE_IGNORE (2048), FORCE_SET (512) clear so the acceleration is
 /// an acceleration.
-pub const TYPE_MASK_PVA: u16 = 3072;
+pub(crate) const TYPE_MASK_PVA: u16 = 3072;
 
 /// One SET_POSITION_TARGET_LOCAL_NED setpoint in MAV_FRAME_LOCAL_NED (relative to the EKF
 /// origin): position, velocity and acceleration feed-forward (type_mask 3072). Accepted as
 /// position + velocity + acceleration by ArduCopter 4.5 (GUIDED) and PX4 1.14 (OFFBOARD; its
 /// POSITION_TARGET_LOCAL_NED echo shows all three used); both SITLs flown with it.
 /// Drag compensation, where the airframe's drag is known, goes into `acc_ned` before this
-/// ([`crate::mission::setpoints::feed_forward_accel`]).
+/// (`crate::mission::setpoints::feed_forward_accel`).
 pub fn setpoint(
     target: (u8, u8),
     time_boot_ms: u32,
@@ -173,11 +173,11 @@ pub enum CommandError {
 }
 
 /// COMMAND_LONG timeout per attempt and retries (the spec's 1500 ms, 3 resends).
-pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(1500);
-pub const COMMAND_RETRIES: u32 = 3;
+pub(crate) const COMMAND_TIMEOUT: Duration = Duration::from_millis(1500);
+pub(crate) const COMMAND_RETRIES: u32 = 3;
 
 /// Sends a command and requires MAV_RESULT_ACCEPTED.
-pub async fn command_accepted(
+pub(crate) async fn command_accepted(
     link: &Link,
     step: &'static str,
     (command, params): (MavCmd, [f32; 7]),
@@ -194,7 +194,7 @@ pub async fn command_accepted(
 }
 
 /// Waits until a HEARTBEAT of the target satisfies `pred`, up to `timeout`.
-pub async fn wait_heartbeat(
+pub(crate) async fn wait_heartbeat(
     link: &Link,
     timeout: Duration,
     mut pred: impl FnMut(&Heartbeat) -> bool,
@@ -223,7 +223,7 @@ pub async fn wait_heartbeat(
 }
 
 /// How long a mode change or arming may take to show in the HEARTBEAT (it comes at 1 Hz).
-pub const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
+pub(crate) const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Sets a flight mode: MAV_CMD_DO_SET_MODE accepted, then a HEARTBEAT in that mode.
 pub async fn set_mode(link: &Link, fw: Autopilot, mode: FlightMode) -> Result<(), CommandError> {
@@ -272,7 +272,7 @@ pub async fn hold(link: &Link, fw: Autopilot) -> Result<FlightMode, CommandError
 
 /// One setpoint in the vehicle's LOCAL_NED frame (relative to its EKF origin).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SetpointNed {
+pub(crate) struct SetpointNed {
     pub pos: [f64; 3],
     pub vel: [f64; 3],
     pub acc: [f64; 3],
@@ -297,20 +297,20 @@ impl SetpointNed {
 }
 
 /// What the stream sends: a function of the stream clock (seconds since the stream's epoch).
-pub type SetpointSource = Arc<dyn Fn(f64) -> SetpointNed + Send + Sync>;
+pub(crate) type SetpointSource = Arc<dyn Fn(f64) -> SetpointNed + Send + Sync>;
 
 /// Counters of a setpoint stream.
 #[derive(Debug, Default)]
-pub struct StreamStats {
+pub(crate) struct StreamStats {
     pub sent: AtomicU64,
-    pub send_errors: AtomicU64,
-    pub non_finite_skipped: AtomicU64,
+    pub(crate) send_errors: AtomicU64,
+    pub(crate) non_finite_skipped: AtomicU64,
 }
 
 /// Streams SET_POSITION_TARGET_LOCAL_NED at `hz` from whatever source `source` holds at each
 /// tick (swapping the source switches plans at the next setpoint). Ends when the source's
 /// sender is dropped. A non-finite setpoint is never sent (the previous one is repeated).
-pub async fn stream_setpoints(
+pub(crate) async fn stream_setpoints(
     link: Link,
     hz: f64,
     epoch: tokio::time::Instant,

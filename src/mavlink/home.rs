@@ -52,7 +52,7 @@ fn position(lat_e7: i32, lon_e7: i32, alt_mm: i32, from: HomeSource) -> Option<V
 }
 
 /// The home a message gives, if it is one of the three.
-pub fn home_from_message(msg: &MavMessage) -> Option<VehicleHome> {
+pub(crate) fn home_from_message(msg: &MavMessage) -> Option<VehicleHome> {
     match msg {
         MavMessage::HOME_POSITION(h) => position(
             h.latitude,

@@ -18,8 +18,8 @@ use tokio::sync::broadcast;
 
 /// Per-request timeout and resends used by the daemon (the MAVLink parameter protocol's
 /// suggested values are of the same order).
-pub const PARAM_TIMEOUT: Duration = Duration::from_millis(1000);
-pub const PARAM_RETRIES: u32 = 2;
+pub(crate) const PARAM_TIMEOUT: Duration = Duration::from_millis(1000);
+pub(crate) const PARAM_RETRIES: u32 = 2;
 
 /// Why a parameter could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -42,7 +42,7 @@ pub enum ParamError {
 
 /// How integer parameters travel in PARAM_VALUE's float field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ParamEncoding {
+pub(crate) enum ParamEncoding {
     /// The integer's bits in the float (PX4; MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
     Bytewise,
     /// The integer converted to float (ArduPilot; PARAM_ENCODE_C_CAST).
@@ -59,7 +59,7 @@ impl ParamEncoding {
 }
 
 /// The parameter's value as a number, decoded per its type and the autopilot's encoding.
-pub fn decode_value(value: f32, ty: MavParamType, enc: ParamEncoding) -> f64 {
+pub(crate) fn decode_value(value: f32, ty: MavParamType, enc: ParamEncoding) -> f64 {
     use MavParamType::*;
     if enc == ParamEncoding::CCast {
         return f64::from(value);
@@ -88,7 +88,7 @@ pub fn param_id(name: &str) -> Option<[u8; 16]> {
 }
 
 /// The name in a PARAM_VALUE's param_id (up to the first NUL).
-pub fn id_name(id: &[u8]) -> String {
+pub(crate) fn id_name(id: &[u8]) -> String {
     let end = id.iter().position(|&c| c == 0).unwrap_or(id.len());
     String::from_utf8_lossy(&id[..end]).into_owned()
 }

@@ -10,13 +10,13 @@ pub struct Heartbeat {
     pub autopilot: MavAutopilot,
     pub mavtype: MavType,
     pub armed: bool,
-    pub custom_mode_enabled: bool,
+    pub(crate) custom_mode_enabled: bool,
     pub custom_mode: u32,
 }
 
 /// GLOBAL_POSITION_INT in SI units: WGS-84 degrees, metres, NED m/s.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GlobalPosition {
+pub(crate) struct GlobalPosition {
     pub time_boot_ms: u32,
     pub lat_deg: f64,
     pub lon_deg: f64,
@@ -24,20 +24,20 @@ pub struct GlobalPosition {
     pub alt_msl_m: f64,
     /// Altitude above home, metres.
     pub rel_alt_m: f64,
-    pub vel_ned_mps: [f64; 3],
+    pub(crate) vel_ned_mps: [f64; 3],
 }
 
 /// LOCAL_POSITION_NED (relative to the vehicle's EKF origin).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LocalPosition {
+pub(crate) struct LocalPosition {
     pub time_boot_ms: u32,
-    pub pos_ned_m: [f64; 3],
-    pub vel_ned_mps: [f64; 3],
+    pub(crate) pos_ned_m: [f64; 3],
+    pub(crate) vel_ned_mps: [f64; 3],
 }
 
 /// One event the daemon acts on.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Telemetry {
+pub(crate) enum Telemetry {
     Heartbeat(Heartbeat),
     Global(GlobalPosition),
     Local(LocalPosition),
@@ -69,7 +69,7 @@ pub enum Telemetry {
 /// from the target autopilot (`target_system`, `target_component`); named values from any
 /// component of the target system; everything else is `None`. Values that are not finite or
 /// out of their physical range are dropped.
-pub fn classify(
+pub(crate) fn classify(
     header: &MavHeader,
     msg: &MavMessage,
     target_system: u8,

@@ -33,7 +33,7 @@ use tokio::sync::{broadcast, watch, Mutex};
 use tokio::task::JoinHandle;
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER.
-pub const ONBOARD_COMPUTER_COMPONENT: u8 = 191;
+pub(crate) const ONBOARD_COMPUTER_COMPONENT: u8 = 191;
 /// Capacity of the broadcast channel behind [`Link::subscribe`]; a subscriber that falls this
 /// far behind sees `Lagged` and skips ahead.
 const SUBSCRIBER_CAPACITY: usize = 8192;
@@ -41,7 +41,7 @@ const SUBSCRIBER_CAPACITY: usize = 8192;
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// A received message with its header, shared between subscribers.
-pub type Received = Arc<(MavHeader, MavMessage)>;
+pub(crate) type Received = Arc<(MavHeader, MavMessage)>;
 
 /// Errors of the link layer.
 #[derive(Debug, Error)]
@@ -86,14 +86,14 @@ pub struct LinkConfig {
     /// or badly signed incoming frame is dropped and counted.
     pub signing_key: Option<[u8; 32]>,
     /// Signing link id written into outgoing signatures.
-    pub signing_link_id: u8,
+    pub(crate) signing_link_id: u8,
     /// Our system id. Default 1: the companion-computer convention is the vehicle's system id
     /// (1 on a stock vehicle) with component 191; never the autopilot's own component 1.
     pub own_system: u8,
     /// Our component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER).
-    pub own_component: u8,
+    pub(crate) own_component: u8,
     /// HEARTBEAT period (default 1 s).
-    pub heartbeat_period: Duration,
+    pub(crate) heartbeat_period: Duration,
 }
 
 impl LinkConfig {
@@ -116,7 +116,7 @@ pub struct Target {
     pub system: u8,
     pub component: u8,
     pub autopilot: MavAutopilot,
-    pub mav_type: MavType,
+    pub(crate) mav_type: MavType,
 }
 
 /// Counters since the link opened.
@@ -129,9 +129,9 @@ pub struct LinkStats {
     /// With signing on: MAVLink 1 or unsigned MAVLink 2 frames dropped.
     pub unsigned_dropped: u64,
     /// With signing on: signed frames whose signature or timestamp failed.
-    pub bad_signature_dropped: u64,
+    pub(crate) bad_signature_dropped: u64,
     /// CRC-valid frames whose payload did not decode (unknown enum value, unknown id).
-    pub undecodable: u64,
+    pub(crate) undecodable: u64,
     /// Frames handed to the socket.
     pub sent: u64,
 }
@@ -155,7 +155,7 @@ pub struct Link {
 
 /// The next message on `rx` before `end`, or `None` once `end` passes; a receiver that lagged
 /// skips ahead, a closed link is [`LinkError::Closed`].
-pub async fn recv_before(
+pub(crate) async fn recv_before(
     rx: &mut broadcast::Receiver<Received>,
     end: tokio::time::Instant,
 ) -> Result<Option<Received>, LinkError> {
@@ -290,7 +290,7 @@ impl Link {
     }
 
     /// Our (system, component) ids.
-    pub fn own_ids(&self) -> (u8, u8) {
+    pub(crate) fn own_ids(&self) -> (u8, u8) {
         (
             self.inner.config.own_system,
             self.inner.config.own_component,
@@ -303,7 +303,7 @@ impl Link {
     }
 
     /// When the target's last HEARTBEAT arrived.
-    pub fn last_target_heartbeat(&self) -> Option<Instant> {
+    pub(crate) fn last_target_heartbeat(&self) -> Option<Instant> {
         self.inner.last_heartbeat.lock().ok().and_then(|g| *g)
     }
 
@@ -334,7 +334,7 @@ impl Link {
     }
 
     /// Every message from the target system from now on (nothing before the target is known).
-    pub fn subscribe(&self) -> broadcast::Receiver<Received> {
+    pub(crate) fn subscribe(&self) -> broadcast::Receiver<Received> {
         self.inner.tx.subscribe()
     }
 
@@ -357,7 +357,7 @@ impl Link {
     }
 
     /// Whether a message addressed with these target fields is meant for us (ours or broadcast).
-    pub fn is_for_us(&self, target_system: u8, target_component: u8) -> bool {
+    pub(crate) fn is_for_us(&self, target_system: u8, target_component: u8) -> bool {
         let (s, c) = self.own_ids();
         (target_system == 0 || target_system == s)
             && (target_component == 0 || target_component == c)
@@ -367,7 +367,7 @@ impl Link {
     /// command is resent with `confirmation` bumped, `retries` times at most; MAV_RESULT_IN_PROGRESS
     /// re-arms the wait without resending (bounded by the same budget). Returns the vehicle's
     /// MavResult, whatever it is: the caller decides what DENIED means for it.
-    pub async fn command_long(
+    pub(crate) async fn command_long(
         &self,
         command: MavCmd,
         params: [f32; 7],

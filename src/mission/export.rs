@@ -31,7 +31,7 @@ pub const FILES: [&str; 7] = [
 ];
 
 /// Largest relative dynamics residual accepted in a plan (see `Plan::dynamics_residual`).
-pub const MAX_DYNAMICS_RESIDUAL: f64 = 1e-6;
+pub(crate) const MAX_DYNAMICS_RESIDUAL: f64 = 1e-6;
 
 /// Why an export failed. Nothing is written in part.
 #[derive(Debug, thiserror::Error)]
@@ -76,7 +76,7 @@ pub struct Exports {
 /// relative to S). `autopilot` overrides `mission.autopilot`.
 /// The checks every plan passes before it is exported or flown (the dry run and the daemon
 /// call this one function): not empty, V_max / A_max at every slot, the dynamics residual.
-pub fn check_flyable(plan: &Plan) -> Result<setpoints::LimitsUsed, ExportError> {
+pub(crate) fn check_flyable(plan: &Plan) -> Result<setpoints::LimitsUsed, ExportError> {
     if plan.slots.is_empty() {
         return Err(ExportError::EmptyPlan);
     }
@@ -111,7 +111,7 @@ pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, Exp
 /// What a dry run did, for the human summary.
 #[derive(Debug, Clone)]
 pub struct DryRunReport {
-    pub mission_name: String,
+    pub(crate) mission_name: String,
     pub scheme: Scheme,
     pub autopilot: Autopilot,
     pub avg_throughput_bps: f64,
@@ -123,7 +123,7 @@ pub struct DryRunReport {
     pub limits: LimitsUsed,
     pub v_max_mps: f64,
     pub a_max_mps2: f64,
-    pub max_leg_speed_mps: f64,
+    pub(crate) max_leg_speed_mps: f64,
     pub worst_deviation_m: f64,
     pub tolerance_m: f64,
     pub out_dir: PathBuf,
@@ -285,7 +285,7 @@ pub fn write_dir(plan: &Plan, ex: &Exports, out_dir: &Path) -> Result<Vec<PathBu
 }
 
 /// Every file's contents, in [`FILES`] order.
-pub fn render_all(plan: &Plan, ex: &Exports) -> Result<Vec<String>, ExportError> {
+pub(crate) fn render_all(plan: &Plan, ex: &Exports) -> Result<Vec<String>, ExportError> {
     Ok(vec![
         plan_json(plan)?,
         wpl::to_wpl_string(&ex.mission.items),
@@ -298,7 +298,7 @@ pub fn render_all(plan: &Plan, ex: &Exports) -> Result<Vec<String>, ExportError>
 }
 
 /// plan.json: the planner's Plan, unchanged (serde).
-pub fn plan_json(plan: &Plan) -> Result<String, ExportError> {
+pub(crate) fn plan_json(plan: &Plan) -> Result<String, ExportError> {
     serde_json::to_string_pretty(plan).map_err(|e| ExportError::Serialise {
         what: "plan.json",
         message: e.to_string(),
@@ -316,7 +316,7 @@ fn num(v: f64) -> Value {
 
 /// mission.plan: QGroundControl plan JSON (fileType Plan, mission version 2, SimpleItems).
 /// ArduPilot's home item is not an item in a .plan: it is `plannedHomePosition`.
-pub fn qgc_plan(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
+pub(crate) fn qgc_plan(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
     let firmware = match mp.autopilot {
         Autopilot::Ardupilot => 3, // MAV_AUTOPILOT_ARDUPILOTMEGA
         Autopilot::Px4 => 12,      // MAV_AUTOPILOT_PX4
@@ -384,7 +384,7 @@ pub fn qgc_plan(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
 }
 
 /// waypoints.csv: one row per NAV_WAYPOINT with its planned timing.
-pub fn waypoints_csv(mp: &MissionPlan) -> String {
+pub(crate) fn waypoints_csv(mp: &MissionPlan) -> String {
     let mut s = String::from("seq,arrival_s,lat_deg,lon_deg,rel_alt_m,x_m,y_m,speed_mps,hold_s\n");
     for w in &mp.waypoints {
         let _ = writeln!(
@@ -405,7 +405,7 @@ pub fn waypoints_csv(mp: &MissionPlan) -> String {
 }
 
 /// setpoints.csv: the stream, NED relative to S (add S's offset from the EKF origin to fly it).
-pub fn setpoints_csv(stream: &[Setpoint]) -> String {
+pub(crate) fn setpoints_csv(stream: &[Setpoint]) -> String {
     let mut s =
         String::from("t_s,north_m,east_m,down_m,vn_mps,ve_mps,vd_mps,an_mps2,ae_mps2,ad_mps2\n");
     for p in stream {
@@ -487,7 +487,7 @@ fn round7(v: f64) -> f64 {
 
 /// plan.svg: x(t) and y(t) with the mission's waypoints (like the paper's trajectory figures),
 /// the relay queue Q(t), and both links' rates over time.
-pub fn plan_svg(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
+pub(crate) fn plan_svg(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
     use plotters::style::{Color, RGBColor, BLACK, BLUE, CYAN, GREEN, MAGENTA, RED};
     let slots = &plan.slots;
     let t0 = slots.first().map_or(0.0, |s| s.t_s);

@@ -47,7 +47,7 @@ impl LocalFrame {
     }
 
     /// Local (x, y) → (north, east) relative to S, metres (a rotation).
-    pub fn xy_to_ne(&self, x: f64, y: f64) -> [f64; 2] {
+    pub(crate) fn xy_to_ne(&self, x: f64, y: f64) -> [f64; 2] {
         [
             x * self.cos_b + y * self.sin_b,
             x * self.sin_b - y * self.cos_b,
@@ -55,7 +55,7 @@ impl LocalFrame {
     }
 
     /// (north, east) relative to S → local (x, y), metres.
-    pub fn ne_to_xy(&self, n: f64, e: f64) -> [f64; 2] {
+    pub(crate) fn ne_to_xy(&self, n: f64, e: f64) -> [f64; 2] {
         [
             n * self.cos_b + e * self.sin_b,
             n * self.sin_b - e * self.cos_b,
@@ -69,7 +69,7 @@ impl LocalFrame {
     }
 
     /// NED relative to S → local (x, y, z).
-    pub fn ned_to_local(&self, ned: [f64; 3]) -> [f64; 3] {
+    pub(crate) fn ned_to_local(&self, ned: [f64; 3]) -> [f64; 3] {
         let [x, y] = self.ne_to_xy(ned[0], ned[1]);
         [x, y, -ned[2]]
     }
@@ -157,7 +157,7 @@ fn wrap_lon_deg(lon: f64) -> f64 {
 }
 
 /// Degrees → degE7 as MISSION_ITEM_INT carries them (nearest integer).
-pub fn deg_to_e7(deg: f64) -> i32 {
+pub(crate) fn deg_to_e7(deg: f64) -> i32 {
     (deg * 1e7).round() as i32
 }
 

@@ -9,7 +9,7 @@ const MEAN_EARTH_RADIUS_M: f64 = 6_371_008.8;
 
 /// Horizontal great-circle distance between two positions (haversine formula on the mean
 /// radius, within 0.5 % of the ellipsoidal distance), metres. Altitudes are ignored.
-pub fn ground_distance_m(a: &Geodetic, b: &Geodetic) -> f64 {
+pub(crate) fn ground_distance_m(a: &Geodetic, b: &Geodetic) -> f64 {
     let (p1, p2) = (a.lat_deg.to_radians(), b.lat_deg.to_radians());
     let dp = p2 - p1;
     let dl = (b.lon_deg - a.lon_deg).to_radians();

@@ -26,7 +26,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 /// Standard gravity, m/s².
-pub const G: f64 = 9.80665;
+pub(crate) const G: f64 = 9.80665;
 
 /// The parameters [`VehicleLimits::from_params`] reads, per autopilot.
 pub fn param_names(ap: Autopilot) -> &'static [&'static str] {
@@ -77,7 +77,7 @@ pub struct Fence {
     /// Largest horizontal distance from home, metres (None: no circular fence active).
     pub radius: Option<Limit>,
     /// Largest height above home, metres (None: no ceiling active).
-    pub alt_max: Option<Limit>,
+    pub(crate) alt_max: Option<Limit>,
     /// What enables it, e.g. "FENCE_ENABLE = 1, FENCE_TYPE = 7" or "GF_ACTION = 2".
     pub enabled_by: Option<String>,
 }
@@ -89,11 +89,11 @@ pub struct VehicleLimits {
     /// Horizontal speed, m/s.
     pub speed_xy: Option<Limit>,
     /// Horizontal acceleration, m/s².
-    pub accel_xy: Option<Limit>,
+    pub(crate) accel_xy: Option<Limit>,
     /// Climb speed, m/s.
-    pub speed_up: Option<Limit>,
+    pub(crate) speed_up: Option<Limit>,
     /// Descent speed, m/s.
-    pub speed_down: Option<Limit>,
+    pub(crate) speed_down: Option<Limit>,
     /// Largest lean angle, degrees.
     pub tilt_max: Option<Limit>,
     /// Linear drag per unit mass k, 1/s (PX4 SIH: SIH_KDV / SIH_MASS); 0 when unknown.
@@ -162,7 +162,7 @@ impl VehicleLimits {
     }
 
     /// Largest horizontal specific force the tilt limit allows, m/s² (g·tan θ_max).
-    pub fn max_specific_force_mps2(&self) -> Option<f64> {
+    pub(crate) fn max_specific_force_mps2(&self) -> Option<f64> {
         self.tilt_max
             .filter(|t| t.si < 89.0)
             .map(|t| G * t.si.to_radians().tan())
@@ -240,17 +240,17 @@ impl fmt::Display for LimitsError {
 /// (x, y from S, metres) and the flight height above it (metres).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HomeInPlan {
-    pub xy_m: [f64; 2],
-    pub flight_height_m: f64,
+    pub(crate) xy_m: [f64; 2],
+    pub(crate) flight_height_m: f64,
 }
 
 /// What the plan uses of the vehicle's limits (its peaks).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LimitsUsed {
     pub speed_mps: f64,
-    pub accel_mps2: f64,
+    pub(crate) accel_mps2: f64,
     pub tilt_deg: f64,
-    pub home_distance_m: f64,
+    pub(crate) home_distance_m: f64,
 }
 
 /// Keeps the largest value of one quantity with its slot and time.

@@ -5,7 +5,7 @@ pub mod export;
 pub mod geo;
 pub mod home_check;
 pub mod limits;
-pub mod plot;
+pub(crate) mod plot;
 pub mod setpoints;
 pub mod synthetic;
 pub mod waypoints;

@@ -5,11 +5,11 @@ use plotters::prelude::*;
 
 /// One line of a panel: its legend label, its style, its points (t, value) and dots (t, value)
 /// marked in its colour.
-pub struct Line {
+pub(crate) struct Line {
     pub label: String,
-    pub style: ShapeStyle,
-    pub points: Vec<(f64, f64)>,
-    pub dots: Vec<(f64, f64)>,
+    pub(crate) style: ShapeStyle,
+    pub(crate) points: Vec<(f64, f64)>,
+    pub(crate) dots: Vec<(f64, f64)>,
 }
 
 impl Line {
@@ -29,15 +29,15 @@ impl Line {
     }
 
     /// The line with dots at `dots`.
-    pub fn with_dots(self, dots: Vec<(f64, f64)>) -> Line {
+    pub(crate) fn with_dots(self, dots: Vec<(f64, f64)>) -> Line {
         Line { dots, ..self }
     }
 }
 
 /// One panel: the y axis's label and range, and its lines (in legend order).
-pub struct Panel {
-    pub y_desc: &'static str,
-    pub y_range: (f64, f64),
+pub(crate) struct Panel {
+    pub(crate) y_desc: &'static str,
+    pub(crate) y_range: (f64, f64),
     pub lines: Vec<Line>,
 }
 
@@ -68,7 +68,7 @@ pub fn span(vals: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// Renders `panels` stacked over the time span `t` (1000 px wide, 1100 px high), under
 /// `title`, each with its legend; the error is plotters' message.
-pub fn stacked_svg(
+pub(crate) fn stacked_svg(
     title: &str,
     x_desc: &str,
     t: (f64, f64),

@@ -3,7 +3,7 @@
 //! Each setpoint is the plan's exact state at its time ([`Plan::sample`]: constant
 //! acceleration within a slot), so its speed lies between the two slot speeds and its
 //! acceleration is the slot's: a plan within V_max/A_max gives a stream within them, and
-//! [`check_limits`] proves it sample by sample. Positions are NED relative to S plus the
+//! `check_limits` proves it sample by sample. Positions are NED relative to S plus the
 //! caller's offset of S from the vehicle's LOCAL_NED origin (the EKF origin; the mock uses
 //! home); the flight height is constant, so the vertical velocity and acceleration are 0.
 //! The MAVLink message itself is built by the protocol layer (`mavlink::guided::setpoint`).
@@ -12,7 +12,7 @@ use crate::mission::geo::LocalFrame;
 use crate::trajectory::Plan;
 
 /// Relative slack of the V_max / A_max checks.
-pub const LIMIT_SLACK: f64 = 1e-6;
+pub(crate) const LIMIT_SLACK: f64 = 1e-6;
 
 /// One setpoint: plan time and the NED state in the vehicle's LOCAL_NED frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,7 +32,7 @@ impl Setpoint {
     }
 
     /// Acceleration magnitude, m/s².
-    pub fn accel_mps2(&self) -> f64 {
+    pub(crate) fn accel_mps2(&self) -> f64 {
         self.acc_ned[0]
             .hypot(self.acc_ned[1])
             .hypot(self.acc_ned[2])
@@ -42,7 +42,12 @@ impl Setpoint {
 /// The plan's exact state at `t_s` (clamped to the plan's span) as a setpoint; `offset_ned`
 /// is S's position in the vehicle's LOCAL_NED frame. The plan must have slots (planner
 /// output always does; [`setpoints`] returns an empty stream for an empty plan).
-pub fn setpoint_at(plan: &Plan, frame: &LocalFrame, t_s: f64, offset_ned: [f64; 3]) -> Setpoint {
+pub(crate) fn setpoint_at(
+    plan: &Plan,
+    frame: &LocalFrame,
+    t_s: f64,
+    offset_ned: [f64; 3],
+) -> Setpoint {
     let k = plan.sample(t_s);
     let p = frame.local_to_ned([k.pos[0], k.pos[1], frame.altitude_m]);
     // `+ 0.0` turns the -0.0 of a negated zero into 0.0 (clean CSVs).
@@ -64,7 +69,11 @@ pub fn setpoint_at(plan: &Plan, frame: &LocalFrame, t_s: f64, offset_ned: [f64; 
 /// the airframe's drag is unknown). PX4's position controller models no drag: without this
 /// term its velocity integrator carries the drag, and the vehicle lags the plan (PX4 SIH:
 /// k = SIH_KDV / SIH_MASS = 1 /s; measured 1.02 / 3.55 m mean / max without, 0.53 / 1.04 m with).
-pub fn feed_forward_accel(acc_ned: [f64; 3], vel_ned: [f64; 3], drag_per_s: f64) -> [f64; 3] {
+pub(crate) fn feed_forward_accel(
+    acc_ned: [f64; 3],
+    vel_ned: [f64; 3],
+    drag_per_s: f64,
+) -> [f64; 3] {
     let k = if drag_per_s.is_finite() && drag_per_s > 0.0 {
         drag_per_s
     } else {
@@ -78,7 +87,7 @@ pub fn feed_forward_accel(acc_ned: [f64; 3], vel_ned: [f64; 3], drag_per_s: f64)
 }
 
 /// Setpoint times from `from_s` to the plan's end at `hz` (k/hz steps, no accumulated drift).
-pub fn setpoint_times(plan: &Plan, from_s: f64, hz: f64) -> impl Iterator<Item = f64> {
+pub(crate) fn setpoint_times(plan: &Plan, from_s: f64, hz: f64) -> impl Iterator<Item = f64> {
     let end = plan.end_time_s();
     let start = from_s.max(plan.slots.first().map_or(0.0, |s| s.t_s));
     let n = if hz > 0.0 && end >= start {
@@ -123,9 +132,9 @@ pub enum LimitError {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LimitsUsed {
     pub max_speed_mps: f64,
-    pub max_speed_t_s: f64,
-    pub max_accel_mps2: f64,
-    pub max_accel_t_s: f64,
+    pub(crate) max_speed_t_s: f64,
+    pub(crate) max_accel_mps2: f64,
+    pub(crate) max_accel_t_s: f64,
 }
 
 /// `value <= limit` within the relative slack; false for NaN.
@@ -143,7 +152,7 @@ fn slot_of(plan: &Plan, t_s: f64) -> usize {
 
 /// Checks every setpoint against V_max / A_max (relative slack [`LIMIT_SLACK`]); the error
 /// names the slot and the value.
-pub fn check_limits(plan: &Plan, stream: &[Setpoint]) -> Result<LimitsUsed, LimitError> {
+pub(crate) fn check_limits(plan: &Plan, stream: &[Setpoint]) -> Result<LimitsUsed, LimitError> {
     check_samples(
         plan,
         stream
@@ -154,7 +163,7 @@ pub fn check_limits(plan: &Plan, stream: &[Setpoint]) -> Result<LimitsUsed, Limi
 
 /// Checks the plan's own slots (speed at each slot, acceleration applied from it) against
 /// V_max / A_max. Within a slot the speed is linear in time, so this bounds the whole path.
-pub fn check_plan_limits(plan: &Plan) -> Result<LimitsUsed, LimitError> {
+pub(crate) fn check_plan_limits(plan: &Plan) -> Result<LimitsUsed, LimitError> {
     let last = plan.slots.len().saturating_sub(1);
     check_samples(
         plan,

@@ -18,7 +18,7 @@
 //!
 //! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), [NAV_TAKEOFF], start waypoint at
 //! the plan's position at `start_s`, then per leg DO_CHANGE_SPEED + NAV_WAYPOINT.
-//! PX4: the same without the home item. NAV items use [`WAYPOINT_FRAME`], DO items
+//! PX4: the same without the home item. NAV items use `WAYPOINT_FRAME`, DO items
 //! MAV_FRAME_MISSION.
 
 use crate::autopilot::Autopilot;
@@ -30,7 +30,7 @@ use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_I
 /// The frame of NAV items: altitude relative to home. `MAV_FRAME_GLOBAL_RELATIVE_ALT` (3) is
 /// what MISSION_ITEM_INT, QGC's .plan and WPL files use today; its `_INT` twin (6) is
 /// deprecated as a synonym and accepted by both autopilots.
-pub const WAYPOINT_FRAME: MavFrame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+pub(crate) const WAYPOINT_FRAME: MavFrame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
 
 /// Sub-slot check samples per slot (besides the slot itself).
 const SUBSAMPLES: usize = 3;
@@ -106,7 +106,7 @@ pub struct Waypoint {
     pub seq: u16,
     /// Item seq of the DO_CHANGE_SPEED that starts the leg to this waypoint (None for the
     /// start waypoint).
-    pub speed_seq: Option<u16>,
+    pub(crate) speed_seq: Option<u16>,
     /// Planned arrival time (plan time), seconds.
     pub arrival_s: f64,
     /// Hold at the waypoint (param1), seconds.
@@ -126,7 +126,7 @@ pub struct Waypoint {
 
 impl Waypoint {
     /// When the vehicle leaves this waypoint.
-    pub fn departure_s(&self) -> f64 {
+    pub(crate) fn departure_s(&self) -> f64 {
         self.arrival_s + self.hold_s
     }
 }
@@ -144,7 +144,7 @@ pub struct MissionPlan {
     /// Largest distance between plan and leg model over the check samples, metres.
     pub worst_deviation_m: f64,
     /// Plan time of that largest distance, seconds.
-    pub worst_deviation_t_s: f64,
+    pub(crate) worst_deviation_t_s: f64,
 }
 
 impl MissionPlan {
@@ -153,7 +153,7 @@ impl MissionPlan {
     /// the leg's speed is set, then the autopilot continues to its waypoint); during a hold,
     /// the waypoint held (its hold restarts); before the start, the start waypoint; after the
     /// end, the last waypoint.
-    pub fn next_seq(&self, t_s: f64) -> u16 {
+    pub(crate) fn next_seq(&self, t_s: f64) -> u16 {
         for w in &self.waypoints {
             if t_s < w.arrival_s {
                 return w.speed_seq.unwrap_or(w.seq);
@@ -179,7 +179,7 @@ impl MissionPlan {
     }
 
     /// Mean commanded speed over the moving legs, m/s (QGC's hoverSpeed).
-    pub fn mean_speed_mps(&self) -> f64 {
+    pub(crate) fn mean_speed_mps(&self) -> f64 {
         let v: Vec<f64> = self
             .waypoints
             .iter()

@@ -18,7 +18,7 @@ use num_traits::{FromPrimitive, ToPrimitive};
 use std::path::Path;
 
 /// The header line every QGC WPL 110 file starts with.
-pub const HEADER: &str = "QGC WPL 110";
+pub(crate) const HEADER: &str = "QGC WPL 110";
 
 /// Why a waypoint file could not be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -130,7 +130,7 @@ fn xy_str(v: i32, scale: XyScale) -> String {
 }
 
 /// One file line (without the newline) for `item`, written at position `index`.
-pub fn item_line(index: usize, item: &MISSION_ITEM_INT_DATA) -> String {
+pub(crate) fn item_line(index: usize, item: &MISSION_ITEM_INT_DATA) -> String {
     let scale = xy_scale(item.frame);
     let cols = [
         index.to_string(),

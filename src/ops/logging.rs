@@ -24,13 +24,13 @@ impl FilterSource {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{source_name} = {spec:?}: {reason}")]
 pub struct FilterError {
-    pub source_name: &'static str,
+    pub(crate) source_name: &'static str,
     pub spec: String,
     pub reason: String,
 }
 
 /// The levels a directive may name.
-pub const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+pub(crate) const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
 fn is_level(s: &str) -> bool {
     LEVELS.iter().any(|l| l.eq_ignore_ascii_case(s))
@@ -47,7 +47,7 @@ fn is_target(s: &str) -> bool {
 /// would read `infoo` as a target name and silently log nothing of what was meant.
 /// Span filters (`target[span]=level`) are passed to tracing's own parser. Returns the
 /// filter with the blanks around directives removed (tracing's parser does not allow them).
-pub fn check_filter(spec: &str) -> Result<String, String> {
+pub(crate) fn check_filter(spec: &str) -> Result<String, String> {
     let directives: Vec<&str> = spec
         .split(',')
         .map(str::trim)

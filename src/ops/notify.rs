@@ -135,7 +135,7 @@ impl Notifier {
 }
 
 /// The `STATUS=` datagram for `text` (one line).
-pub fn status_message(text: &str) -> String {
+pub(crate) fn status_message(text: &str) -> String {
     format!("STATUS={}", text.replace(['\n', '\r'], " "))
 }
 

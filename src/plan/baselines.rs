@@ -15,7 +15,7 @@ use super::PlanError;
 /// Accelerations (m/s², one per slot) of the shortest symmetric trapezoidal move over `dist_m`
 /// (signed) from rest to rest within V_max/A_max on the slot grid: accelerate for m slots,
 /// cruise for c, decelerate for m, with |a| = dist/(δt²·m·(m+c)).
-pub fn rest_to_rest_move(dist_m: f64, vmax: f64, amax: f64, dt: f64) -> Vec<f64> {
+pub(crate) fn rest_to_rest_move(dist_m: f64, vmax: f64, amax: f64, dt: f64) -> Vec<f64> {
     let d = dist_m.abs();
     if d < 1e-9 {
         return Vec::new();
@@ -45,15 +45,15 @@ pub fn rest_to_rest_move(dist_m: f64, vmax: f64, amax: f64, dt: f64) -> Vec<f64>
 }
 
 /// Static relaying at `x_m` (y = 0) for slots 0..N+1.
-pub fn static_hover(p: &Problem, x_m: f64) -> Trajectory {
+pub(crate) fn static_hover(p: &Problem, x_m: f64) -> Trajectory {
     Trajectory::hover(x_m, 0.0, p.n + 2)
 }
 
 /// A data-ferrying trajectory and its communication masks.
 pub struct Ferry {
     pub trajectory: Trajectory,
-    pub sr: Vec<bool>,
-    pub rd: Vec<bool>,
+    pub(crate) sr: Vec<bool>,
+    pub(crate) rd: Vec<bool>,
 }
 
 /// Hover at x1 until slot `n_dep`, fly rest-to-rest to x2, hover there until N+1.
@@ -122,7 +122,7 @@ pub fn ferry(p: &Problem, d1_m: f64, d2_m: f64) -> Result<Ferry, PlanError> {
 
 /// A shuttle: rest-to-rest moves at V_max/A_max back and forth between x1 and x2 (starting at
 /// x1), without dwelling (positions only: an SCA start for store-and-carry with a finite buffer).
-pub fn shuttle(p: &Problem, x1: f64, x2: f64) -> Vec<(f64, f64)> {
+pub(crate) fn shuttle(p: &Problem, x1: f64, x2: f64) -> Vec<(f64, f64)> {
     let vmax = p.vmax * 1e3 / p.dt;
     let amax = p.amax * 1e3 / (p.dt * p.dt);
     let there = rest_to_rest_move(x2 - x1, vmax, amax, p.dt);
@@ -141,7 +141,13 @@ pub fn shuttle(p: &Problem, x1: f64, x2: f64) -> Vec<(f64, f64)> {
 /// Ferry cycles: hover at x1 for `load` slots, move rest-to-rest at V_max/A_max to x2, hover
 /// there for `unload` slots, move back, and so on over the horizon (positions only: an SCA start
 /// whose cycle period matches the buffer's fill and drain times).
-pub fn ferry_cycles(p: &Problem, x1: f64, x2: f64, load: usize, unload: usize) -> Vec<(f64, f64)> {
+pub(crate) fn ferry_cycles(
+    p: &Problem,
+    x1: f64,
+    x2: f64,
+    load: usize,
+    unload: usize,
+) -> Vec<(f64, f64)> {
     let vmax = p.vmax * 1e3 / p.dt;
     let amax = p.amax * 1e3 / (p.dt * p.dt);
     let there = rest_to_rest_move(x2 - x1, vmax, amax, p.dt);

@@ -5,16 +5,16 @@
 //! LP ([`score`]) and returns a [`Plan`] whose every slot carries the exact link rates, the
 //! planned transmit rates and the queue.
 
-pub mod baselines;
+pub(crate) mod baselines;
 mod multistart;
 pub mod problem;
 pub mod sca;
 pub mod score;
-pub mod subproblem;
+pub(crate) mod subproblem;
 pub mod sweep;
 mod warm;
 
-pub use multistart::StartReport;
+pub(crate) use multistart::StartReport;
 pub use warm::{
     make_plan_warm, GUARD_MARGIN, GUARD_SNR_DB, GUARD_VISIBILITY_REL, WARM_BLEND_SLOTS,
 };
@@ -53,15 +53,15 @@ pub enum PlanError {
 /// How hard the planner searches: the production settings come from the mission's
 /// `[planner]`; [`Search::reference`] is the exhaustive mode the sweep compares against.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Search {
+pub(crate) struct Search {
     /// SCA iterations per start at most.
     pub max_iterations: u32,
     /// Relative improvement of the SCA objective below which a start has converged.
     pub tolerance: f64,
     /// Stop a start whose iterate coincides with a better run's (within 10 m of it everywhere).
-    pub prune: bool,
+    pub(crate) prune: bool,
     /// Extrapolated linearisation points (see [`sca::ScaState`]); off: plain Algorithm 1.
-    pub extrapolate: bool,
+    pub(crate) extrapolate: bool,
 }
 
 impl Search {
@@ -105,7 +105,7 @@ pub fn make_plan_report(mission: &Mission) -> Result<(Plan, PlanReport), PlanErr
 }
 
 /// [`make_plan_report`] with explicit search settings (e.g. [`Search::reference`]).
-pub fn make_plan_search(
+pub(crate) fn make_plan_search(
     mission: &Mission,
     search: Search,
 ) -> Result<(Plan, PlanReport), PlanError> {

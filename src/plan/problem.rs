@@ -20,9 +20,9 @@ pub struct Problem {
     pub dt: f64,
     pub links: Links,
     /// L, km.
-    pub l_km: f64,
+    pub(crate) l_km: f64,
     /// H, km.
-    pub h_km: f64,
+    pub(crate) h_km: f64,
     /// V_max·δt, km per slot.
     pub vmax: f64,
     /// A_max·δt², km per slot².
@@ -30,7 +30,7 @@ pub struct Problem {
     /// True when y ≡ 0 is optimal (no start/end state off the S–D line): the problem is then
     /// solved in x only. Moving off the line only lengthens both links and y's dynamics are
     /// separate, so y = 0 loses nothing.
-    pub planar: bool,
+    pub(crate) planar: bool,
     /// Initial state (x km, y km, vx km/slot, vy km/slot).
     pub start: Option<[f64; 4]>,
     /// Final state, same units.
@@ -40,7 +40,7 @@ pub struct Problem {
     /// L_req, slots; `None` for delay-tolerant (P2*).
     pub lreq: Option<f64>,
     /// Q[0], Mbit.
-    pub q0: f64,
+    pub(crate) q0: f64,
 }
 
 fn bad(field: &str, value: f64, allowed: &str) -> PlanError {
@@ -136,14 +136,14 @@ pub struct Trajectory {
     pub y: Vec<f64>,
     pub vx: Vec<f64>,
     pub vy: Vec<f64>,
-    pub ax: Vec<f64>,
-    pub ay: Vec<f64>,
+    pub(crate) ax: Vec<f64>,
+    pub(crate) ay: Vec<f64>,
 }
 
 impl Trajectory {
     /// Integrates accelerations a[0..=N] exactly from (x0, y0, vx0, vy0) with the paper's
     /// dynamics, so the slots satisfy them to rounding.
-    pub fn integrate(start: [f64; 4], ax: &[f64], ay: &[f64], dt: f64) -> Trajectory {
+    pub(crate) fn integrate(start: [f64; 4], ax: &[f64], ay: &[f64], dt: f64) -> Trajectory {
         let len = ax.len() + 1;
         let mut t = Trajectory {
             x: vec![0.0; len],
@@ -192,12 +192,12 @@ impl Trajectory {
 /// Row-wise assembly of `A x + s = b, s ∈ K` with cones in the order rows are added;
 /// consecutive zero or nonnegative rows merge into one cone.
 #[derive(Default)]
-pub struct Rows {
+pub(crate) struct Rows {
     pub i: Vec<usize>,
     pub j: Vec<usize>,
     pub v: Vec<f64>,
     pub b: Vec<f64>,
-    pub cones: Vec<SupportedConeT<f64>>,
+    pub(crate) cones: Vec<SupportedConeT<f64>>,
 }
 
 impl Rows {
@@ -222,7 +222,7 @@ impl Rows {
     }
 
     /// A row of the nonnegative cone: Σ a_j x_j ≤ b.
-    pub fn nonneg(&mut self, entries: &[(usize, f64)], b: f64) -> usize {
+    pub(crate) fn nonneg(&mut self, entries: &[(usize, f64)], b: f64) -> usize {
         match self.cones.last_mut() {
             Some(SupportedConeT::NonnegativeConeT(k)) => *k += 1,
             _ => self.cones.push(SupportedConeT::NonnegativeConeT(1)),
@@ -231,7 +231,7 @@ impl Rows {
     }
 
     /// One second-order cone: s = b − A x with s[0] ≥ |s[1..]|. Returns the first row.
-    pub fn soc(&mut self, rows: &[(&[(usize, f64)], f64)]) -> usize {
+    pub(crate) fn soc(&mut self, rows: &[(&[(usize, f64)], f64)]) -> usize {
         self.cones
             .push(SupportedConeT::SecondOrderConeT(rows.len()));
         let first = self.b.len();
@@ -253,14 +253,18 @@ impl Rows {
 }
 
 /// Index into `A.nzval` of entry (row, col); the pattern was built with that entry present.
-pub fn nz_index(a: &CscMatrix<f64>, row: usize, col: usize) -> Option<usize> {
+pub(crate) fn nz_index(a: &CscMatrix<f64>, row: usize, col: usize) -> Option<usize> {
     let (lo, hi) = (a.colptr[col], a.colptr[col + 1]);
     a.rowval[lo..hi].binary_search(&row).ok().map(|k| lo + k)
 }
 
 /// Solver settings for every solve: presolve off (so in-place updates are always accepted),
 /// single-threaded QDLDL, quiet (set SKYRELAY_VERBOSE to see Clarabel's log).
-pub fn settings(max_iter: u32, tol: f64, refine: bool) -> Result<DefaultSettings<f64>, PlanError> {
+pub(crate) fn settings(
+    max_iter: u32,
+    tol: f64,
+    refine: bool,
+) -> Result<DefaultSettings<f64>, PlanError> {
     DefaultSettingsBuilder::default()
         .verbose(std::env::var_os("SKYRELAY_VERBOSE").is_some())
         .presolve_enable(false)
@@ -276,7 +280,7 @@ pub fn settings(max_iter: u32, tol: f64, refine: bool) -> Result<DefaultSettings
 }
 
 /// Whether a Clarabel status carries a usable solution.
-pub fn usable(status: SolverStatus) -> bool {
+pub(crate) fn usable(status: SolverStatus) -> bool {
     matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved)
 }
 

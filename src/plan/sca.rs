@@ -1,6 +1,6 @@
 //! Successive convex approximation (paper Algorithm 1) of (P1) and (P2): each iteration solves
 //! the convex subproblem (P1*) (with the average-delay row Σ Q ≤ L_req·δt·Σ t_S) or (P2*)
-//! (without it) around the previous trajectory, with Clarabel ([`Subproblem`], assembled once
+//! (without it) around the previous trajectory, with Clarabel (`Subproblem`, assembled once
 //! and updated in place).
 
 use super::problem::{Problem, Trajectory};
@@ -12,7 +12,7 @@ use std::time::Instant;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IterationRecord {
     /// SCA objective: average of t_D over n = 2..N, bit/s.
-    pub objective_bps: f64,
+    pub(crate) objective_bps: f64,
     /// Clarabel interior-point iterations.
     pub ipm_iterations: u32,
     /// Wall-clock time of update + solve, ms.
@@ -40,7 +40,7 @@ pub struct ScaRun {
 /// objective, otherwise the plain step at x_k is solved (and β halved). A kept step grows β
 /// (to at most [`BETA_MAX`]). On long horizons, where plain SCA creeps by ~1e-4 per iteration,
 /// this cuts the iterations to convergence several-fold; the record stays monotone.
-pub struct ScaState<'a> {
+pub(crate) struct ScaState<'a> {
     p: &'a Problem,
     init: Vec<(f64, f64)>,
     sub: Option<Subproblem<'a>>,
@@ -63,7 +63,7 @@ pub struct ScaState<'a> {
 /// First extrapolation factor, its growth per kept step and its cap.
 const BETA_START: f64 = 1.0;
 const BETA_GROWTH: f64 = 1.5;
-pub const BETA_MAX: f64 = 8.0;
+pub(crate) const BETA_MAX: f64 = 8.0;
 
 impl<'a> ScaState<'a> {
     pub fn new(p: &'a Problem, init: Vec<(f64, f64)>, max_iter: u32, tol: f64) -> ScaState<'a> {
@@ -86,7 +86,7 @@ impl<'a> ScaState<'a> {
     }
 
     /// Plain Algorithm 1 (every subproblem linearised at the last iterate).
-    pub fn without_extrapolation(mut self) -> Self {
+    pub(crate) fn without_extrapolation(mut self) -> Self {
         self.extrapolate = false;
         self
     }

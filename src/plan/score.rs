@@ -32,8 +32,8 @@ pub struct Score {
 /// Which slots may carry traffic on each hop (the ferry baseline communicates only while
 /// hovering inside its zones); `None` means every slot.
 pub struct Masks<'a> {
-    pub sr: &'a [bool],
-    pub rd: &'a [bool],
+    pub(crate) sr: &'a [bool],
+    pub(crate) rd: &'a [bool],
 }
 
 const EPS_SR: f64 = 1e-6;
@@ -60,7 +60,7 @@ pub fn score(p: &Problem, traj: &Trajectory, masks: Option<Masks>) -> Result<Sco
 /// Scores fixed per-slot exact link rates (bit/s, slots 0..N+1; entries 0 and N+1 are not
 /// used): the LP of [`score`] without the geometry, for rates that `p.links` alone does not
 /// give (a flown track at its own altitude, link estimates that change during the flight).
-pub fn score_rates(
+pub(crate) fn score_rates(
     p: &Problem,
     r_fso: Vec<f64>,
     r_rf: Vec<f64>,

@@ -121,7 +121,7 @@ struct RfCone {
 
 /// The persistent convex subproblem: Clarabel solver plus the map of the entries the
 /// linearisation rewrites.
-pub struct Subproblem<'a> {
+pub(crate) struct Subproblem<'a> {
     p: &'a Problem,
     solver: DefaultSolver<f64>,
     nz: Vec<f64>,
@@ -416,7 +416,7 @@ impl<'a> Subproblem<'a> {
     }
 
     /// Rewrites the linearisation at `pos` (metres, slots 0..N+1) in place.
-    pub fn relinearize(&mut self, pos: &[(f64, f64)]) -> Result<(), PlanError> {
+    pub(crate) fn relinearize(&mut self, pos: &[(f64, f64)]) -> Result<(), PlanError> {
         let p = self.p;
         for (i, c) in self.fso.iter().enumerate() {
             let k = i + 1;

@@ -1,6 +1,6 @@
 //! The reference sweep (issue 11): seeded random missions over the planner's parameter space,
 //! each planned by the production planner and by the exhaustive reference mode of the same
-//! code ([`Search::reference`]: every start, no pruning, 1000 iterations, tolerance 1e-7), and
+//! code (`Search::reference`: every start, no pruning, 1000 iterations, tolerance 1e-7), and
 //! an independent feasibility check of the production plan. Used by `benches/sweep.rs` (the
 //! whole table) and `tests/planner_sweep.rs` (a CI-sized subset).
 
@@ -11,19 +11,19 @@ use crate::trajectory::Plan;
 use std::time::Instant;
 
 /// The parameter space the sweep draws from (uniform unless noted).
-pub const T_S: (f64, f64) = (30.0, 1200.0);
-pub const SLOT_S: (f64, f64) = (0.5, 2.0);
+pub(crate) const T_S: (f64, f64) = (30.0, 1200.0);
+pub(crate) const SLOT_S: (f64, f64) = (0.5, 2.0);
 /// Log-uniform.
-pub const L_M: (f64, f64) = (500.0, 5000.0);
-pub const H_M: (f64, f64) = (50.0, 300.0);
-pub const V_MAX: (f64, f64) = (5.0, 60.0);
-pub const A_MAX: (f64, f64) = (1.0, 10.0);
+pub(crate) const L_M: (f64, f64) = (500.0, 5000.0);
+pub(crate) const H_M: (f64, f64) = (50.0, 300.0);
+pub(crate) const V_MAX: (f64, f64) = (5.0, 60.0);
+pub(crate) const A_MAX: (f64, f64) = (1.0, 10.0);
 /// Log-uniform.
-pub const VISIBILITY_KM: (f64, f64) = (0.2, 2.0);
+pub(crate) const VISIBILITY_KM: (f64, f64) = (0.2, 2.0);
 /// Log-uniform; one mission in five has an unlimited buffer.
-pub const BUFFER_BITS: (f64, f64) = (1e8, 1e11);
+pub(crate) const BUFFER_BITS: (f64, f64) = (1e8, 1e11);
 /// Delay-limited missions only; delay-tolerant ones have none.
-pub const DELAY_SLOTS: (f64, f64) = (2.0, 50.0);
+pub(crate) const DELAY_SLOTS: (f64, f64) = (2.0, 50.0);
 
 /// SplitMix64: a small, well-mixed, seedable generator (no dependency needed).
 struct Rng(u64);
@@ -135,7 +135,7 @@ pub fn run_case(m: &Mission) -> Result<CaseResult, PlanError> {
 /// Checks a plan against its mission independently of the planner: the slot count, V/A
 /// limits, the discrete dynamics, the exact link rates, 0 ≤ C ≤ R, the queue recursion
 /// (eq. (Q[n])), 0 ≤ Q ≤ L_Q, the average delay (C_delay) and the reported throughput.
-pub fn check_feasible(m: &Mission, p: &Plan) -> Result<(), String> {
+pub(crate) fn check_feasible(m: &Mission, p: &Plan) -> Result<(), String> {
     let n = m.slots();
     if p.slots.len() != n + 2 {
         return Err(format!("{} slots, expected N+2 = {}", p.slots.len(), n + 2));

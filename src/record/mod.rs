@@ -5,7 +5,7 @@
 //!   rates, queue and link estimates in force), its readers (the flight record JSON, a CSV of
 //!   time/lat/lon/alt or time/x/y/z) and its resampling onto the mission's slots.
 //! - [`score`]: the flown score: the resampled track's exact link rates through
-//!   [`crate::plan::score::score_rates`] (the fixed-trajectory LP with the buffer and delay
+//!   `crate::plan::score::score_rates` (the fixed-trajectory LP with the buffer and delay
 //!   limits), the planned figure and their ratio, and the running score of a flight in progress.
 //! - [`tlog`]: MAVLink telemetry logs (`.tlog`, as QGroundControl and MAVProxy write them):
 //!   framing only, it knows nothing of the paper.
@@ -77,7 +77,7 @@ pub enum TrackFormat {
 impl TrackFormat {
     /// Guesses the format: by extension (.json, .csv, .tlog), else by content (`{` → record,
     /// printable text → CSV, otherwise a tlog).
-    pub fn detect(path: &Path) -> Result<TrackFormat, RecordError> {
+    pub(crate) fn detect(path: &Path) -> Result<TrackFormat, RecordError> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
@@ -130,7 +130,7 @@ pub struct LoadedTrack {
     pub format: TrackFormat,
     pub track: Track,
     /// The record's own start (its first plan's slot 0), for a flight record.
-    pub record_start_s: Option<f64>,
+    pub(crate) record_start_s: Option<f64>,
     /// The record's first plan, for a flight record that has one.
     pub first_plan: Option<crate::trajectory::Plan>,
     /// The vehicle's system id and what the reader skipped, for a tlog.
@@ -140,7 +140,7 @@ pub struct LoadedTrack {
 /// Reads a track file in `mission`'s local frame. A tlog's GLOBAL_POSITION_INT give z as
 /// `relative_alt` (height above home, taken as height above S); `system_id` picks the vehicle
 /// (default: the first that sent a vehicle HEARTBEAT).
-pub fn load_track(
+pub(crate) fn load_track(
     mission: &Mission,
     path: &Path,
     format: Option<TrackFormat>,
@@ -187,7 +187,7 @@ pub fn load_track(
 
 /// Whether two missions score a trajectory identically (same site, horizon, links, buffer and
 /// scheme; start/end states and flight options do not enter the score).
-pub fn same_scoring(a: &Mission, b: &Mission) -> bool {
+pub(crate) fn same_scoring(a: &Mission, b: &Mission) -> bool {
     a.site == b.site
         && a.horizon == b.horizon
         && a.fso == b.fso

@@ -11,9 +11,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The `format` value of a flight record.
-pub const FORMAT: &str = "skyrelay-flight-record";
+pub(crate) const FORMAT: &str = "skyrelay-flight-record";
 /// The record version this build writes and reads.
-pub const VERSION: u32 = 1;
+pub(crate) const VERSION: u32 = 1;
 
 /// A plan adopted during the flight.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -22,7 +22,7 @@ pub struct PlanRef {
     /// 0 = the first plan, then one per adopted re-plan.
     pub id: u32,
     /// Mission time of the plan's slot 0, s.
-    pub t0_s: f64,
+    pub(crate) t0_s: f64,
     /// The plan's own exact average throughput over its slots, bit/s.
     pub avg_throughput_bps: f64,
 }
@@ -32,9 +32,9 @@ pub struct PlanRef {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlightRecord {
-    /// Always [`FORMAT`].
+    /// Always `FORMAT`.
     pub format: String,
-    /// Always [`VERSION`].
+    /// Always `VERSION`.
     pub version: u32,
     /// The mission the flight is scored under (the first plan's effective parameters).
     pub mission: Mission,
@@ -292,7 +292,7 @@ impl FlightRecorder {
 }
 
 /// Writes `flight.json` and, with a score, `flight.svg` into `dir`; returns the paths written.
-pub fn write_record(
+pub(crate) fn write_record(
     rec: &FlightRecord,
     flown: Option<&FlownScore>,
     dir: &Path,

@@ -101,7 +101,7 @@ pub struct FlightScore {
 
 /// The track's slot instants t_n = start + n·δt, n = 0..N+1, and the interpolated position
 /// at each (`None` where the track does not reach, see the module doc).
-pub fn resample(m: &Mission, track: &Track, start_s: f64) -> Vec<Option<[f64; 3]>> {
+pub(crate) fn resample(m: &Mission, track: &Track, start_s: f64) -> Vec<Option<[f64; 3]>> {
     let dt = m.horizon.slot_s;
     (0..m.slots() + 2)
         .map(|k| track.position_at(start_s + k as f64 * dt, dt))
@@ -228,7 +228,7 @@ pub fn score_track(
 }
 
 /// Scores the flown track and sets it beside `planned_bps` (the first plan's exact score).
-pub fn flight_score(
+pub(crate) fn flight_score(
     m: &Mission,
     track: &Track,
     start_s: f64,
@@ -268,7 +268,7 @@ pub fn ratio(flown: f64, planned: f64) -> f64 {
 
 /// The exact score of the first `k` communication slots alone (slots 0..k+1 of `r_fso`,
 /// `r_rf`): the running figure of a flight in progress. `None` for k < 3.
-pub fn prefix_score(
+pub(crate) fn prefix_score(
     p: &Problem,
     r_fso: &[f64],
     r_rf: &[f64],
@@ -285,7 +285,7 @@ pub fn prefix_score(
 }
 
 /// The flown track's exact rates at the slots (for the running score): slots 0..N+1.
-pub fn track_rates(
+pub(crate) fn track_rates(
     m: &Mission,
     track: &Track,
     start_s: f64,

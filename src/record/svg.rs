@@ -23,7 +23,7 @@ fn upper(lines: &[Line]) -> (f64, f64) {
 
 /// Renders the record and its flown score. Time is mission time; "planned" is the first plan,
 /// "in force" the plan the vehicle was following at each sample.
-pub fn flight_svg(rec: &FlightRecord, flown: &FlownScore) -> Result<String, RecordError> {
+pub(crate) fn flight_svg(rec: &FlightRecord, flown: &FlownScore) -> Result<String, RecordError> {
     use plotters::style::{Color, RGBColor, BLACK, BLUE, MAGENTA, RED};
     let t_plan0 = rec.start_s();
     let planned: Vec<_> = rec

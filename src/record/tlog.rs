@@ -23,7 +23,7 @@ const NEXT_RECORD_WINDOW_US: u64 = 3_600_000_000;
 #[derive(Debug, Clone, PartialEq)]
 pub struct TlogFrame {
     /// Receive time, µs since the Unix epoch.
-    pub t_us: u64,
+    pub(crate) t_us: u64,
     pub header: MavHeader,
     pub msg: MavMessage,
 }
@@ -98,7 +98,7 @@ fn be_u64(b: &[u8]) -> Option<u64> {
 /// Decodes every record of a log held in memory. After a record that does not decode, the
 /// reader moves on byte by byte until the next record that does (resynchronisation); a log
 /// whose last bytes decode to no record is reported as truncated.
-pub fn parse_frames(bytes: &[u8]) -> (Vec<TlogFrame>, TlogStats) {
+pub(crate) fn parse_frames(bytes: &[u8]) -> (Vec<TlogFrame>, TlogStats) {
     let mut out = Vec::new();
     let mut st = TlogStats::default();
     let mut i = 0usize;

@@ -100,7 +100,7 @@ pub struct GeoFix {
     /// Altitude, m, above MSL or home per [`AltitudeRef`].
     pub alt_m: f64,
     /// Velocity north, east, down, m/s, when the source has it.
-    pub vel_ned_mps: Option<[f64; 3]>,
+    pub(crate) vel_ned_mps: Option<[f64; 3]>,
 }
 
 /// A recorded track: samples in strictly increasing time, all values finite.
@@ -227,7 +227,7 @@ impl Track {
 
     /// Position at time `t`: linear between the two samples around it; the first/last sample
     /// held for up to `hold_s` before/after the track; `None` farther out.
-    pub fn position_at(&self, t: f64, hold_s: f64) -> Option<[f64; 3]> {
+    pub(crate) fn position_at(&self, t: f64, hold_s: f64) -> Option<[f64; 3]> {
         let s = &self.samples;
         if t < s[0].t_s - hold_s || t > s[s.len() - 1].t_s + hold_s || !t.is_finite() {
             return None;
@@ -247,13 +247,13 @@ impl Track {
 
     /// The link estimates in force at `t`: those of the last sample at or before `t` that
     /// carries estimates (they hold until the next one), else `None`.
-    pub fn estimates_at(&self, t: f64) -> Option<LinkEstimates> {
+    pub(crate) fn estimates_at(&self, t: f64) -> Option<LinkEstimates> {
         let i = self.samples.partition_point(|x| x.t_s <= t);
         self.samples[..i].iter().rev().find_map(|s| s.estimates)
     }
 
     /// Whether any sample carries link estimates.
-    pub fn has_estimates(&self) -> bool {
+    pub(crate) fn has_estimates(&self) -> bool {
         self.samples.iter().any(|s| s.estimates.is_some())
     }
 
@@ -262,7 +262,7 @@ impl Track {
     /// `alt_m` (above MSL) or `rel_alt_m` (above home), or local `x_m`, `y_m`, `z_m`;
     /// optional `vx_mps`, `vy_mps`, `vz_mps` (local frame). `#` lines and blank lines are
     /// skipped; other columns are ignored.
-    pub fn read_csv(path: &Path, frame: &LocalFrame) -> Result<Track, RecordError> {
+    pub(crate) fn read_csv(path: &Path, frame: &LocalFrame) -> Result<Track, RecordError> {
         let text = std::fs::read_to_string(path).map_err(|source| RecordError::Io {
             path: path.display().to_string(),
             source,
@@ -271,7 +271,11 @@ impl Track {
     }
 
     /// [`read_csv`](Self::read_csv) on text; `name` names the source in errors.
-    pub fn parse_csv(text: &str, name: &str, frame: &LocalFrame) -> Result<Track, RecordError> {
+    pub(crate) fn parse_csv(
+        text: &str,
+        name: &str,
+        frame: &LocalFrame,
+    ) -> Result<Track, RecordError> {
         let err = |line: usize, message: String| RecordError::Parse {
             path: name.to_string(),
             location: format!("line {line}"),

@@ -213,7 +213,7 @@ impl MissionError {
 
     /// The same error, saying it left `p` on the vehicle (for the errors whose meaning for the
     /// vehicle's mission depends on what ran before: timeouts, deadlines, verify mismatches).
-    pub fn with_previous(self, p: PreviousMission) -> MissionError {
+    pub(crate) fn with_previous(self, p: PreviousMission) -> MissionError {
         use MissionError::*;
         match self {
             Timeout {

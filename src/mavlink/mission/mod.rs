@@ -242,7 +242,7 @@ pub struct UploadReport {
     /// The final ACK's opaque_id (0: the vehicle gives none, e.g. ArduPilot).
     pub opaque_id: u32,
     pub ack: AckState,
-    pub nacks_tolerated: u32,
+    pub(crate) nacks_tolerated: u32,
     pub restarts: u32,
 }
 
@@ -369,7 +369,7 @@ pub async fn clear(link: &Link, cfg: &UploadConfig) -> Result<(), MissionError> 
     })
 }
 
-/// Makes `seq` the current item; see [`set_current_in`]. Without the mission at hand, an
+/// Makes `seq` the current item; see `set_current_in`. Without the mission at hand, an
 /// ArduPilot vehicle's confirmation is any MISSION_CURRENT at or after `seq` sent after its
 /// COMMAND_ACK (it reports the NAV command it now flies, see [`confirms_current`]).
 pub async fn set_current(link: &Link, seq: u16, cfg: &UploadConfig) -> Result<(), MissionError> {
@@ -381,7 +381,7 @@ pub async fn set_current(link: &Link, seq: u16, cfg: &UploadConfig) -> Result<()
 /// confirmed only by a MISSION_CURRENT that [`confirms_current`]. `mission`, when given, is
 /// what the vehicle holds; it makes ArduPilot's confirmation exact. Returns the seq the vehicle
 /// reports current (ArduPilot: the NAV command at or after `seq`).
-pub async fn set_current_in(
+pub(crate) async fn set_current_in(
     link: &Link,
     mission: Option<&[MISSION_ITEM_INT_DATA]>,
     seq: u16,

@@ -41,7 +41,7 @@ impl RttEstimator {
     }
 
     /// RTO = SRTT + 4 RTTVAR (RFC 6298 §2.3), at least `floor`; `None` before any sample.
-    pub fn rto(&self, floor: Duration) -> Option<Duration> {
+    pub(crate) fn rto(&self, floor: Duration) -> Option<Duration> {
         self.srtt.map(|s| (s + self.rttvar * 4).max(floor))
     }
 
@@ -59,7 +59,7 @@ impl RttEstimator {
 
 /// When each seq was first sent, and whether it was sent again (then it gives no sample).
 #[derive(Debug, Clone, Default)]
-pub struct SendTimes {
+pub(crate) struct SendTimes {
     first: Vec<Option<Duration>>,
     again: Vec<bool>,
 }

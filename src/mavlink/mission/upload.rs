@@ -32,7 +32,7 @@ pub struct UploadOutcome {
     /// Messages we resent: COUNT repeats, item resends on our timer, answers to duplicate
     /// requests.
     pub resends: u32,
-    pub nacks_tolerated: u32,
+    pub(crate) nacks_tolerated: u32,
     pub restarts: u32,
     /// ACCEPTED came before the last item was requested (it went out in a resend burst): the
     /// upload counts only after a read-back matches.
