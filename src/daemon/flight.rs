@@ -214,6 +214,24 @@ impl Flight {
 
     /// Applies one telemetry event to the state.
     pub fn on_message(&mut self, m: &(mavlink::MavHeader, MavMessage)) {
+        if let MavMessage::NAMED_VALUE_FLOAT(_) = &m.1 {
+            // Estimates only from the vehicle's own system (signed, when signing is on: the
+            // transport drops the rest); one of ours from elsewhere is rejected and counted.
+            match estimates::from_received(
+                &m.0,
+                &m.1,
+                self.target.system,
+                self.cfg.mission.buffer.size_bits,
+            ) {
+                Ok(Some(e)) => self.on_estimate(e),
+                Ok(None) => {}
+                Err(e) => {
+                    self.estimates_rejected += 1;
+                    tracing::warn!(error = %e, system = m.0.system_id, component = m.0.component_id, "NAMED_VALUE_FLOAT estimate rejected");
+                }
+            }
+            return;
+        }
         let Some(ev) = classify(&m.0, &m.1, self.target.system, self.target.component) else {
             return;
         };
@@ -273,24 +291,6 @@ impl Flight {
                 }
                 self.current_item = Some(seq);
             }
-            Telemetry::NamedValue {
-                component,
-                name,
-                value,
-            } => match estimates::from_named_value(
-                &name,
-                value,
-                self.target.system,
-                component,
-                self.cfg.mission.buffer.size_bits,
-            ) {
-                Ok(Some(e)) => self.on_estimate(e),
-                Ok(None) => {}
-                Err(e) => {
-                    self.estimates_rejected += 1;
-                    tracing::warn!(error = %e, component, "NAMED_VALUE_FLOAT estimate rejected");
-                }
-            },
             Telemetry::StatusText { severity, text } => {
                 tracing::info!(severity, text = %text, "vehicle STATUSTEXT");
             }
