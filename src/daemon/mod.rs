@@ -7,7 +7,9 @@
 //! - `takeoff`: the per-autopilot sequences that get the vehicle to the plan's start (with
 //!   `--arm`), or the wait for a pilot to hand over;
 //! - `flight`: the loop that owns time: plan clock, drift, estimates, control authority,
-//!   heartbeat loss, and the stop;
+//!   heartbeat loss;
+//! - `finish`: the end of a run: drain or cut the re-plan, hold where authority allows, drain
+//!   the tasks, write the flight record, the summary;
 //! - `replan_task`: one owned re-plan task at a time (solve, build, upload, set current), its
 //!   typed errors carrying what the vehicle now holds;
 //! - `stream`: the guided-mode setpoint source (plan, switch, brake, hold);
@@ -19,6 +21,7 @@
 pub mod authority;
 pub mod error;
 pub mod estimates;
+mod finish;
 mod flight;
 pub(crate) mod policy;
 pub mod replan;
