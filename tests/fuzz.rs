@@ -67,3 +67,34 @@ fn upload_machine_adversarial_link() {
 fn download_machine_adversarial_link() {
     run(20_000, machines::strategy(), machines::check_download);
 }
+
+/// The properties can fail: a machine that turns failures into success is caught as a false
+/// success, one that never reports an end as a hang (over the same generated cases).
+#[test]
+fn a_sabotaged_machine_is_caught() {
+    use machines::Sabotage;
+    let mut runner = TestRunner::new(Config {
+        failure_persistence: None,
+        ..Config::default()
+    });
+    let strategy = machines::strategy();
+    let (mut lies, mut stalls, mut down_lies) = (0, 0, 0);
+    for _ in 0..3000 {
+        let case = strategy.new_tree(&mut runner).unwrap().current();
+        let kind = |r: Result<(), fuzz_support::Violation>| r.err().map(|v| v.kind);
+        use fuzz_support::Kind::{FalseSuccess, Hang};
+        lies += usize::from(
+            kind(machines::check_upload_sabotaged(&case, Sabotage::Lie)) == Some(FalseSuccess),
+        );
+        stalls += usize::from(
+            kind(machines::check_upload_sabotaged(&case, Sabotage::Stall)) == Some(Hang),
+        );
+        down_lies += usize::from(
+            kind(machines::check_download_sabotaged(&case, Sabotage::Lie)) == Some(FalseSuccess),
+        );
+    }
+    assert!(
+        lies > 50 && stalls > 50 && down_lies > 50,
+        "lies {lies}, stalls {stalls}, download lies {down_lies}"
+    );
+}

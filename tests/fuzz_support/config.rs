@@ -333,7 +333,11 @@ pub fn invariants(m: &Mission) -> Result<(), Violation> {
             "buffer.initial_bits",
             m.buffer.initial_bits,
             0.0,
-            m.buffer.size_bits.min(1e18),
+            if m.buffer.size_bits.is_finite() {
+                m.buffer.size_bits
+            } else {
+                1e18
+            },
         ),
         ("buffer.size_bits", m.buffer.size_bits, 0.0, f64::INFINITY),
     ];

@@ -621,6 +621,64 @@ impl Under for DownloadMachine {
     }
 }
 
+/// A deliberately broken machine, to show that the properties can fail: `Lie` turns every
+/// failure into success, `Stall` never reports an end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sabotage {
+    None,
+    Lie,
+    Stall,
+}
+
+struct Sabotaged<M: Under> {
+    m: M,
+    how: Sabotage,
+    lie: fn() -> M::Out,
+}
+
+impl<M: Under> Under for Sabotaged<M> {
+    type Out = M::Out;
+    fn step(&mut self, now: Duration, ev: Event<'_>) -> Vec<Action<Self::Out>> {
+        let out = self.m.step(now, ev);
+        match self.how {
+            Sabotage::None => out,
+            Sabotage::Lie => out
+                .into_iter()
+                .map(|a| match a {
+                    Action::Finish(Err(_)) => Action::Finish(Ok((self.lie)())),
+                    other => other,
+                })
+                .collect(),
+            Sabotage::Stall => out
+                .into_iter()
+                .filter(|a| !matches!(a, Action::Finish(_)))
+                .collect(),
+        }
+    }
+    fn deadline_error(&self, d: Duration) -> skyrelay::mavlink::mission::MissionError {
+        self.m.deadline_error(d)
+    }
+}
+
+fn lie_upload() -> skyrelay::mavlink::mission::UploadOutcome {
+    skyrelay::mavlink::mission::UploadOutcome {
+        ack: AckState::Accepted,
+        opaque_id: 0,
+        resends: 0,
+        nacks_tolerated: 0,
+        restarts: 0,
+        verify_required: false,
+    }
+}
+
+fn lie_download() -> skyrelay::mavlink::mission::Downloaded {
+    skyrelay::mavlink::mission::Downloaded {
+        items: Vec::new(),
+        opaque_id: 0,
+        resends: 0,
+    }
+}
+
 /// A log of what the machine saw and did in one drive.
 #[derive(Default)]
 struct Log {
@@ -851,6 +909,11 @@ fn check_silence(
 
 /// One upload (and, when needed, its read-back) against the vehicle model.
 pub fn check_upload(case: &Case) -> Result<(), Violation> {
+    check_upload_sabotaged(case, Sabotage::None)
+}
+
+/// [`check_upload`] with the machine under test broken as `how` says.
+pub fn check_upload_sabotaged(case: &Case, how: Sabotage) -> Result<(), Violation> {
     let cfg = case.cfg.config();
     let items = mission(case.items, case.seed % 1000);
     let old = mission(3, case.seed % 1000 + 1);
@@ -860,8 +923,13 @@ pub fn check_upload(case: &Case) -> Result<(), Violation> {
     } else {
         Autopilot::Ardupilot
     });
-    let mut um = UploadMachine::new(&items, VEHICLE, autopilot, &cfg)
+    let um = UploadMachine::new(&items, VEHICLE, autopilot, &cfg)
         .map_err(|e| Violation::property(format!("valid items refused: {e}")))?;
+    let mut um = Sabotaged {
+        m: um,
+        how,
+        lie: lie_upload,
+    };
     let deadline = cfg.deadline_for(items.len());
     let mut events = 0;
     let mut log = Log {
@@ -922,7 +990,7 @@ pub fn check_upload(case: &Case) -> Result<(), Violation> {
     }
     let mut dm =
         DownloadMachine::new(VEHICLE, &cfg).map_err(|e| Violation::property(e.to_string()))?;
-    dm.seed_rtt(um.rtt());
+    dm.seed_rtt(um.m.rtt());
     let mut dlog = Log::default();
     match drive(&mut sim, &mut dm, 0, deadline, &mut events, &mut dlog) {
         Ended::Hang => Err(hang(format!(
@@ -930,7 +998,7 @@ pub fn check_upload(case: &Case) -> Result<(), Violation> {
         ))),
         Ended::Deadline | Ended::Finished(Err(_)) => Ok(()),
         Ended::Finished(Ok(got)) => {
-            if compare_missions(um.items(), &got.items, autopilot).is_err() {
+            if compare_missions(um.m.items(), &got.items, autopilot).is_err() {
                 return Ok(()); // the pipeline reports the mismatch: no success
             }
             // ArduPilot's seq 0 is home, the vehicle's own (it is not compared, and a
@@ -951,11 +1019,20 @@ pub fn check_upload(case: &Case) -> Result<(), Violation> {
 
 /// One download of the vehicle's mission.
 pub fn check_download(case: &Case) -> Result<(), Violation> {
+    check_download_sabotaged(case, Sabotage::None)
+}
+
+/// [`check_download`] with the machine under test broken as `how` says.
+pub fn check_download_sabotaged(case: &Case, how: Sabotage) -> Result<(), Violation> {
     let cfg = case.cfg.config();
     let stored = mission(case.items, case.seed % 1000);
     let mut sim = new_sim(case, stored.clone(), case.items);
-    let mut dm =
-        DownloadMachine::new(VEHICLE, &cfg).map_err(|e| Violation::property(e.to_string()))?;
+    let dm = DownloadMachine::new(VEHICLE, &cfg).map_err(|e| Violation::property(e.to_string()))?;
+    let mut dm = Sabotaged {
+        m: dm,
+        how,
+        lie: lie_download,
+    };
     let deadline = cfg.deadline_for(1000);
     let mut events = 0;
     let mut log = Log::default();
