@@ -98,3 +98,20 @@ fn a_sabotaged_machine_is_caught() {
         "lies {lies}, stalls {stalls}, download lies {down_lies}"
     );
 }
+
+/// Every bundled mission is among the mutation bases.
+#[test]
+fn every_bundled_mission_is_fuzzed() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut on_disk: Vec<String> = ["missions", "tests/data"]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(format!("{root}/{d}")).unwrap())
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let mut bundled: Vec<String> = config::BUNDLED.iter().map(|(n, _)| n.to_string()).collect();
+    on_disk.sort();
+    bundled.sort();
+    assert_eq!(on_disk, bundled);
+}

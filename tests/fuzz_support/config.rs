@@ -41,6 +41,10 @@ pub const BUNDLED: &[(&str, &str)] = &[
         include_str!("../data/daemon-free-start.toml"),
     ),
     ("daemon-short", include_str!("../data/daemon-short.toml")),
+    (
+        "daemon-short-px4",
+        include_str!("../data/daemon-short-px4.toml"),
+    ),
 ];
 
 /// A value put in place of a field.
