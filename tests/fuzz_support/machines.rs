@@ -660,15 +660,20 @@ impl<M: Under> Under for Sabotaged<M> {
     }
 }
 
+/// A success outcome, obtained through the public API (its fields are not all public): an
+/// empty mission, ACCEPTED at once.
 fn lie_upload() -> skyrelay::mavlink::mission::UploadOutcome {
-    skyrelay::mavlink::mission::UploadOutcome {
-        ack: AckState::Accepted,
-        opaque_id: 0,
-        resends: 0,
-        nacks_tolerated: 0,
-        restarts: 0,
-        verify_required: false,
-    }
+    let cfg = UploadConfig::default();
+    let mut m = UploadMachine::new(&[], VEHICLE, None, &cfg).expect("an empty mission");
+    m.step(Event::Start);
+    let accepted = ack(MavMissionResult::MAV_MISSION_ACCEPTED);
+    m.step(Event::Message(&accepted))
+        .into_iter()
+        .find_map(|a| match a {
+            Action::Finish(Ok(o)) => Some(o),
+            _ => None,
+        })
+        .expect("an empty upload ends on ACCEPTED")
 }
 
 fn lie_download() -> skyrelay::mavlink::mission::Downloaded {
