@@ -70,7 +70,7 @@ pub type Planner =
 
 /// skyrelay's planner: `plan::make_plan` for the first plan, `plan::make_plan_warm` (warm
 /// start from the plan flying now, cold fallback) for a re-plan.
-pub(crate) fn default_planner() -> Planner {
+pub fn default_planner() -> Planner {
     Arc::new(|m: &Mission, warm: Option<(&Plan, f64)>| {
         match warm {
             Some((prev, t_now_s)) => crate::plan::make_plan_warm(m, prev, t_now_s),
