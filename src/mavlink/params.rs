@@ -101,53 +101,9 @@ pub async fn read_param(
     timeout: Duration,
     retries: u32,
 ) -> Result<f64, ParamError> {
-    let id = param_id(name).ok_or_else(|| ParamError::BadName { name: name.into() })?;
-    let target = link.target().ok_or_else(|| ParamError::Link {
-        name: name.into(),
-        source: LinkError::NoTarget {
-            which: String::new(),
-            timeout: Duration::ZERO,
-        },
-    })?;
-    let enc = ParamEncoding::of(fw);
-    let mut rx = link.subscribe();
-    let request = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-        param_index: -1,
-        target_system: target.system,
-        target_component: target.component,
-        param_id: id.into(),
-    });
-    for _attempt in 0..=retries {
-        link.send(&request)
-            .await
-            .map_err(|source| ParamError::Link {
-                name: name.into(),
-                source,
-            })?;
-        let deadline = tokio::time::Instant::now() + timeout;
-        loop {
-            match tokio::time::timeout_at(deadline, rx.recv()).await {
-                Err(_) => break,
-                Ok(Err(broadcast::error::RecvError::Lagged(_))) => continue,
-                Ok(Err(broadcast::error::RecvError::Closed)) => {
-                    return Err(ParamError::Link {
-                        name: name.into(),
-                        source: LinkError::Closed("link dropped".into()),
-                    })
-                }
-                Ok(Ok(m)) => {
-                    let (h, msg) = &*m;
-                    if h.system_id != u32::from(target.system) {
-                        continue;
-                    }
-                    if let MavMessage::PARAM_VALUE(v) = msg {
-                        if id_name(&v.param_id[..]) == name {
-                            return Ok(decode_value(v.param_value, v.param_type, enc));
-                        }
-                    }
-                }
-            }
-        }
+    let set = read_params(link, fw, &[name], timeout, retries).await?;
+    if let Some(&v) = set.values.get(name) {
+        return Ok(v);
     }
     Err(ParamError::NoAnswer {
         name: name.into(),
