@@ -22,6 +22,7 @@ pub enum Destination {
     Absolute(Geodetic),
 }
 
+/// The `[site]` table: where S and D are and how high the relay flies.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Site {
@@ -64,6 +65,7 @@ pub struct PlanarState {
     pub vy_mps: f64,
 }
 
+/// The `[vehicle]` table: V_max, A_max and optional start and end states.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Vehicle {
@@ -88,6 +90,7 @@ impl Default for Vehicle {
     }
 }
 
+/// The `[horizon]` table: T and δt.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Horizon {
@@ -106,6 +109,7 @@ impl Default for Horizon {
     }
 }
 
+/// The `[fso]` table: the S→R optical link.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Fso {
@@ -133,6 +137,7 @@ impl Default for Fso {
     }
 }
 
+/// The `[rf]` table: the R→D radio link.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Rf {
@@ -166,6 +171,7 @@ impl Default for Rf {
     }
 }
 
+/// The `[buffer]` table: the relay's queue L_Q, delay limit L_req and Q[0].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Buffer {
@@ -210,12 +216,14 @@ pub enum Scheme {
 }
 
 impl Scheme {
+    /// Every scheme, in the order the CLI lists them.
     pub const ALL: [Scheme; 4] = [
         Scheme::DelayLimited,
         Scheme::DelayTolerant,
         Scheme::Static,
         Scheme::Ferry,
     ];
+    /// The scheme as mission files spell it.
     pub fn as_str(self) -> &'static str {
         match self {
             Scheme::DelayLimited => "delay-limited",
@@ -246,6 +254,7 @@ impl std::str::FromStr for Scheme {
     }
 }
 
+/// The `[planner]` table: which scheme, its baseline parameters and the SCA's stopping rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Planner {
@@ -273,6 +282,7 @@ impl Default for Planner {
     }
 }
 
+/// The `[mission]` table: how the plan becomes a MAVLink mission and a setpoint stream.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MissionExport {
@@ -296,6 +306,7 @@ impl Default for MissionExport {
     }
 }
 
+/// The `[replan]` table: the daemon's re-plan triggers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Replan {

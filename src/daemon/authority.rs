@@ -47,10 +47,12 @@ pub enum Authority {
 }
 
 impl Authority {
+    /// Whether skyrelay holds control of the vehicle.
     pub fn holds(&self) -> bool {
         matches!(self, Authority::Held { .. })
     }
 
+    /// The state's name in status lines.
     pub fn as_str(&self) -> &'static str {
         match self {
             Authority::NotYet => "not_yet",

@@ -6,6 +6,7 @@ use crate::mavlink::transport::LinkError;
 use std::net::SocketAddr;
 use std::time::Duration;
 
+/// Why a run stopped; each variant carries what the vehicle holds where that matters.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
     #[error("connect: {0}")]

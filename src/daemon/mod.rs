@@ -55,6 +55,7 @@ pub enum RunMode {
 }
 
 impl RunMode {
+    /// The mode as the CLI spells it.
     pub fn as_str(self) -> &'static str {
         match self {
             RunMode::Mission => "mission",
@@ -128,6 +129,7 @@ impl std::fmt::Debug for RunConfig {
 }
 
 impl RunConfig {
+    /// A run of `mission` over `link` in `mode`, every other setting at its default.
     pub fn new(mission: Mission, link: LinkConfig, mode: RunMode) -> Self {
         RunConfig {
             mission,

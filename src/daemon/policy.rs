@@ -21,6 +21,7 @@ pub(crate) struct Reasons {
 }
 
 impl Reasons {
+    /// Whether any trigger fired.
     pub fn any(&self) -> bool {
         self.drift || self.visibility || self.snr || self.resume || self.refine
     }
@@ -68,6 +69,8 @@ pub(crate) struct Backoff {
 }
 
 impl Backoff {
+    /// A backoff from `base_s`, doubling to at most `max_s`, giving up after `max_attempts`
+    /// failures.
     pub fn new(base_s: f64, max_s: f64, max_attempts: u32) -> Self {
         Backoff {
             base_s,
@@ -90,10 +93,12 @@ impl Backoff {
         self.not_before = t + d;
         Some(d)
     }
+    /// Resets the backoff after a success.
     pub fn succeed(&mut self) {
         self.failures = 0;
         self.not_before = f64::NEG_INFINITY;
     }
+    /// Whether a new attempt may start at time `t`.
     pub fn ready(&self, t: f64) -> bool {
         t >= self.not_before
     }
@@ -128,6 +133,7 @@ pub(crate) struct Policy {
 }
 
 impl Policy {
+    /// A policy with the `[replan]` settings and the link estimates the flying plan was made with.
     pub fn new(cfg: Replan, vis_km: f64, snr_db: f64) -> Self {
         Policy {
             cfg,

@@ -21,6 +21,7 @@ pub struct ActivePlan {
 }
 
 impl ActivePlan {
+    /// `plan` flying from mission time `t0_s`, the `generation`-th plan of the run.
     pub fn new(plan: Plan, t0_s: f64, generation: u32) -> Self {
         ActivePlan {
             plan,

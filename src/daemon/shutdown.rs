@@ -24,6 +24,7 @@ pub fn channel() -> (ShutdownTrigger, Shutdown) {
 }
 
 impl ShutdownTrigger {
+    /// Asks every task of the run to stop.
     pub fn trigger(&self) {
         self.tx.send_replace(true);
     }

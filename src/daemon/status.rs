@@ -29,6 +29,7 @@ pub struct LastEstimate {
 }
 
 impl LastEstimate {
+    /// The status line's view of `e`, `age_s` old.
     pub fn new(e: &Estimate, age_s: f64) -> Self {
         LastEstimate {
             name: e.kind.wire_name(),
@@ -68,6 +69,7 @@ pub(crate) struct ErrorStats {
 }
 
 impl ErrorStats {
+    /// Adds one tracking error, metres (a non-finite one is ignored).
     pub fn add(&mut self, e: f64) {
         if e.is_finite() {
             self.samples += 1;
@@ -75,6 +77,7 @@ impl ErrorStats {
             self.max_m = self.max_m.max(e);
         }
     }
+    /// The mean tracking error so far, metres (0 before any sample).
     pub fn mean_m(&self) -> f64 {
         if self.samples == 0 {
             0.0

@@ -23,9 +23,11 @@ pub struct MissionItems {
 }
 
 impl MissionItems {
+    /// Number of mission items.
     pub fn len(&self) -> usize {
         self.mission.items.len()
     }
+    /// Whether the mission has no item.
     pub fn is_empty(&self) -> bool {
         self.mission.items.is_empty()
     }

@@ -50,6 +50,7 @@ pub(crate) enum ParamEncoding {
 }
 
 impl ParamEncoding {
+    /// The encoding `fw` uses for integer parameters.
     pub fn of(fw: Autopilot) -> Self {
         match fw {
             Autopilot::Px4 => ParamEncoding::Bytewise,

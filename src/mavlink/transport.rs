@@ -97,6 +97,7 @@ pub struct LinkConfig {
 }
 
 impl LinkConfig {
+    /// A link to `url` with the default ids, heartbeat period and no signing.
     pub fn new(url: impl Into<String>) -> Self {
         Self {
             url: url.into(),

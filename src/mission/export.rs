@@ -88,6 +88,8 @@ pub(crate) fn check_flyable(plan: &Plan) -> Result<setpoints::LimitsUsed, Export
     Ok(used)
 }
 
+/// Builds and checks everything a flight of `plan` needs (see the module doc); `autopilot`
+/// overrides the mission's.
 pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, ExportError> {
     check_flyable(plan)?;
     let m = &plan.parameters;

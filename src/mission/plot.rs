@@ -42,6 +42,7 @@ pub(crate) struct Panel {
 }
 
 impl Panel {
+    /// A panel with the y axis `y_desc` over `y_range`.
     pub fn new(y_desc: &'static str, y_range: (f64, f64), lines: Vec<Line>) -> Panel {
         Panel {
             y_desc,

@@ -180,10 +180,12 @@ impl Trajectory {
         }
     }
 
+    /// Number of slots.
     pub fn len(&self) -> usize {
         self.x.len()
     }
 
+    /// Whether there is no slot.
     pub fn is_empty(&self) -> bool {
         self.x.is_empty()
     }
@@ -241,6 +243,7 @@ impl Rows {
         first
     }
 
+    /// The rows so far as a sparse matrix with `ncols` columns.
     pub fn matrix(&self, ncols: usize) -> CscMatrix<f64> {
         CscMatrix::new_from_triplets(
             self.b.len(),

@@ -66,6 +66,8 @@ const BETA_GROWTH: f64 = 1.5;
 pub(crate) const BETA_MAX: f64 = 8.0;
 
 impl<'a> ScaState<'a> {
+    /// A run of at most `max_iter` iterations from the positions `init` (metres), stopping on
+    /// the relative improvement `tol`.
     pub fn new(p: &'a Problem, init: Vec<(f64, f64)>, max_iter: u32, tol: f64) -> ScaState<'a> {
         ScaState {
             p,

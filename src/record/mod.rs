@@ -103,6 +103,7 @@ impl TrackFormat {
         })
     }
 
+    /// The format as `--format` spells it.
     pub fn as_str(self) -> &'static str {
         match self {
             TrackFormat::Record => "record",

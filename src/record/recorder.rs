@@ -199,6 +199,7 @@ impl FlightRecorder {
         });
     }
 
+    /// The samples recorded so far.
     pub fn samples(&self) -> &[TrackSample] {
         &self.samples
     }

@@ -272,6 +272,7 @@ pub struct TlogWriter<W: Write> {
 }
 
 impl<W: Write> TlogWriter<W> {
+    /// A .tlog writer into `out`.
     pub fn new(out: W) -> Self {
         TlogWriter { out }
     }
@@ -291,6 +292,7 @@ impl<W: Write> TlogWriter<W> {
         self.out.write_all(frame)
     }
 
+    /// The writer's output.
     pub fn into_inner(self) -> W {
         self.out
     }

@@ -76,6 +76,7 @@ impl TrackSample {
         }
     }
 
+    /// The sample's position in the local frame, metres.
     pub fn pos(&self) -> [f64; 3] {
         [self.x_m, self.y_m, self.z_m]
     }
@@ -199,14 +200,17 @@ impl Track {
         Track::new(samples)
     }
 
+    /// The samples, in time order.
     pub fn samples(&self) -> &[TrackSample] {
         &self.samples
     }
 
+    /// Time of the first sample, s.
     pub fn start_s(&self) -> f64 {
         self.samples[0].t_s
     }
 
+    /// Time of the last sample, s.
     pub fn end_s(&self) -> f64 {
         self.samples[self.samples.len() - 1].t_s
     }

@@ -51,6 +51,7 @@ pub struct DownloadMachine {
 }
 
 impl DownloadMachine {
+    /// A download from `target` with `cfg`'s timers and budgets (checked).
     pub fn new(target: (u8, u8), cfg: &UploadConfig) -> Result<Self, MissionError> {
         cfg.validate()?;
         Ok(Self {
@@ -73,6 +74,7 @@ impl DownloadMachine {
         })
     }
 
+    /// Whether the download has ended (done or failed).
     pub fn is_done(&self) -> bool {
         self.state == DownState::Done
     }
@@ -93,6 +95,7 @@ impl DownloadMachine {
         self.step(ev)
     }
 
+    /// The error for the overall deadline passing now.
     pub fn deadline_error(&self, deadline: Duration) -> MissionError {
         MissionError::Deadline {
             step: self.step_name(),
@@ -176,6 +179,7 @@ impl DownloadMachine {
         }
     }
 
+    /// Advances the machine by one event; returns what to send and which timer to arm.
     pub fn step(&mut self, ev: Event<'_>) -> Vec<Action<Downloaded>> {
         let mut out = Vec::new();
         match (self.state, ev) {

@@ -65,6 +65,7 @@ pub(crate) struct SendTimes {
 }
 
 impl SendTimes {
+    /// Send times for `n` items.
     pub fn new(n: usize) -> Self {
         Self {
             first: vec![None; n],
@@ -94,6 +95,7 @@ impl SendTimes {
         }
     }
 
+    /// Forgets every send time.
     pub fn clear(&mut self) {
         self.first.iter_mut().for_each(|t| *t = None);
         self.again.iter_mut().for_each(|a| *a = false);

@@ -168,6 +168,7 @@ impl UploadMachine {
         &self.items
     }
 
+    /// Whether the upload has ended (done or failed).
     pub fn is_done(&self) -> bool {
         self.state == UpState::Done
     }
