@@ -171,7 +171,7 @@ impl Default for Rf {
     }
 }
 
-/// The `[buffer]` table: the relay's queue L_Q, delay limit L_req and Q[0].
+/// The `[buffer]` table: the relay's queue size L_Q, delay limit L_req and initial queue.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Buffer {
