@@ -57,38 +57,39 @@ for line in open(sys.argv[1]):
 EOF
 echo "test.sh: built in $(( $(date +%s) - started )) s; $(wc -l <"$logs/binaries") test binaries"
 
-# Runs one test binary (bounded), logging to $logs/NAME.log; records its status.
+# Runs one test binary (bounded), logging to $logs/NAME.log; records its status. Extra
+# arguments go to the test binary.
 run_one() {
-  local name=$1 exe=$2 threads=${3:-}
+  local name=$1 exe=$2
+  shift 2
   local t0 rc=0
   t0=$(date +%s)
-  if [ -n "$threads" ]; then
-    timeout 1200 "$exe" --test-threads "$threads" >"$logs/$name.log" 2>&1 || rc=$?
-  else
-    timeout 1200 "$exe" >"$logs/$name.log" 2>&1 || rc=$?
-  fi
+  timeout 1200 "$exe" "$@" >"$logs/$name.log" 2>&1 || rc=$?
   local summary
   summary=$(grep -E '^test result:' "$logs/$name.log" | tail -1 || true)
   echo "$name: exit $rc in $(( $(date +%s) - t0 )) s: ${summary:-no result line}"
   echo "$rc" >"$logs/$name.rc"
 }
 
-# Runs the binaries of one group one after the other.
+# Runs the binaries of one group one after the other (extra arguments to each binary).
 run_group() {
-  local pattern=$1 threads=${2:-}
+  local pattern=$1
+  shift
   while read -r name exe; do
     if [[ "$name" =~ $pattern ]]; then
-      run_one "$name" "$exe" "$threads"
+      run_one "$name" "$exe" "$@"
     fi
   done <"$logs/binaries"
 }
 
 sitl='^(sitl_.*|tracking_sitl)$'
 wall='^(daemon_.*|score_mock|mock_peer|cli_ops|upload_mock)$'
-# The mock flights wait on real time (40 s horizons): four at once.
-run_group "$sitl" &
+# The SITL flights print their figures (tracking, flown score, upload times): kept with
+# --nocapture and printed at the end. The mock flights wait on real time (40 s horizons): four
+# at once.
+run_group "$sitl" --nocapture &
 sitl_pid=$!
-run_group "$wall" 4 &
+run_group "$wall" --test-threads 4 &
 wall_pid=$!
 while read -r name exe; do
   if ! [[ "$name" =~ $sitl || "$name" =~ $wall ]]; then
@@ -102,6 +103,8 @@ echo "doc: exit $rc in $(( $(date +%s) - t0 )) s: $(grep -E '^test result:' "$lo
 echo "$rc" >"$logs/doc.rc"
 wait "$sitl_pid" "$wall_pid" || true
 
+echo "===== figures printed by the SITL flights"
+grep -h -E '^(SITL-[A-Z-]+|TRACKING|LIMITS) ' "$logs"/sitl_*.log "$logs"/tracking_sitl.log 2>/dev/null || true
 failed=0
 for f in "$logs"/*.rc; do
   name=$(basename "$f" .rc)
