@@ -12,6 +12,7 @@ use super::{wiring, DaemonError, LimitsPolicy, RunConfig, RunMode};
 use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, PlanarState};
 use crate::mavlink::guided;
+use crate::mavlink::home::{home_from_message, HomeSource};
 use crate::mavlink::params;
 use crate::mavlink::transport::{Link, LinkError};
 use crate::mission::geo::LocalFrame;
@@ -248,25 +249,21 @@ impl Flight {
         if matches!(req, Ok(MavResult::MAV_RESULT_ACCEPTED)) {
             while let Ok(Some(m)) = tokio::time::timeout_at(deadline, Self::recv(rx)).await {
                 self.on_message(&m);
-                if let MavMessage::HOME_POSITION(h) = &m.1 {
-                    let g = Geodetic {
-                        lat_deg: h.latitude as f64 * 1e-7,
-                        lon_deg: h.longitude as f64 * 1e-7,
-                        alt_m: h.altitude as f64 * 1e-3,
-                    };
-                    if g.lat_deg.abs() <= 90.0
-                        && g.lon_deg.abs() <= 180.0
-                        && (h.latitude, h.longitude) != (0, 0)
-                    {
-                        tracing::info!(
-                            lat = g.lat_deg,
-                            lon = g.lon_deg,
-                            alt_m = g.alt_m,
-                            "home from HOME_POSITION"
-                        );
-                        self.home = Some(g);
-                        return Some("HOME_POSITION");
-                    }
+                if let Some(h) =
+                    home_from_message(&m.1).filter(|h| h.from == HomeSource::HomePosition)
+                {
+                    tracing::info!(
+                        lat = h.lat_deg,
+                        lon = h.lon_deg,
+                        alt_m = h.alt_msl_m,
+                        "home from HOME_POSITION"
+                    );
+                    self.home = Some(Geodetic {
+                        lat_deg: h.lat_deg,
+                        lon_deg: h.lon_deg,
+                        alt_m: h.alt_msl_m,
+                    });
+                    return Some(h.from.message());
                 }
             }
         }
