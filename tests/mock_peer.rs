@@ -803,6 +803,72 @@ async fn ardupilot_mock_upload_in_auto_restarts_the_current_command() {
     );
 }
 
+/// ArduCopter 4.5.7 SITL, AUTO at 8 m/s mid-leg: re-uploading the very mission it flies (and,
+/// through MISSION_WRITE_PARTIAL_LIST, one identical item far beyond the change detector's
+/// window) restarted the leg: "Auto mission changed, restarted command" per item stored, and
+/// the speed fell to 2.6 m/s within 3 s (WPNAV starts the leg again from zero speed), 3.6 m/s
+/// 5.5 s after. The mock before restarted the command and flew on at 8 m/s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_identical_upload_in_auto_restarts_the_leg_from_zero_speed() {
+    use mav::MavCmd::*;
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let mut items = short_mission(true, 5.0, &[(0.0, 0.0), (400.0, 0.0)]);
+    items[3] = mission_item(
+        3,
+        MAV_CMD_DO_CHANGE_SPEED,
+        mav::MavFrame::MAV_FRAME_MISSION,
+        [1.0, 8.0, -1.0, 0.0],
+        (0.0, 0.0),
+        0.0,
+    );
+    g.upload_ok(&items).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    assert_eq!(g.takeoff(5.0).await, ok);
+    let t = std::time::Instant::now();
+    while g.position().await.0[2] < 4.6 {
+        assert!(t.elapsed() < Duration::from_secs(10), "no takeoff");
+    }
+    assert_eq!(g.set_mode(AP_AUTO, 0.0).await, ok);
+    while g.position().await.1[0] < 7.8 {
+        assert!(t.elapsed() < Duration::from_secs(30), "never at 8 m/s");
+    }
+    let before = mock.state().expect("state")["restarts_total"]
+        .as_u64()
+        .unwrap();
+    g.upload_ok(&items).await;
+    let t = std::time::Instant::now();
+    let mut slowest = f64::INFINITY;
+    while t.elapsed() < Duration::from_secs(3) {
+        let v = g.position().await.1;
+        slowest = slowest.min(v[0].hypot(v[1]));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let restarts = mock.state().expect("state")["restarts_total"]
+        .as_u64()
+        .unwrap()
+        - before;
+    assert!(
+        slowest < 4.0,
+        "still {slowest:.1} m/s within 3 s of the restart (SITL: 2.6 m/s)"
+    );
+    assert_eq!(restarts, items.len() as u64, "one restart per item stored");
+    // It flies the same leg on, speeding up again.
+    let t = std::time::Instant::now();
+    let mut v = [0.0, 0.0];
+    while t.elapsed() < Duration::from_secs(10) && v[0] < 5.0 {
+        v = g.position().await.1;
+    }
+    assert!(
+        v[0] >= 5.0 && v[1].abs() < 1.0,
+        "not back on the leg 10 s after the restart: velocity N {:.1} E {:.1}",
+        v[0],
+        v[1]
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ardupilot_mock_stores_do_items_in_frame_0() {
     // ArduCopter SITL: DO_CHANGE_SPEED sent with MAV_FRAME_MISSION (2) read back with frame 0,

@@ -60,11 +60,15 @@ class ArduPilotPersonality:
             return
         if self.behaviour == AUTO and self.armed and self.auto_armed and \
                 self.mission_state == "started":
-            # AP_Mission: every write while running restarts the current NAV command from
-            # what is now stored at its index
+            # ArduCopter 4.5.7: every write while running restarts the current NAV command
+            # from what is now stored at its index, whatever the item's content or seq
+            # (an identical item too); mid-leg, WPNAV starts the leg again from zero speed
             self.statustext(6, "Auto mission changed, restarted command", addr)
             if self.nav is not None:
                 self.current = self.nav["seq"]
+                if self.nav["cmd"] == CMD_NAV_WAYPOINT and self.nav["reached_t"] is None:
+                    self.leg_restarted_t = now()
+            self.restarts_total += 1
             self.nav = None
         up["t_recv"] = now()
         up["next"] += 1

@@ -9,7 +9,7 @@ from .consts import (
     CMD_NAV_LOITER_UNLIM, CMD_NAV_RTL, CMD_NAV_SPLINE_WAYPOINT, CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT, DISARM_DELAY_S, GUIDED, GUID_TIMEOUT_S, LAND, POS_P, PX4_DISARM_PRFLT_S,
     PX4_MAIN_AUTO, PX4_OFFBOARD_LOSS_S, PX4_REACHED_COPIES, PX4_SUB_LOITER, PX4_SUB_RTL,
-    PX4_SUB_TAKEOFF, RTL, RTL_ALT_M, SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
+    PX4_SUB_TAKEOFF, RESTART_RAMP_MPS2, RTL, RTL_ALT_M, SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
     WPNAV_SPEED_MPS, now,
 )
 from .geo import vnorm, vclamp
@@ -147,8 +147,10 @@ class FlightModel:
                 radius = WPNAV_RADIUS_M
                 if not self.ap and cmd == CMD_NAV_WAYPOINT and it["param2"] > 0:
                     radius = it["param2"]
+                restarted, self.leg_restarted_t = self.leg_restarted_t, None
                 self.nav = dict(seq=self.current, cmd=cmd, tgt=tgt, hold=max(0.0, hold),
-                                radius=radius, reached_t=None, phase="go")
+                                radius=radius, reached_t=None, phase="go",
+                                restarted_t=restarted if cmd == CMD_NAV_WAYPOINT else None)
                 self.send_mission_current()
                 return
             self.current += 1  # unmodelled command: skipped
@@ -217,7 +219,7 @@ class FlightModel:
                     nav["reached_t"] = t
                     self.item_reached(nav["seq"])
                 else:
-                    return self.approach(tgt, self.wp_speed, brake=brake)
+                    return self.approach(tgt, self.leg_speed(nav, t), brake=brake)
         if t - nav["reached_t"] >= nav["hold"]:
             self.last_nav_tgt = list(tgt)
             self.current = nav["seq"] + 1
@@ -227,6 +229,12 @@ class FlightModel:
                 return self.auto_guidance(t)
             return self.approach(self.hold, self.wp_speed)
         return self.approach(tgt, self.wp_speed)
+
+    def leg_speed(self, nav, t):
+        """The leg's commanded speed: WPNAV's, from zero again after a restart mid-leg."""
+        if nav.get("restarted_t") is None:
+            return self.wp_speed
+        return min(self.wp_speed, RESTART_RAMP_MPS2 * (t - nav["restarted_t"]))
 
     def reached(self, nav, t):
         self.item_reached(nav["seq"])

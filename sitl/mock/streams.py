@@ -93,9 +93,13 @@ class Streams:
               "landed": self.landed, "pos_ned": self.pos, "vel_ned": self.vel,
               "current": self.current, "mission_state": self.mission_state,
               "uploading": self.up is not None, "uploads_accepted": self.uploads_accepted,
+              "restarts_total": self.restarts_total,
               "opaque_id": self.opaque_id(), "wp_speed": self.wp_speed,
               "pilot_events": self.pilot_events,
-              "mission": [dict(it, seq=i) for i, it in enumerate(self.mission)]}
+              # NaN (PX4's "keep the heading" yaw) as null, as in the --log file: valid JSON
+              "mission": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                           for k, v in dict(it, seq=i).items()}
+                          for i, it in enumerate(self.mission)]}
         tmp = self.a.state + ".tmp"
         with open(tmp, "w") as f:
             json.dump(st, f)
