@@ -190,11 +190,22 @@ fn signed_flight_to_an_explicit_target_flies_the_mission() {
     }
 }
 
+/// Mission mode on PX4, which keeps the current item when a mission is stored while it flies:
+/// the drift re-plan is uploaded and made current. (On ArduPilot it is not uploaded: below.)
 #[test]
 fn wind_drift_replans_within_hold_plus_two_seconds_and_the_error_falls_back() {
     // 5 m/s from the south (drift north = the plan's +y, across the S->D line), starting
     // about 8 s into the flight.
-    let mock = Mock::start(&["--duration", "150", "--wind", "5,0", "--wind-after", "18"]);
+    let mock = Mock::start(&[
+        "--duration",
+        "150",
+        "--personality",
+        "px4",
+        "--wind",
+        "5,0",
+        "--wind-after",
+        "18",
+    ]);
     let fl = fly(&mock, &mission("daemon-short.toml"), &[]);
     assert!(fl.out.success(), "{}", fl.explain(&mock));
     let s = &fl.summary;
@@ -274,6 +285,45 @@ fn wind_drift_replans_within_hold_plus_two_seconds_and_the_error_falls_back() {
             "refinement before min_interval_s: {r}"
         );
     }
+}
+
+/// Mission mode on ArduPilot under the same wind: the drift re-plan falls due, but every item
+/// stored while AUTO flies restarts the leg (ArduCopter 4.5.7; the mock now slows down as
+/// the SITL did), so nothing is uploaded: one MISSION_COUNT, no leg restart, the vehicle flies
+/// its mission to the horizon's end and the deferral is logged.
+#[test]
+fn ardupilot_mission_mode_uploads_no_drift_replan_while_auto_flies() {
+    let mock = Mock::start(&["--duration", "150", "--wind", "5,0", "--wind-after", "18"]);
+    let fl = fly(&mock, &mission("daemon-short.toml"), &[]);
+    assert!(fl.out.success(), "{}", fl.explain(&mock));
+    let s = &fl.summary;
+    assert_eq!(s["outcome"], "horizon_end", "{}", fl.explain(&mock));
+    let above = fl
+        .status
+        .iter()
+        .filter(|st| f(&st["tracking_error_m"]) > 25.0)
+        .count();
+    assert!(
+        above >= 4,
+        "the drift never held above drift_m: {above} status lines"
+    );
+    let deferred = fl
+        .out
+        .stderr
+        .lines()
+        .filter(|l| l.contains("re-plan not uploaded") && l.contains("reason=drift"))
+        .count();
+    assert!(deferred >= 1, "no deferral logged\n{}", fl.explain(&mock));
+    assert_eq!(
+        s["replans"].as_array().map(|a| a.len()),
+        Some(0),
+        "{s}\n{}",
+        fl.explain(&mock)
+    );
+    assert_eq!(logged(&mock, "MISSION_COUNT").len(), 1, "uploads");
+    let state = mock.state().expect("mock state");
+    assert_eq!(state["restarts_total"].as_u64(), Some(0), "{state}");
+    assert_eq!(state["uploads_accepted"].as_u64(), Some(1), "{state}");
 }
 
 #[test]

@@ -5,8 +5,25 @@
 //!
 //! Pure: time is plan time in seconds, passed in. The daemon feeds it and asks [`Policy::poll`].
 
+use crate::autopilot::Autopilot;
 use crate::config::Replan;
 use serde::Serialize;
+
+/// Below this ground speed the vehicle is at rest: a restarted leg costs it nothing.
+pub(crate) const AT_REST_MPS: f64 = 1.0;
+
+/// Whether storing a mission now restarts the leg the vehicle flies: on ArduPilot in mission
+/// mode, every item stored while AUTO flies restarts the current NAV command, whatever its
+/// content or seq (ArduCopter 4.5.7 SITL, 2026-12-21: an identical 23-item re-upload gave 23
+/// "Auto mission changed, restarted command", one identical item written beyond the change
+/// detector's window gave one), and a restart mid-leg re-starts WPNAV's S-curve from the
+/// stopping point at zero speed (at 8 m/s: 2.6 m/s 3 s later, 3.6 m/s 5.5 s later). PX4 keeps
+/// the current item and flies on.
+pub(crate) fn upload_restarts_leg(fw: Autopilot, mission_mode: bool, speed_mps: f64) -> bool {
+    // An unknown speed (NaN) counts as moving.
+    let at_rest = speed_mps < AT_REST_MPS;
+    fw == Autopilot::Ardupilot && mission_mode && !at_rest
+}
 
 /// Why a re-plan was started (several can hold at once).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -28,6 +45,13 @@ impl Reasons {
     /// Only a refinement: no condition of the flight asks for a new plan.
     pub(crate) fn refine_only(&self) -> bool {
         self.refine && !(self.drift || self.visibility || self.snr || self.resume)
+    }
+    /// Whether the re-plan is worth restarting the leg being flown: the link estimates moved
+    /// (the plan must change) or the flight resumes after a hold. A drift or a refinement is
+    /// not: in mission mode the drift is the autopilot's own pace along its legs, which a new
+    /// plan does not change, and the restart costs the vehicle its speed.
+    pub(crate) fn worth_a_restart(&self) -> bool {
+        self.visibility || self.snr || self.resume
     }
 }
 
@@ -247,6 +271,21 @@ impl Policy {
         self.above_since = None;
         self.resume = false;
         self.backoff.succeed();
+    }
+
+    /// The re-plan due at `t` for `reasons` was not started: uploading it would restart the
+    /// leg being flown ([`upload_restarts_leg`]) for a reason not worth it. Its triggers are
+    /// consumed as by a re-plan (a drift that persists fires again after a doubled hold), the
+    /// link basis and the minimum interval are left alone.
+    pub(crate) fn deferred(&mut self, reasons: Reasons) {
+        if reasons.drift {
+            self.drift_armed = false;
+            self.persisting += 1;
+            self.above_since = None;
+        }
+        if reasons.refine {
+            self.refine = false;
+        }
     }
 
     /// The refinement started at `t` found no plan better than the flying one by
@@ -483,6 +522,70 @@ mod tests {
         assert!(p.poll(t + 100.0).is_none());
         p.on_visibility(0.8);
         assert!(p.poll(t + 100.0).unwrap().visibility);
+    }
+
+    /// ArduPilot in mission mode, moving: an upload restarts the leg; at rest, on PX4 or in
+    /// guided mode it does not.
+    #[test]
+    fn uploads_restart_the_leg_only_on_ardupilot_in_mission_mode_while_moving() {
+        assert!(upload_restarts_leg(Autopilot::Ardupilot, true, 8.0));
+        assert!(upload_restarts_leg(Autopilot::Ardupilot, true, f64::NAN));
+        assert!(!upload_restarts_leg(Autopilot::Ardupilot, true, 0.3));
+        assert!(!upload_restarts_leg(Autopilot::Ardupilot, false, 8.0));
+        assert!(!upload_restarts_leg(Autopilot::Px4, true, 8.0));
+        let drift = Reasons {
+            drift: true,
+            ..Reasons::default()
+        };
+        assert!(!drift.worth_a_restart());
+        let refine = Reasons {
+            refine: true,
+            ..Reasons::default()
+        };
+        assert!(!refine.worth_a_restart());
+        for r in [
+            Reasons {
+                visibility: true,
+                ..drift
+            },
+            Reasons {
+                snr: true,
+                ..Reasons::default()
+            },
+            Reasons {
+                resume: true,
+                ..Reasons::default()
+            },
+        ] {
+            assert!(r.worth_a_restart(), "{r}");
+        }
+    }
+
+    /// A deferred drift re-plan consumes the trigger like a re-plan (a persisting drift fires
+    /// again after the doubled hold) but leaves the minimum interval open for an estimate.
+    #[test]
+    fn a_deferred_drift_fires_again_later_and_leaves_the_interval_open() {
+        let mut p = Policy::new(cfg(), 0.8, 6.0);
+        let mut t = 0.0;
+        let mut fired = vec![];
+        while t < 40.0 {
+            p.on_tracking_error(t, 40.0);
+            if let Some(r) = p.poll(t) {
+                assert!(r.drift, "{r}");
+                fired.push(t);
+                p.deferred(r);
+            }
+            t += 0.1;
+        }
+        let hold = cfg().drift_hold_s.max(cfg().min_interval_s);
+        assert!(fired.len() >= 3, "{fired:?}");
+        assert!((fired[0] - cfg().drift_hold_s).abs() < 0.25, "{fired:?}");
+        assert!((fired[1] - fired[0] - hold).abs() < 0.25, "{fired:?}");
+        assert!((fired[2] - fired[1] - 2.0 * hold).abs() < 0.25, "{fired:?}");
+        // An estimate right after a deferral is not held by min_interval_s.
+        p.on_visibility(0.2);
+        let r = p.poll(t).expect("visibility re-plan");
+        assert!(r.visibility, "{r}");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! item current. Its typed errors carry what the vehicle holds afterwards.
 
 use super::flight::{Flight, MAX_LEAD_S, MIN_LEAD_S};
-use super::policy::Reasons;
+use super::policy::{upload_restarts_leg, Reasons};
 use super::replan::{self, propagate, ActivePlan, ReplanStart};
 use super::status::ReplanRecord;
 use super::wiring::{self, MissionItems};
@@ -161,6 +161,16 @@ impl Flight {
     /// Starts a re-plan task at mission time `tau`, unless the daemon may not command.
     pub(super) fn start_replan(&mut self, tau: f64, reasons: Reasons) -> Option<ReplanTask> {
         if !self.may_command() {
+            return None;
+        }
+        let speed = self.measured.map_or(f64::NAN, |m| m.vel[0].hypot(m.vel[1]));
+        let mission_mode = self.cfg.mode == RunMode::Mission;
+        if !reasons.worth_a_restart() && upload_restarts_leg(self.fw, mission_mode, speed) {
+            // ArduCopter restarts the leg at every item stored while AUTO flies it; a drift
+            // (its own pace along the legs) or a refinement is not worth that.
+            tracing::info!(reason = %reasons, tau, speed_mps = speed,
+                "re-plan not uploaded: every mission item stored while ArduPilot's AUTO flies a leg restarts that leg; the vehicle flies on with its mission");
+            self.policy.deferred(reasons);
             return None;
         }
         let lead = if reasons.refine_only() {
