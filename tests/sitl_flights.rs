@@ -16,9 +16,9 @@
 //! - Takeover (issue 10): mid-flight the test's link switches to a hold mode; the relay shows
 //!   nothing but HEARTBEAT from the daemon after it has seen the switch, the vehicle stays in
 //!   the pilot's mode and holds, the daemon exits 5 (pilot_took_over).
-//! - SIGTERM mid-flight (PX4 guided; ArduCopter mission mode after a drift re-plan under
-//!   SIM_WIND_SPD/DIR set on the judge link): exit 0, outcome signal, the vehicle ends holding
-//!   in BRAKE/LOITER (not descending, not flying on).
+//! - SIGTERM mid-flight (PX4 guided; ArduCopter mission mode after a drift re-plan deferred
+//!   under SIM_WIND_SPD/DIR set on the judge link: nothing uploaded, no leg restart): exit 0,
+//!   outcome signal, the vehicle ends holding in BRAKE/LOITER (not descending, not flying on).
 //! - SIGTERM during connect, planning, the initial upload and arming (PX4): exit 0 within
 //!   10 s, nothing commanded after it, the vehicle stays on the ground; after the upload phase
 //!   the vehicle holds the previous mission or the whole new one (never a part).
@@ -34,13 +34,14 @@ use mavlink::dialects::common::{MavMessage, NAMED_VALUE_FLOAT_DATA};
 use serde_json::Value;
 use std::time::{Duration, Instant};
 
-/// ArduCopter mission mode, to the horizon's end. Fails on the daemon today: the vehicle
-/// lags its first legs (WPNAV S-curves against constant-speed legs), the daemon re-plans for
-/// drift 4 times in 40 s and every upload while AUTO flies restarts the current command; the
-/// vehicle crawls 45 m of the plan's 384 m (ends 332 m from its end), flown/planned 0.37
-/// (hovering at S scores 0.33). See README "Flights on the real autopilots".
+/// ArduCopter mission mode, to the horizon's end, both starts. ArduCopter 4.5.7 restarts the
+/// leg it flies at every mission item stored while AUTO runs (whatever the item), so the daemon
+/// uploads no drift re-plan in flight: no "Auto mission changed" on the judge link, and the
+/// vehicle flies its legs through the deferred re-plans (flown/planned 0.68; 0.37 when each
+/// re-plan upload restarted the leg). Its tracking (53 / 65 m) is the autopilot's pace along
+/// legs timed at constant speed, short of issue 9's 5 / 15 m. See README "Flights on the real
+/// autopilots".
 #[test]
-#[ignore = "daemon: ArduCopter mission mode crawls (drift re-plans restart the leg at each upload): ends 332 m short, flown/planned 0.37"]
 fn sitl_arducopter_mission() {
     let s = Stack::ArduCopter;
     fly_all(vec![
@@ -287,9 +288,10 @@ fn sigterm_mid_flight(stack: Stack, mode: FlyMode, test: &str) {
 }
 
 /// ArduCopter, mission mode `--arm`: at plan time 2 s the judge link sets SIM_WIND_SPD 10 m/s
-/// from the north (SIM_WIND_DIR 0; the plan flies east), the vehicle is pushed off and the
-/// daemon re-plans for drift and uploads while AUTO flies; 3 s after that re-plan took over,
-/// SIGTERM: the vehicle ends holding in the wind.
+/// from the north (SIM_WIND_DIR 0; the plan flies east). The vehicle falls behind the plan, the
+/// daemon's drift trigger fires and, since every item stored while AUTO flies restarts the leg
+/// on ArduCopter, uploads nothing: the vehicle flies on in AUTO with no leg restart. 3 s after
+/// the first deferred drift re-plan, SIGTERM: the vehicle ends holding in the wind.
 fn arducopter_wind_drift_then_sigterm(test: &str) {
     let Some(mut fl) = Flight::start(Stack::ArduCopter, FlyMode::Mission, Start::Arm, &[], test)
     else {
@@ -305,32 +307,49 @@ fn arducopter_wind_drift_then_sigterm(test: &str) {
         fl.link.set_param("SIM_WIND_DIR", 0.0) && fl.link.set_param("SIM_WIND_SPD", 10.0),
         "{test}: PARAM_SET SIM_WIND_* not echoed"
     );
-    let replanned = wait_for(Duration::from_secs(40), || {
+    const DEFERRED: &str = "re-plan not uploaded";
+    let deferred = wait_for(Duration::from_secs(40), || {
         fl.daemon
-            .status()
-            .last()
-            .filter(|(_, v)| v["plan_generation"].as_u64().unwrap_or(0) >= 1)
-            .map(|(t, _)| *t)
+            .stderr()
+            .lines()
+            .find(|l| l.contains(DEFERRED) && l.contains("reason=drift"))
+            .map(str::to_string)
     });
     assert!(
-        replanned.is_some(),
-        "{test}: no re-plan within 40 s of the wind\n{}",
+        deferred.is_some(),
+        "{test}: no drift re-plan due within 40 s of the wind\n{}",
         fl.explain()
     );
     std::thread::sleep(Duration::from_secs(3));
-    sigterm_now(&mut fl, "flight-after-drift-replan");
+    let speed = fl.link.ground_speed().unwrap_or(0.0);
+    let auto = fl.link.in_mode(Mode::Auto);
+    let restarts = fl.link.leg_restarts();
+    sigterm_now(&mut fl, "flight-after-deferred-drift-replan");
     let summary = fl.daemon.summary().unwrap_or_default();
-    let drift = replans_with(&summary, "drift");
+    let n_deferred = fl
+        .daemon
+        .stderr()
+        .lines()
+        .filter(|l| l.contains(DEFERRED))
+        .count();
     println!(
-        "SITL-DRIFT stack=arducopter wind_set_s={wind_s:.1} drift_replans={} first_at_s={} \
-         replans={} test={test}",
-        drift.len(),
-        drift.first().map_or(Value::Null, |r| r["at_s"].clone()),
-        summary["replans"]
+        "SITL-DRIFT stack=arducopter wind_set_s={wind_s:.1} drift_replans_deferred={n_deferred} \
+         replans_uploaded={} leg_restarts={} speed_after_mps={speed:.1} test={test}",
+        summary["replans"].as_array().map_or(0, |a| a.len()),
+        restarts.len()
     );
     assert!(
-        !drift.is_empty(),
-        "{test}: no drift re-plan under the wind: {summary}"
+        restarts.is_empty(),
+        "{test}: the leg was restarted: {restarts:?}"
+    );
+    assert!(
+        auto && speed > 2.0,
+        "{test}: 3 s after the deferred drift re-plan: AUTO {auto}, {speed:.1} m/s"
+    );
+    assert_eq!(
+        replans_with(&summary, "drift").len(),
+        0,
+        "{test}: a drift re-plan was uploaded: {summary}"
     );
 }
 

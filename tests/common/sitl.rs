@@ -797,6 +797,16 @@ impl Link {
             .collect()
     }
 
+    /// ArduCopter's "Auto mission changed, restarted command" (and "... but failed to restart
+    /// command"): each a restart of the NAV command being flown after a mission change (its
+    /// AP_Mission_ChangeDetector), as the vehicle reports it on this link.
+    pub fn leg_restarts(&self) -> Vec<(Instant, String)> {
+        self.statustexts()
+            .into_iter()
+            .filter(|(_, s)| s.starts_with("Auto mission changed"))
+            .collect()
+    }
+
     pub fn statustexts_since(&self, t0: Instant) -> Vec<String> {
         self.statustexts()
             .into_iter()
@@ -1649,10 +1659,15 @@ impl Bounds {
                 max_m: 90.0,
                 ratio: 0.70,
             },
+            // Measured 22:05 UTC (load average 8-10), both starts, no re-plan uploaded in
+            // flight: 52.8-53.0 / 64.8-65.1 m, ratio 0.684-0.685, 0 leg restarts. The vehicle
+            // flies the legs ~5 s behind the plan (the clock starts before it leaves the start
+            // waypoint; WPNAV's S-curves against constant-speed legs). A crawl (every re-plan
+            // upload restarting the leg) scored 0.37, hovering at S 0.33.
             (Stack::ArduCopter, FlyMode::Mission) => Bounds {
-                mean_m: 40.0,
-                max_m: 90.0,
-                ratio: 0.30,
+                mean_m: 60.0,
+                max_m: 75.0,
+                ratio: 0.62,
             },
         }
     }
@@ -1946,11 +1961,12 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         .judged_score()
         .unwrap_or_else(|e| panic!("{test}: flown score: {e}\n{}", fl.explain()));
     let b = Bounds::of(stack, mode);
+    let restarts = fl.link.leg_restarts();
     println!(
         "SITL-FLIGHT stack={} mode={} start={} track_mean_m={:.2} track_max_m={:.2} \
          flown_bps={:.4e} planned_bps={:.4e} ratio={:.4} covered_slots={}/{} \
          goal_track_m={}/{} goal_ratio={} asserted_track_m={}/{} asserted_ratio={} \
-         replans={} tlog={} test={test}",
+         replans={} leg_restarts={} tlog={} test={test}",
         stack.name(),
         mode.arg(),
         start.arg(),
@@ -1968,8 +1984,20 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         b.max_m,
         b.ratio,
         summary["replans"].as_array().map_or(0, |a| a.len()),
+        restarts.len(),
         sc.tlog.display()
     );
+    // ArduCopter restarts the leg at every mission item stored while AUTO flies it: the daemon
+    // uploads nothing that would.
+    if stack == Stack::ArduCopter && mode == FlyMode::Mission {
+        assert!(
+            restarts.is_empty(),
+            "{test}: {} leg restarts (\"Auto mission changed\"), the first {:?}\n{}",
+            restarts.len(),
+            restarts.first().map(|r| &r.1),
+            fl.explain()
+        );
+    }
     assert!(
         sc.ratio >= b.ratio,
         "{test}: flown/planned {:.4} below the asserted {} (goal {})\n{}",
