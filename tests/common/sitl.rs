@@ -1643,9 +1643,7 @@ impl Bounds {
             ratio: mode.ratio_goal(),
         };
         // Measured 19:05-19:45 UTC (load average 7-10): ArduCopter guided 0.50-0.51 / 1.80-1.96 m,
-        // ratio 1.002 (goals met); ArduCopter mission 17.9-18.3 / 43.6-44.2 m, ratio 0.37 (a
-        // vehicle hovering at S scores 0.33: the tracking bound is what fails a broken flight
-        // there); PX4 guided (daemon-short-px4.toml, 7.5 m/s, drag fed forward) 0.60-0.71 /
+        // ratio 1.002 (goals met); PX4 guided (daemon-short-px4.toml, 7.5 m/s, drag fed forward) 0.60-0.71 /
         // 1.34-2.96 m, ratio 0.998-0.999; PX4 mission 15.2-15.4 / 28.3-28.4 m, ratio 0.835.
         match (stack, mode) {
             (Stack::ArduCopter, FlyMode::Guided) => goal,
@@ -1659,8 +1657,8 @@ impl Bounds {
                 max_m: 90.0,
                 ratio: 0.70,
             },
-            // Measured 22:05 UTC (load average 8-10), both starts, no re-plan uploaded in
-            // flight: 52.8-53.0 / 64.8-65.1 m, ratio 0.684-0.685, 0 leg restarts. The vehicle
+            // Measured 22:05-22:20 UTC (load average 8-10), both starts, no re-plan uploaded
+            // in flight: 52.8-53.3 / 64.8-65.6 m, ratio 0.682-0.685, 0 leg restarts. The vehicle
             // flies the legs ~5 s behind the plan (the clock starts before it leaves the start
             // waypoint; WPNAV's S-curves against constant-speed legs). A crawl (every re-plan
             // upload restarting the leg) scored 0.37, hovering at S 0.33.
