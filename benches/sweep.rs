@@ -16,6 +16,7 @@ fn main() {
         .map(|v| v.split(',').filter_map(|s| s.trim().parse().ok()).collect())
         .unwrap_or_else(|| (1..=count).collect());
     let list = std::env::args().any(|a| a == "--list");
+    let production_only = std::env::args().any(|a| a == "--production");
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!("skyrelay reference sweep ({cores} cores, release build)");
     println!(
@@ -58,6 +59,57 @@ fn main() {
         );
         if list {
             println!("{head}");
+            continue;
+        }
+        if production_only {
+            let t = std::time::Instant::now();
+            match skyrelay::plan::make_plan_report(&m) {
+                Ok((p, rep)) => {
+                    if std::env::args().any(|a| a == "--trace") {
+                        for s in &rep.starts {
+                            let c = &s.convergence;
+                            let rel: Vec<String> = c
+                                .windows(2)
+                                .map(|w| format!("{:.0e}", (w[1] - w[0]) / w[1].abs().max(1.0)))
+                                .collect();
+                            println!(
+                                "  {} first {:.4e} last {:.4e} ipm {:?} ms {:.0} | {}",
+                                s.name,
+                                c.first().copied().unwrap_or(f64::NAN),
+                                c.last().copied().unwrap_or(f64::NAN),
+                                s.ipm_iterations,
+                                s.iteration_ms.iter().sum::<f64>(),
+                                rel.join(" ")
+                            );
+                        }
+                    }
+                    println!(
+                        "{head} {:>11.4e} {:>9.0} ms conv {} | {}",
+                        p.summary.avg_throughput_bps,
+                        t.elapsed().as_secs_f64() * 1e3,
+                        p.summary.converged,
+                        p.summary
+                            .starts
+                            .iter()
+                            .map(|s| format!(
+                                "{}{}{} {:.5e}",
+                                s.name,
+                                if s.best {
+                                    "*"
+                                } else if s.pruned {
+                                    "x"
+                                } else {
+                                    ""
+                                },
+                                s.iterations,
+                                s.exact_bps.unwrap_or(f64::NAN)
+                            ))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                }
+                Err(e) => println!("{head} failed: {e}"),
+            }
             continue;
         }
         match run_case(&m) {

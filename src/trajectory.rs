@@ -53,9 +53,17 @@ pub struct Summary {
     /// while still improving). True for the baselines, which do not iterate.
     #[serde(default = "converged_default")]
     pub converged: bool,
+    /// Slot factor f of the coarse stage (long horizons: the SCA first ran at f·δt and its
+    /// surviving starts were refined at δt); 1 when planned directly.
+    #[serde(default = "one")]
+    pub coarse_factor: u32,
     /// One record per SCA start (empty for the baselines).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub starts: Vec<StartRecord>,
+}
+
+fn one() -> u32 {
+    1
 }
 
 fn converged_default() -> bool {
@@ -66,8 +74,12 @@ fn converged_default() -> bool {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StartRecord {
     pub name: String,
-    /// SCA iterations the start ran.
+    /// SCA iterations the start ran (on the mission's own slots).
     pub iterations: u32,
+    /// SCA iterations it ran before on the coarse-slot problem (0: planned directly; see
+    /// `Summary::coarse_factor`).
+    #[serde(default)]
+    pub coarse_iterations: u32,
     /// Exact score of its final trajectory, bit/s (`None` when stopped early or failed).
     pub exact_bps: Option<f64>,
     /// Stopped early (its iterate coincided with a better run's).
@@ -182,6 +194,7 @@ scheme = "static"
                 iterations: 0,
                 solve_ms: 0.0,
                 converged: true,
+                coarse_factor: 1,
                 starts: vec![],
             },
             convergence: vec![],

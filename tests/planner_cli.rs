@@ -111,6 +111,8 @@ fn plan_json_verbose_lists_every_start() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(s["converged"], true);
+    // N = 200: planned directly, no coarse stage.
+    assert_eq!(s["coarse_factor"], 1);
     let starts = s["starts"].as_array().expect("starts");
     assert!(starts.len() >= 4, "{starts:?}");
     let mut names = Vec::new();
@@ -118,6 +120,7 @@ fn plan_json_verbose_lists_every_start() {
         for k in [
             "name",
             "iterations",
+            "coarse_iterations",
             "exact_bps",
             "pruned",
             "converged",

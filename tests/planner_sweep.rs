@@ -44,6 +44,30 @@ fn check(seed: u64) {
         .fold(0.0, f64::max);
     assert_eq!(best, s.avg_throughput_bps, "seed {seed}");
     assert_eq!(s.starts.iter().filter(|r| r.best).count(), 1, "seed {seed}");
+    // Long horizons run the coarse stage first and every start's record says how far it got
+    // there; short ones are planned directly.
+    if m.slots() >= 1000 {
+        assert!(
+            s.coarse_factor >= 2,
+            "seed {seed}: coarse factor {}",
+            s.coarse_factor
+        );
+    }
+    if s.coarse_factor > 1 {
+        assert!(
+            s.starts.iter().all(|r| r.coarse_iterations > 0),
+            "seed {seed}: {:?}",
+            s.starts
+        );
+    } else {
+        assert_eq!(s.coarse_factor, 1, "seed {seed}");
+        assert!(
+            s.starts.iter().all(|r| r.coarse_iterations == 0),
+            "seed {seed}"
+        );
+    }
+    // The reference is planned directly, every start to the end.
+    assert_eq!(c.reference.summary.coarse_factor, 1, "seed {seed}");
 }
 
 #[test]

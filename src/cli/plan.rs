@@ -57,6 +57,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "iterations": s.iterations,
             "solve_ms": s.solve_ms,
             "converged": s.converged,
+            "coarse_factor": s.coarse_factor,
         });
         if args.verbose {
             obj["starts"] = serde_json::to_value(&s.starts)?;
@@ -75,15 +76,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             if s.converged { "yes" } else { "NO" }
         );
         println!("solve time          {:.1} ms", s.solve_ms);
+        if s.coarse_factor > 1 {
+            println!(
+                "coarse stage        slot ×{} first ({} s slots)",
+                s.coarse_factor,
+                f64::from(s.coarse_factor) * plan.parameters.horizon.slot_s
+            );
+        }
         if args.verbose && !s.starts.is_empty() {
-            println!("starts              name, SCA iterations, exact bit/s, pruned, converged");
+            println!(
+                "starts              name, SCA iterations (coarse + own slots), exact bit/s, \
+                 pruned, converged"
+            );
             for r in &s.starts {
                 let exact = r.exact_bps.map_or("-".into(), |b| format!("{b:.6e}"));
                 println!(
                     "  {}{:<18} {:>5} {:>14} {:>6} {:>9}",
                     if r.best { "*" } else { " " },
                     r.name,
-                    r.iterations,
+                    format!("{}+{}", r.coarse_iterations, r.iterations),
                     exact,
                     if r.pruned { "pruned" } else { "-" },
                     if r.converged { "yes" } else { "no" }

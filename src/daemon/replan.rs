@@ -226,6 +226,7 @@ size_bits = 1e9
                 iterations: 0,
                 solve_ms: 0.0,
                 converged: true,
+                coarse_factor: 1,
                 starts: vec![],
             },
             convergence: vec![],

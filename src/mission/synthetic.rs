@@ -66,6 +66,7 @@ pub fn plan_from_accelerations(
             iterations: 0,
             solve_ms: 0.0,
             converged: true,
+            coarse_factor: 1,
             starts: vec![],
         },
         convergence: vec![],

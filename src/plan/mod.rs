@@ -6,6 +6,7 @@
 //! planned transmit rates and the queue.
 
 pub(crate) mod baselines;
+mod coarse;
 mod multistart;
 pub mod problem;
 pub mod sca;
@@ -62,6 +63,8 @@ pub(crate) struct Search {
     pub(crate) prune: bool,
     /// Extrapolated linearisation points (see [`sca::ScaState`]); off: plain Algorithm 1.
     pub(crate) extrapolate: bool,
+    /// Long horizons start from a coarse-slot SCA's survivors (see [`coarse`]).
+    pub(crate) coarse: bool,
 }
 
 impl Search {
@@ -72,6 +75,7 @@ impl Search {
             tolerance: m.planner.tolerance,
             prune: true,
             extrapolate: std::env::var_os("SKYRELAY_PLAIN_SCA").is_none(),
+            coarse: std::env::var_os("SKYRELAY_NO_COARSE").is_none(),
         }
     }
 
@@ -82,6 +86,7 @@ impl Search {
             tolerance: 1e-7,
             prune: false,
             extrapolate: true,
+            coarse: false,
         }
     }
 }
@@ -114,6 +119,8 @@ pub(crate) fn make_plan_search(
     let p = Problem::new(mission, scheme)?;
     let mut report = PlanReport::default();
     let mut converged = true;
+    let mut coarse_factor = 1;
+    let mut coarse_its: Vec<(&'static str, u32)> = Vec::new();
     let (traj, score, convergence, iterations) = match scheme {
         Scheme::Static | Scheme::Ferry => {
             no_fixed_states(mission, scheme)?;
@@ -140,7 +147,21 @@ pub(crate) fn make_plan_search(
             }
         }
         Scheme::DelayLimited | Scheme::DelayTolerant => {
-            let (t, s, rep) = best_of(&p, starts(&p, mission), search)?;
+            let initial = match coarse::factor(mission).filter(|_| search.coarse) {
+                Some(f) => match coarse::coarse_starts(mission, &p, f, search) {
+                    Ok(c) => {
+                        coarse_factor = c.factor as u32;
+                        coarse_its = c.iterations;
+                        c.starts
+                    }
+                    Err(e) => {
+                        tracing::warn!("coarse stage (slot ×{f}) failed ({e}); planning directly");
+                        starts(&p, mission)
+                    }
+                },
+                None => starts(&p, mission),
+            };
+            let (t, s, rep) = best_of(&p, initial, search)?;
             let conv = rep.convergence.clone();
             let it = conv.len() as u32;
             // Converged only when every start that ran to its end stopped on the tolerance: a
@@ -171,7 +192,8 @@ pub(crate) fn make_plan_search(
             convergence,
             iterations,
             converged,
-            starts: records(&report.starts, report.best),
+            coarse_factor,
+            starts: records(&report.starts, report.best, &coarse_its),
         },
         solve_ms,
     );
@@ -180,17 +202,43 @@ pub(crate) fn make_plan_search(
 }
 
 /// The per-start records of a plan's summary.
-pub(super) fn records(all: &[StartReport], best: Option<&'static str>) -> Vec<StartRecord> {
-    all.iter()
+///
+/// `coarse` lists the coarse stage's starts and their iterations: a start pruned there has a
+/// record with 0 fine iterations.
+pub(super) fn records(
+    all: &[StartReport],
+    best: Option<&'static str>,
+    coarse: &[(&'static str, u32)],
+) -> Vec<StartRecord> {
+    let coarse_of = |name: &str| coarse.iter().find(|c| c.0 == name).map_or(0, |c| c.1);
+    let mut out: Vec<StartRecord> = all
+        .iter()
         .map(|s| StartRecord {
             name: s.name.to_string(),
             iterations: s.convergence.len() as u32,
+            coarse_iterations: coarse_of(s.name),
             exact_bps: s.exact_bps,
             pruned: s.pruned,
             converged: s.converged,
             best: Some(s.name) == best,
         })
-        .collect()
+        .collect();
+    // Starts that ended in the coarse stage (pruned there, or failed) never reached the fine
+    // SCA: their records say so.
+    for &(name, its) in coarse {
+        if !all.iter().any(|s| s.name == name) {
+            out.push(StartRecord {
+                name: name.to_string(),
+                iterations: 0,
+                coarse_iterations: its,
+                exact_bps: None,
+                pruned: true,
+                converged: false,
+                best: false,
+            });
+        }
+    }
+    out
 }
 
 /// Logs a warning when the kept start stopped before converging.
@@ -235,6 +283,7 @@ pub(super) struct Record {
     pub(super) convergence: Vec<f64>,
     pub(super) iterations: u32,
     pub(super) converged: bool,
+    pub(super) coarse_factor: u32,
     pub(super) starts: Vec<StartRecord>,
 }
 
@@ -272,6 +321,7 @@ pub(super) fn build_plan(
             iterations: rec.iterations,
             solve_ms,
             converged: rec.converged,
+            coarse_factor: rec.coarse_factor,
             starts: rec.starts,
         },
         convergence: rec.convergence,

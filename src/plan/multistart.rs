@@ -31,6 +31,8 @@ pub(super) struct Best {
     pub(super) convergence: Vec<f64>,
     pub(super) converged: bool,
     pub(super) all: Vec<StartReport>,
+    /// The final iterate of every start that was not pruned and scored, in start order.
+    pub(super) finals: Vec<(&'static str, Trajectory)>,
 }
 
 /// The SCA's initial trajectories (positions, metres): hover at the balance point, the
@@ -170,6 +172,7 @@ pub(super) fn best_of(
         }
     }
     let mut all = Vec::new();
+    let mut finals = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
     // The error reported when no start succeeds: the first infeasibility if any start proved
     // one (a numerical failure of another start says less), else the first error.
@@ -205,6 +208,7 @@ pub(super) fn best_of(
             match score::score(p, &run.trajectory, None) {
                 Ok(sc) => {
                     rep.exact_bps = Some(sc.avg_throughput_bps);
+                    finals.push((name, run.trajectory.clone()));
                     if best
                         .as_ref()
                         .is_none_or(|b| sc.avg_throughput_bps > b.1.avg_throughput_bps)
@@ -226,6 +230,7 @@ pub(super) fn best_of(
                 convergence,
                 converged,
                 all,
+                finals,
             },
         )),
         None => Err(explain(p, first_err)),

@@ -156,7 +156,11 @@ impl<'a> ScaState<'a> {
                         wasted = ipm;
                         self.beta *= 0.5;
                     }
-                    Err(_) => self.beta = 0.0,
+                    // Linearised far out, the rate bounds can leave no reachable position
+                    // where they are non-negative (PrimalInfeasible): a step too long, not a
+                    // reason to stop extrapolating (turning it off for good left seed 21 of
+                    // the sweep creeping at 5e-4 per iteration to max_iterations, 0.8 % short).
+                    Err(_) => self.beta *= 0.5,
                 }
             }
         }

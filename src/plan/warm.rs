@@ -78,7 +78,8 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
             convergence: best.convergence,
             iterations: it,
             converged: best.converged && best.all.iter().all(|r| r.pruned || r.converged),
-            starts: records(&best.all, Some(best.name)),
+            coarse_factor: 1,
+            starts: records(&best.all, Some(best.name), &[]),
         },
         solve_ms,
     );

@@ -1,0 +1,148 @@
+//! Coarse-to-fine starts for long horizons: the SCA runs first on the same mission at a
+//! coarser slot (f·δt, the same horizon, buffer and average-delay limit in seconds), where an
+//! iteration costs about 1/f as much; every coarse start that survives (converged, not
+//! coinciding with a better one) is resampled to the mission's own slots and becomes a start
+//! of the fine SCA, which then only has to refine it.
+//!
+//! The coarse problem is the paper's (P1)/(P2) with δt' = f·δt: the double integrator is exact
+//! at any slot length, so V_max/A_max carry over; the delay limit L_req slots becomes L_req/f
+//! coarse slots (the same seconds). What it cannot represent is a delay limit shorter than two
+//! coarse slots (data wait at least one slot), so the factor is capped there.
+
+use super::multistart::{best_of, starts};
+use super::problem::{Problem, Trajectory};
+use super::{PlanError, Search};
+use crate::config::Mission;
+
+/// The coarse problem's target slot count: a coarse SCA iteration then costs about what an
+/// iteration of the paper default (N = 200) costs.
+const COARSE_SLOTS: usize = 200;
+
+/// The coarsening factor for `m`: ⌊N / 200⌋, capped so that a delay limit keeps at least two
+/// coarse slots; `None` below a factor of 2 (short horizons are planned directly).
+pub(super) fn factor(m: &Mission) -> Option<usize> {
+    let mut f = m.slots() / COARSE_SLOTS;
+    if m.planner.scheme == crate::config::Scheme::DelayLimited {
+        if let Some(l) = m.buffer.delay_limit_slots {
+            f = f.min((l / 2.0).floor().max(0.0) as usize);
+        }
+    }
+    (f >= 2).then_some(f)
+}
+
+/// `m` at slot f·δt over (about) the same horizon, its delay limit in the same seconds.
+pub(super) fn coarse_mission(m: &Mission, f: usize) -> Mission {
+    let mut c = m.clone();
+    let fine_n = m.slots() as f64;
+    c.horizon.slot_s = m.horizon.slot_s * f as f64;
+    c.horizon.duration_s = (fine_n / f as f64).round().max(3.0) * c.horizon.slot_s;
+    if let Some(l) = c.buffer.delay_limit_slots.as_mut() {
+        *l /= f as f64;
+    }
+    c
+}
+
+/// Positions (metres) of `t` (slots `dt_c` apart, constant acceleration within a slot) at the
+/// times k·dt, k = 0..len; past its last slot it holds there.
+pub(super) fn resample(t: &Trajectory, dt_c: f64, dt: f64, len: usize) -> Vec<(f64, f64)> {
+    let last = t.len() - 1;
+    (0..len)
+        .map(|k| {
+            let time = k as f64 * dt;
+            let kc = ((time / dt_c).floor() as usize).min(last);
+            if kc == last {
+                return (t.x[last], t.y[last]);
+            }
+            let tau = time - kc as f64 * dt_c;
+            let at =
+                |p: &[f64], v: &[f64], a: &[f64]| p[kc] + v[kc] * tau + 0.5 * a[kc] * tau * tau;
+            (at(&t.x, &t.vx, &t.ax), at(&t.y, &t.vy, &t.ay))
+        })
+        .collect()
+}
+
+/// What the coarse stage hands the fine SCA: its surviving starts resampled to the fine slots,
+/// and the coarse SCA iterations each start ran.
+pub(super) struct CoarseStarts {
+    pub(super) starts: Vec<(&'static str, Vec<(f64, f64)>)>,
+    pub(super) iterations: Vec<(&'static str, u32)>,
+    pub(super) factor: usize,
+}
+
+/// Runs the multi-start SCA on the coarse mission and resamples its survivors for `p`.
+pub(super) fn coarse_starts(
+    m: &Mission,
+    p: &Problem,
+    f: usize,
+    search: Search,
+) -> Result<CoarseStarts, PlanError> {
+    let cm = coarse_mission(m, f);
+    let cp = Problem::new(&cm, cm.planner.scheme)?;
+    let (_, _, best) = best_of(&cp, starts(&cp, &cm), search)?;
+    Ok(CoarseStarts {
+        starts: best
+            .finals
+            .iter()
+            .map(|(name, t)| (*name, resample(t, cp.dt, p.dt, p.n + 2)))
+            .collect(),
+        iterations: best
+            .all
+            .iter()
+            .map(|r| (r.name, r.convergence.len() as u32))
+            .collect(),
+        factor: f,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mission(duration_s: f64, slot_s: f64, delay: Option<f64>) -> Mission {
+        let mut m = Mission::from_toml_str(include_str!("../../missions/paper-default.toml"))
+            .expect("bundled mission");
+        m.horizon.duration_s = duration_s;
+        m.horizon.slot_s = slot_s;
+        m.buffer.delay_limit_slots = delay;
+        if delay.is_none() {
+            m.planner.scheme = crate::config::Scheme::DelayTolerant;
+        }
+        m
+    }
+
+    #[test]
+    fn factor_targets_200_coarse_slots_and_keeps_two_delay_slots() {
+        assert_eq!(factor(&mission(200.0, 1.0, Some(5.0))), None);
+        assert_eq!(factor(&mission(1000.0, 1.0, None)), Some(5));
+        assert_eq!(factor(&mission(1000.0, 1.0, Some(6.9))), Some(3));
+        assert_eq!(factor(&mission(1000.0, 1.0, Some(3.0))), None);
+        assert_eq!(factor(&mission(3200.0, 0.5, None)), Some(32));
+    }
+
+    #[test]
+    fn coarse_mission_keeps_the_horizon_and_the_delay_in_seconds() {
+        let m = mission(1000.0, 0.8, Some(20.0));
+        let c = coarse_mission(&m, 4);
+        assert_eq!(c.slots(), 313);
+        assert!((c.horizon.slot_s - 3.2).abs() < 1e-12);
+        assert!((c.horizon.duration_s - 313.0 * 3.2).abs() < 1e-9);
+        let secs = |m: &Mission| m.buffer.delay_limit_slots.unwrap() * m.horizon.slot_s;
+        assert!((secs(&c) - secs(&m)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn resample_follows_the_slot_kinematics_and_holds_at_the_end() {
+        // 0 → 1 s: from rest at 10 m with a = 2 m/s²; then coasting at 2 m/s.
+        let t = Trajectory::integrate([10.0, 0.0, 0.0, 0.0], &[2.0, 0.0], &[0.0, 0.0], 1.0);
+        let r = resample(&t, 1.0, 0.25, 12);
+        assert!(
+            (r[2].0 - (10.0 + 0.5 * 2.0 * 0.25)).abs() < 1e-12,
+            "{:?}",
+            r[2]
+        );
+        assert!((r[4].0 - 11.0).abs() < 1e-12);
+        assert!((r[6].0 - 12.0).abs() < 1e-12);
+        assert!((r[8].0 - 13.0).abs() < 1e-12);
+        assert!((r[11].0 - 13.0).abs() < 1e-12, "holds at the last slot");
+    }
+}
