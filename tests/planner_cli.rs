@@ -36,6 +36,7 @@ fn plan_json_summary_and_plan_file() {
         [
             "avg_delay_slots",
             "avg_throughput_bps",
+            "coarse_factor",
             "converged",
             "iterations",
             "scheme",
