@@ -15,7 +15,16 @@
    sends to, e.g. 14590 for `start-arducopter 4`): LOSS_RUNS uploads of LOSS_ITEMS items by
    skyrelay (verified by read-back) through sitl/lossy_relay.py at each of SITL_LOSSES (default
    0.1,0.3) each way, relay seeded per run; prints verified counts and the median wall time
-   (upload + verification). SITL_ONLY=1 skips 1 and 2.
+   (upload + verification). SITL_ONLY=1 skips 1 and 2. SITL_LOSS_TOOLS=skyrelay,mavsdk,pymavlink
+   adds MAVSDK's uploader and plain pymavlink through the same relay (upload only, no read-back:
+   "ok" counts their own success).
+
+4. Speed against the real ArduCopter SITL (set SITL_UDP=PORT and/or SITL_TCP=PORT, 5800 for
+   `start-arducopter 4`), side by side in one run: for each transport and each of SIZES, RUNS
+   uploads with skyrelay (its adaptive send window, and `--upload-window 1`: one item per
+   request, as before the window), MAVSDK's uploader and plain pymavlink. Time = MISSION_COUNT to
+   the final ACK (skyrelay: `upload_seconds`; MAVSDK: the upload_mission() call); skyrelay's runs
+   are verified by read-back. Prints median items/s and seconds, and a table in Markdown.
 
 Each tool gets a fresh vehicle per N; every process is bounded by a timeout.
 """
@@ -252,29 +261,54 @@ def sitl_loss():
     items = make_items(LOSS_ITEMS, home_item=True)
     wpl = os.path.join(TMP, "sitl-loss.waypoints")
     write_wpl(items, wpl)
+    rows = []
     for loss_p in SITL_LOSSES:
-        verified, secs, fails = 0, [], []
-        for run in range(LOSS_RUNS):
-            cport = free_port()
-            peer = relay(SITL_UDP, cport, loss_p, SITL_DUP, 1000 + run)
-            try:
-                argv = [SKYRELAY, "upload", "--waypoints", wpl, "--connect",
-                        f"udpin:127.0.0.1:{cport}", "--json"]
-                r = run_json(argv, 240)[-1]
-            finally:
-                peer.stop()
-            if r.get("ok") and r.get("verified"):
-                verified += 1
-                secs.append(r.get("seconds", 0.0))
-            else:
-                fails.append(r)
-        med = f", median {statistics.median(secs):.2f} s" if secs else ""
-        rng = f" (min {min(secs):.2f}, max {max(secs):.2f})" if secs else ""
-        dup = f" + {SITL_DUP:.0%} duplicates" if SITL_DUP else ""
-        print(f"loss {loss_p:.0%} each way{dup}: skyrelay {verified}/{LOSS_RUNS} verified{med}{rng}",
-              flush=True)
-        for r in fails[:2]:
-            print("        failure:", json.dumps(r)[:300])
+        for tool in SITL_LOSS_TOOLS:
+            verified, secs, fails = 0, [], []
+            for run in range(LOSS_RUNS):
+                cport = free_port()
+                peer = relay(SITL_UDP, cport, loss_p, SITL_DUP, 1000 + run)
+                try:
+                    if tool == "skyrelay":
+                        argv = [SKYRELAY, "upload", "--waypoints", wpl, "--connect",
+                                f"udpin:127.0.0.1:{cport}", "--json"]
+                        r = run_json(argv, 240)[-1]
+                    elif tool == "mavsdk":
+                        r = run_json([PY, os.path.join(HERE, "mavsdk_upload.py"), "--url",
+                                      f"udpin://127.0.0.1:{cport}", "--items", str(LOSS_ITEMS),
+                                      "--home-item"], 120)[-1]
+                        r["verified"] = r.get("ok")  # its own success, no read-back
+                    else:
+                        r = pymavlink_upload_url(f"udpin:127.0.0.1:{cport}", LOSS_ITEMS)
+                finally:
+                    peer.stop()
+                if r.get("ok") and r.get("verified"):
+                    verified += 1
+                    secs.append(r.get("seconds", 0.0))
+                else:
+                    fails.append(r)
+            med = f", median {statistics.median(secs):.2f} s" if secs else ""
+            rng = f" (min {min(secs):.2f}, max {max(secs):.2f})" if secs else ""
+            dup = f" + {SITL_DUP:.0%} duplicates" if SITL_DUP else ""
+            what = "verified" if tool != "mavsdk" else "ok (no read-back)"
+            print(f"loss {loss_p:.0%} each way{dup}: {tool} {verified}/{LOSS_RUNS} {what}{med}{rng}",
+                  flush=True)
+            rows.append((loss_p, tool, verified, secs))
+            for r in fails[:2]:
+                print("        failure:", json.dumps(r)[:300])
+    print("\n| loss each way | uploader | verified | median s (min–max) |")
+    print("|---|---|---|---|")
+    for loss_p, tool, verified, secs in rows:
+        med = (f"{statistics.median(secs):.2f} ({min(secs):.2f}–{max(secs):.2f})" if secs
+               else "n/a")
+        print(f"| {loss_p:.0%} | {tool} | {verified}/{LOSS_RUNS} | {med} |")
+    print(flush=True)
+
+
+def pymavlink_upload_url(url, n, timeout=60):
+    argv = [PY, os.path.join(HERE, "pymavlink_upload.py"), "--connect", url, "--items", str(n),
+            "--home-item", "--verify", "--timeout", "30"]
+    return run_json(argv, timeout + 30)[-1]
 
 
 def main():
@@ -287,7 +321,9 @@ def main():
         speed()
     if os.environ.get("SKIP_LOSS") != "1" and LOSS_RUNS > 0 and not sitl_only:
         loss()
-    if SITL_UDP:
+    if SITL_UDP or SITL_TCP:
+        sitl_speed()
+    if SITL_UDP and LOSS_RUNS > 0:
         sitl_loss()
     print(f"(bench took {time.time() - t0:.0f} s; scratch files in {TMP})")
     return 0

@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
 """MAVSDK's own mission uploader (PyPI `mavsdk` 4.x, `MissionRaw.upload_mission`) as a ground
-station, for the upload benchmark. Connects to udpout://HOST:PORT, waits for the autopilot,
+station, for the upload benchmark. Connects to udpout://HOST:PORT (or --url, e.g.
+udpin://127.0.0.1:14590 for ArduCopter SITL's UDP, tcpout://127.0.0.1:5800 for its TCP), waits for the autopilot,
 uploads N items (the same items as pymavlink_upload.py makes) RUNS times, timing only the
 upload_mission() calls, and prints one JSON line per run.
 
-  mavsdk_upload.py --port 14560 --items 100 --runs 5 [--home-item]
+  mavsdk_upload.py --port 14560 --items 100 --runs 5 [--home-item] [--url URL]
 """
 
 import argparse
@@ -18,7 +19,8 @@ from pymavlink_upload import make_items
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, required=True, help="the vehicle's UDP port")
+    p.add_argument("--port", type=int, help="the vehicle's UDP port (udpout://HOST:PORT)")
+    p.add_argument("--url", help="a MAVSDK connection URL instead of --host/--port")
     p.add_argument("--items", type=int, required=True)
     p.add_argument("--runs", type=int, default=1)
     p.add_argument("--home-item", action="store_true", help="item 0 is home (ArduPilot)")
@@ -29,7 +31,9 @@ def main():
     from mavsdk.plugins.mission_raw import MissionItem, MissionRaw, MissionRawError
 
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    url = f"udpout://{a.host}:{a.port}"
+    if a.url is None and a.port is None:
+        p.error("give --port or --url")
+    url = a.url or f"udpout://{a.host}:{a.port}"
     res = sdk.add_any_connection(url)
     if getattr(res, "name", str(res)) != "SUCCESS":
         print(json.dumps({"ok": False, "error": f"add_any_connection({url}): {res}"}))

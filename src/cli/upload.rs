@@ -49,6 +49,9 @@ pub struct LinkArgs {
     /// Resend period of the pending item / outstanding download requests, ms.
     #[arg(long, default_value_t = 250)]
     pub item_timeout_ms: u64,
+    /// Most mission items sent ahead of the vehicle's request (adaptive window; 1 = one per request).
+    #[arg(long, default_value_t = 32)]
+    pub upload_window: u16,
     /// A step fails after (retries + 1) passive timeouts without any answer.
     #[arg(long, default_value_t = 5)]
     pub retries: u32,
@@ -86,6 +89,7 @@ impl LinkArgs {
             count_timeout: Duration::from_millis(self.count_timeout_ms),
             ack_timeout: Duration::from_millis(self.ack_timeout_ms),
             item_timeout: Duration::from_millis(self.item_timeout_ms),
+            upload_window: self.upload_window,
             retries: self.retries,
             deadline: self.deadline_s.map(|s| secs("deadline-s", s)).transpose()?,
             target_timeout: secs("heartbeat-timeout-s", self.heartbeat_timeout_s)?,

@@ -83,6 +83,9 @@ impl CfgSeed {
             verify: self.verify,
             speculative_next: self.speculative,
             download_window: self.window,
+            // The same seed spread over 1..=29: the upload's send window, 1 (one item per
+            // request) included.
+            upload_window: (self.window - 1) * 4 + 1,
             max_restarts: self.restarts,
             mission_type: MT,
             target_timeout: Duration::from_secs(5),

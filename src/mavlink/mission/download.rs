@@ -187,7 +187,8 @@ impl DownloadMachine {
             (DownState::Idle, Event::Start) => {
                 self.state = DownState::List;
                 out.push(Action::Send(self.list_msg()));
-                let t = self.cfg.resend_period();
+                self.backoff = 0;
+                let t = self.cfg.first_answer_timer(&self.rtt, 0);
                 self.arm(&mut out, t);
             }
             (DownState::Idle, _) => {}
@@ -231,7 +232,8 @@ impl DownloadMachine {
                 self.resends += 1;
                 if state == DownState::List {
                     out.push(Action::Send(self.list_msg()));
-                    let t = self.cfg.resend_period();
+                    self.backoff += 1;
+                    let t = self.cfg.first_answer_timer(&self.rtt, self.backoff);
                     self.arm(&mut out, t);
                 } else {
                     // Re-request the missing ones among those already asked for.
@@ -270,6 +272,7 @@ impl DownloadMachine {
                 }
                 self.got = vec![None; usize::from(c.count)];
                 self.sends = SendTimes::new(usize::from(c.count));
+                self.backoff = 0;
                 self.state = DownState::Items;
                 self.fill_window(out);
                 let t = self.item_timer();

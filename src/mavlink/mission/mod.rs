@@ -41,12 +41,14 @@ mod driver;
 mod error;
 mod rtt;
 mod upload;
+mod upload_window;
 mod verify;
 
 pub use download::{DownloadMachine, Downloaded};
 pub use error::{MissionError, PreviousMission, Step};
 pub use rtt::RttEstimator;
 pub use upload::{AckState, UploadMachine, UploadOutcome, SILENT_BURST, SPECULATION_WINDOW};
+pub use upload_window::SendWindow;
 pub use verify::{compare_missions, confirms_current, next_nav};
 
 use super::transport::{recv_before, Link, LinkError};
@@ -57,6 +59,12 @@ use ::mavlink::dialects::common::{
 };
 use driver::{drive, relevant, target_of};
 use std::time::Duration;
+
+/// First resend of MISSION_COUNT / MISSION_REQUEST_LIST before any round trip is measured
+/// (doubled per resend, twice at most, up to the item timeout). A repeated COUNT before any item restarts the
+/// transfer at seq 0 on ArduPilot and PX4, and on an in-order link every copy arrives before
+/// item 0, so an early resend costs one request at most.
+pub const FIRST_ANSWER_TIMER: Duration = Duration::from_millis(50);
 
 /// Timeouts, retry budget and options of the mission protocol.
 #[derive(Debug, Clone)]
@@ -90,6 +98,9 @@ pub struct UploadConfig {
     pub speculative_next: bool,
     /// Outstanding MISSION_REQUEST_INTs during a download.
     pub download_window: u16,
+    /// Most items an upload keeps in flight ahead of the vehicle's request (the adaptive
+    /// window's maximum, see [`SendWindow`]); 1 = one item per request. Default 32.
+    pub upload_window: u16,
     /// Uploads restarted after a detected vehicle reboot before giving up.
     pub max_restarts: u32,
     pub mission_type: MavMissionType,
@@ -110,6 +121,7 @@ impl Default for UploadConfig {
             verify: true,
             speculative_next: true,
             download_window: 8,
+            upload_window: 32,
             max_restarts: 2,
             mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
             target_timeout: Duration::from_secs(5),
@@ -177,6 +189,13 @@ impl UploadConfig {
                 allowed: "1 ..= 64",
             });
         }
+        if self.upload_window == 0 || self.upload_window > 64 {
+            return Err(MissionError::BadConfig {
+                field: "upload_window",
+                value: self.upload_window.to_string(),
+                allowed: "1 ..= 64",
+            });
+        }
         if self.max_restarts > 10 {
             return Err(MissionError::BadConfig {
                 field: "max_restarts",
@@ -198,6 +217,30 @@ impl UploadConfig {
     /// PX4, so it is harmless), never slower than the passive timeout.
     pub(crate) fn resend_period(&self) -> Duration {
         self.item_timeout.min(self.count_timeout)
+    }
+
+    /// The upload's send-window maximum.
+    pub(crate) fn window_max(&self) -> u16 {
+        self.upload_window
+    }
+
+    /// When to resend MISSION_COUNT / MISSION_REQUEST_LIST the `tries`-th time: on the
+    /// measured round trip if there is one (a restarted upload, a read-back after its upload),
+    /// else from [`FIRST_ANSWER_TIMER`] doubled per resend; never above [`Self::resend_period`].
+    pub(crate) fn first_answer_timer(&self, rtt: &RttEstimator, tries: u32) -> Duration {
+        let ceiling = self.resend_period();
+        if !self.adaptive_timeout {
+            return ceiling;
+        }
+        // Doubled twice at most: COUNT and REQUEST_LIST are small, and at 30 % loss each way
+        // half the round trips fail, so longer waits are the common case, not congestion.
+        let tries = tries.min(2);
+        if rtt.samples() > 0 {
+            return rtt.timer(self.min_item_timeout, ceiling, tries);
+        }
+        (FIRST_ANSWER_TIMER * (1u32 << tries))
+            .max(self.min_item_timeout)
+            .min(ceiling)
     }
 
     pub(crate) fn silence_budget(&self, passive: Duration) -> Duration {

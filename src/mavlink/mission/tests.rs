@@ -779,7 +779,9 @@ fn resend_burst_grows_only_while_the_vehicle_answers() {
             _ => unreachable!(),
         }
     });
-    assert_eq!(sent(&m.step(Event::Message(&req5))), vec![4]);
+    // Item 4's last copy went out after item 3's: on an in-order link it reaches the vehicle
+    // after whatever copy of 3 it stored, so the request for 4 is not answered again.
+    assert_eq!(sent(&m.step(Event::Message(&req5))), Vec::<u16>::new());
     assert_eq!(sent(&m.step(Event::Timeout)), vec![4, 5]);
     assert_eq!(sent(&m.step(Event::Timeout)), vec![4, 5, 6]);
 }

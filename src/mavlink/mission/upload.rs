@@ -1,12 +1,17 @@
-//! The upload state machine: MISSION_COUNT, items on request (with resends and speculative
-//! bursts on our own short timer), the final MISSION_ACK. Pure: no socket, no clock.
+//! The upload state machine: MISSION_COUNT, items on request and up to a send window ahead of
+//! it (see [`super::upload_window`]), resends and speculative bursts on our own short timer,
+//! the final MISSION_ACK. Pure: no socket, no clock. The vehicle's answers (MISSION_ACK and the
+//! rest) are handled in `upload/ack.rs`.
+
+mod ack;
 
 use super::error::{MissionError, PreviousMission, Step};
 use super::rtt::{RttEstimator, SendTimes};
+use super::upload_window::SendWindow;
 use super::{Action, Event, UploadConfig};
 use crate::autopilot::Autopilot;
 use ::mavlink::dialects::common::{
-    MavMessage, MavMissionResult, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+    MavMessage, MavMissionResult, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
 };
 use std::time::Duration;
 
@@ -90,6 +95,13 @@ pub struct UploadMachine {
     /// ArduPilot said "Only 0 items are supported" since the last timeout: it is still booting
     /// (its mission storage is not up yet), so its NO_SPACE is transient.
     booting: bool,
+    /// Items kept in flight ahead of the vehicle's request.
+    window: SendWindow,
+    /// Per seq, the last send in this attempt: (send number, time).
+    last_tx: Vec<Option<(u64, Duration)>>,
+    tx_count: u64,
+    /// A stale request (seq below the highest requested) and when it came first.
+    stale: Option<(u16, Duration)>,
 }
 
 impl UploadMachine {
@@ -160,6 +172,10 @@ impl UploadMachine {
             count_at: None,
             count_resent: false,
             backoff: 0,
+            window: SendWindow::new(cfg.window_max()),
+            last_tx: vec![None; items.len()],
+            tx_count: 0,
+            stale: None,
         })
     }
 
@@ -222,17 +238,63 @@ impl UploadMachine {
         self.rtt
     }
 
+    /// The send window now (items in flight ahead of the vehicle's request).
+    pub fn window(&self) -> u16 {
+        self.window.size()
+    }
+
     /// The item timer: measured (see [`UploadConfig::adaptive_timeout`]) or fixed.
     fn item_timer(&self) -> Duration {
         self.cfg.item_timer(&self.rtt, self.backoff)
     }
 
     fn item_msg(&mut self, seq: u16) -> MavMessage {
-        if let Some(now) = self.clock {
+        let now = self.clock.unwrap_or_default();
+        if self.clock.is_some() {
             self.sends.sent(seq, now);
         }
+        self.tx_count += 1;
+        self.last_tx[usize::from(seq)] = Some((self.tx_count, now));
         self.sent_max = Some(self.sent_max.map_or(seq, |m| m.max(seq)));
         MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone())
+    }
+
+    /// Whether the vehicle, asking for `seq` now, may not hold a copy of it on the way: never
+    /// sent, or its last copy went out before the last copy of `seq - 1` (on an in-order link
+    /// a copy sent after the one the vehicle stored arrives when the vehicle waits for it).
+    fn needs_copy(&self, seq: u16) -> bool {
+        let i = usize::from(seq);
+        match (
+            self.last_tx[i],
+            i.checked_sub(1).and_then(|p| self.last_tx[p]),
+        ) {
+            (None, _) => true,
+            (Some((n, _)), Some((prev, _))) => n < prev,
+            (Some(_), None) => false,
+        }
+    }
+
+    /// Sends `seq` and the window after it: items up to `seq + window - 1` that were never
+    /// sent or that went out before this copy of `seq` (go-back-N), in order.
+    fn send_from(&mut self, seq: u16, resend: bool, out: &mut Vec<Action<UploadOutcome>>) {
+        let hi = seq
+            .saturating_add(self.window.size().max(1) - 1)
+            .min(self.count() - 1);
+        let before = self.tx_count;
+        if resend {
+            self.resends += 1;
+        }
+        let m = self.item_msg(seq);
+        out.push(Action::Send(m));
+        for s in seq.saturating_add(1)..=hi {
+            match self.last_tx[usize::from(s)] {
+                None => {}
+                Some((n, _)) if n <= before => self.resends += 1,
+                Some(_) => continue,
+            }
+            let m = self.item_msg(s);
+            out.push(Action::Send(m));
+        }
     }
 
     fn arm(&mut self, out: &mut Vec<Action<UploadOutcome>>, d: Duration) {
@@ -270,11 +332,14 @@ impl UploadMachine {
         self.count_sent = true;
         self.count_nack = None;
         self.sends.clear();
+        self.last_tx.iter_mut().for_each(|t| *t = None);
+        self.stale = None;
+        self.window = SendWindow::new(self.cfg.window_max());
         self.count_at = self.clock;
         self.count_resent = false;
         self.backoff = 0;
         out.push(Action::Send(self.count_msg()));
-        let t = self.cfg.resend_period();
+        let t = self.cfg.first_answer_timer(&self.rtt, 0);
         self.arm(out, t);
     }
 
@@ -355,7 +420,8 @@ impl UploadMachine {
                 self.resends += 1;
                 self.count_resent = true;
                 out.push(Action::Send(self.count_msg()));
-                let t = self.cfg.resend_period();
+                self.backoff += 1;
+                let t = self.cfg.first_answer_timer(&self.rtt, self.backoff);
                 self.arm(out, t);
             }
             UpState::Items => {
@@ -413,8 +479,14 @@ impl UploadMachine {
                 if self.burst < cap {
                     self.burst += 1;
                 }
+                // Doubled per silent timeout in a row only: a vehicle that answered since
+                // (NACKs, a stale request) is there, the loss was random, and waiting longer
+                // for it buys nothing (the cost measured at 30 % loss).
+                if !self.heard {
+                    self.backoff += 1;
+                }
                 self.heard = false;
-                self.backoff += 1;
+                self.window.on_loss();
                 let t = self.item_timer();
                 self.arm(out, t);
             }
@@ -447,10 +519,45 @@ impl UploadMachine {
             return; // beyond the next item: ignore
         }
         match self.requested_max {
-            Some(r) if seq < r => return, // stale: the vehicle already asked for a later one
-            Some(r) if seq == r => {
-                self.resends += 1; // duplicate request: answer again
+            Some(r) if seq < r => {
+                // Stale: the vehicle already asked for a later one. Unless it asks again,
+                // later than a link's duplicate: then it restarted (a delayed MISSION_COUNT
+                // copy restarts ArduPilot's transfer at 0) and waits for `seq`. Go back.
+                let again = match (self.stale, self.clock) {
+                    (Some((s, t)), Some(now)) => {
+                        s == seq && now.saturating_sub(t) >= self.cfg.min_item_timeout
+                    }
+                    _ => false,
+                };
+                if !again {
+                    if self.stale.map(|(s, _)| s) != Some(seq) {
+                        self.stale = Some((seq, self.clock.unwrap_or_default()));
+                    }
+                    return;
+                }
+                tracing::debug!(
+                    "vehicle asks again for item {seq} (had asked for {r}): going back"
+                );
+                self.stale = None;
+                self.requested_max = Some(seq);
                 self.silent = Duration::ZERO;
+                self.backoff = 0;
+                self.burst = 2;
+                self.window.on_loss();
+                self.send_from(seq, true, out);
+            }
+            Some(r) if seq == r => {
+                self.silent = Duration::ZERO;
+                // A copy of a request we answered moments ago (the link duplicated it, or it
+                // crossed our copy): the item is on its way. Otherwise the vehicle asks again.
+                let fresh = match (self.clock, self.last_tx[usize::from(seq)]) {
+                    (Some(now), Some((_, t))) => now.saturating_sub(t) < self.cfg.min_item_timeout,
+                    _ => false,
+                };
+                if fresh {
+                    return;
+                }
+                self.send_from(seq, true, out); // duplicate request: answer again
             }
             _ => {
                 // A round-trip sample: the item this request follows (or COUNT, for the
@@ -464,16 +571,30 @@ impl UploadMachine {
                     if let Some(r) = sample {
                         self.rtt.sample(r);
                     }
+                    self.window.on_progress(now, seq);
                 }
                 self.backoff = 0;
                 self.requested_max = Some(seq);
+                self.stale = None;
                 self.silent = Duration::ZERO;
                 self.burst = 2;
                 self.heard = false; // progress, not "answering without progress"
+                let resend = self.last_tx[usize::from(seq)].is_some();
+                if self.needs_copy(seq) {
+                    self.send_from(seq, resend, out);
+                } else {
+                    // In flight already: only the window's new items.
+                    let top = self.sent_max.map_or(0, |m| m.saturating_add(1));
+                    let hi = seq
+                        .saturating_add(self.window.size().max(1) - 1)
+                        .min(self.count() - 1);
+                    for s in top..=hi {
+                        let m = self.item_msg(s);
+                        out.push(Action::Send(m));
+                    }
+                }
             }
         }
-        let m = self.item_msg(seq);
-        out.push(Action::Send(m));
         if seq == self.count() - 1 {
             if self.state != UpState::FinalAck {
                 self.state = UpState::FinalAck;
@@ -487,127 +608,7 @@ impl UploadMachine {
             self.arm(out, t);
         }
     }
-
-    fn on_message(&mut self, m: &MavMessage, out: &mut Vec<Action<UploadOutcome>>) {
-        let mt = self.cfg.mission_type;
-        self.heard |= match m {
-            MavMessage::MISSION_REQUEST_INT(r) => r.mission_type == mt,
-            MavMessage::MISSION_REQUEST(r) => r.mission_type == mt,
-            MavMessage::MISSION_ACK(a) => a.mission_type == mt,
-            _ => false,
-        };
-        match m {
-            MavMessage::MISSION_REQUEST_INT(r)
-                if r.mission_type == mt && self.state != UpState::Idle =>
-            {
-                self.on_request(r.seq, out)
-            }
-            MavMessage::MISSION_REQUEST(r)
-                if r.mission_type == mt && self.state != UpState::Idle =>
-            {
-                self.on_request(r.seq, out)
-            }
-            MavMessage::MISSION_ACK(a) if a.mission_type == mt => self.on_ack(a, out),
-            MavMessage::STATUSTEXT(t) if self.state == UpState::Count => {
-                let n = t.text.iter().position(|&b| b == 0).unwrap_or(t.text.len());
-                if t.text[..n].starts_with(b"Only 0 items are supported") {
-                    self.booting = true;
-                }
-            }
-            _ => {}
-        }
-    }
-
-    fn on_ack(&mut self, a: &MISSION_ACK_DATA, out: &mut Vec<Action<UploadOutcome>>) {
-        use MavMissionResult::*;
-        match (self.state, a.mavtype) {
-            (UpState::Idle | UpState::Done, _) => {}
-            (UpState::Count, MAV_MISSION_ACCEPTED) => {
-                if self.count() == 0 {
-                    let o = self.outcome(AckState::Accepted, a.opaque_id);
-                    self.finish(out, Ok(o));
-                }
-                // count > 0: a stale ACK of an earlier transfer; nothing was requested yet.
-            }
-            (UpState::Items, MAV_MISSION_ACCEPTED) if self.sent_max == Some(self.count() - 1) => {
-                // Our resend burst carried the last item before its request arrived: every
-                // item went out in order, but the vehicle's word alone is not enough.
-                let mut o = self.outcome(AckState::Accepted, a.opaque_id);
-                o.verify_required = true;
-                self.finish(out, Ok(o));
-            }
-            (UpState::Items, MAV_MISSION_ACCEPTED) => {
-                let e = MissionError::Protocol {
-                    step: Step::Items,
-                    detail: format!(
-                        "MISSION_ACK ACCEPTED before every item was requested (highest requested {:?} of {})",
-                        self.requested_max,
-                        self.count()
-                    ),
-                    previous: PreviousMission::MaybeChanged,
-                };
-                self.finish(out, Err(e));
-            }
-            (UpState::FinalAck, MAV_MISSION_ACCEPTED) => {
-                let o = self.outcome(AckState::Accepted, a.opaque_id);
-                self.finish(out, Ok(o));
-            }
-            (_, MAV_MISSION_INVALID_SEQUENCE) => {
-                // ArduPilot answers duplicated/out-of-order items with it; not fatal.
-                self.nacks_tolerated += 1;
-                self.silent = Duration::ZERO;
-            }
-            (UpState::FinalAck, r) if r == MAV_MISSION_ERROR || self.final_resent => {
-                // ArduPilot answers an item after its upload completed (our resend, or a
-                // duplicated datagram overtaking the ACK) with ERROR: ambiguous. Keep waiting
-                // for the ACK; without one the final-ACK timeout settles by reading back.
-                // Not vehicle activity: the silence budget keeps running.
-                self.nacks_tolerated += 1;
-            }
-            (UpState::Items, MAV_MISSION_ERROR) if self.sent_max == Some(self.count() - 1) => {
-                // The same, after a resend burst carried the last item.
-                self.nacks_tolerated += 1;
-            }
-            (UpState::Items, MAV_MISSION_ERROR) if self.restarts < self.cfg.max_restarts => {
-                // ArduPilot answers items with ERROR when no upload is in progress: it
-                // rebooted or gave up. Start over (within the restart budget); a vehicle that
-                // keeps failing is reported below.
-                tracing::warn!(
-                    "vehicle answered MAV_MISSION_ERROR at item {:?}: restarting the upload",
-                    self.requested_max
-                );
-                self.restarts += 1;
-                self.start_count(out);
-            }
-            (UpState::Count, MAV_MISSION_NO_SPACE)
-                if self.autopilot == Some(Autopilot::Ardupilot) =>
-            {
-                // ArduCopter answers every MISSION_COUNT with NO_SPACE while it boots (then
-                // STATUSTEXT "Only 0 items are supported"); seen on 4.5.7 SITL until about 2 s
-                // after "ArduPilot Ready". Decided at the next resend: booting, COUNT goes out
-                // again (bounded by this step's silence budget, the NACK reported when it runs
-                // out); not booting, the NO_SPACE stands.
-                self.nacks_tolerated += 1;
-                self.no_space = true;
-                self.count_nack = Some(MAV_MISSION_NO_SPACE);
-            }
-            (UpState::Count, MAV_MISSION_ERROR) => {
-                // A late ERROR for an item of the previous transfer (or of this one before a
-                // restart), or PX4's "busy": keep resending COUNT; if the budget runs out, this
-                // NACK is the error reported.
-                self.nacks_tolerated += 1;
-                self.count_nack = Some(MAV_MISSION_ERROR);
-            }
-            (state, result) => {
-                let (step, previous) = match state {
-                    // The vehicle refused the count: nothing was replaced.
-                    UpState::Count => (Step::Count, PreviousMission::Intact),
-                    UpState::Items => (Step::Items, self.previous()),
-                    _ => (Step::FinalAck, self.previous()),
-                };
-                let e = MissionError::rejected(step, result, self.requested_max, previous);
-                self.finish(out, Err(e));
-            }
-        }
-    }
 }
+
+#[cfg(test)]
+mod tests;

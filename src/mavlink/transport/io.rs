@@ -7,13 +7,16 @@ use ::mavlink::dialects::common::{
     MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
 use ::mavlink::{
-    AsyncConnection, AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader,
-    MavlinkVersion, Message, SigningData,
+    AsyncConnectable, AsyncConnection, AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw,
+    MavHeader, MavlinkVersion, Message, SigningData,
 };
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{broadcast, watch, Mutex};
+
+/// Longest a write on a stream (TCP) may block before the message counts as not sent.
+const STREAM_SEND_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// What the link received, dropped and sent (read out by [`super::Link::stats`]).
 #[derive(Default)]
@@ -79,10 +82,16 @@ pub(super) async fn send_on(inner: &Inner, msg: &MavMessage) -> Result<(), LinkE
                 .map_err(|e| LinkError::Send(format!("to {to}: {e}")))?;
         }
         Io::Stream(conn) => {
-            let n = conn
-                .send_raw(&MAVLinkMessageRaw::V2(raw))
-                .await
-                .map_err(|e| LinkError::Send(e.to_string()))?;
+            // A stream whose peer stopped reading fills up and blocks the write: bounded.
+            let n = tokio::time::timeout(
+                STREAM_SEND_TIMEOUT,
+                conn.send_raw(&MAVLinkMessageRaw::V2(raw)),
+            )
+            .await
+            .map_err(|_| {
+                LinkError::Send(format!("stream write blocked for {STREAM_SEND_TIMEOUT:?}"))
+            })?
+            .map_err(|e| LinkError::Send(e.to_string()))?;
             if n == 0 {
                 return Err(LinkError::NoPeer);
             }
@@ -174,6 +183,31 @@ pub(super) async fn open_io(url: &str) -> Result<Io, LinkError> {
                     listen: false,
                 })
             }
+        }
+        "tcpout" => {
+            // Our own connect, so that the socket gets TCP_NODELAY: a window of small items
+            // must not wait for the vehicle's delayed ACK (Nagle).
+            let open = async {
+                let s = tokio::net::TcpStream::connect(addr).await?;
+                s.set_nodelay(true)?;
+                let std = s.into_std()?;
+                ::mavlink::TcpConfig::from_stream(std)?
+                    .connect_async::<MavMessage>()
+                    .await
+            };
+            let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
+                Ok(Ok(c)) => c,
+                Ok(Err(source)) => return Err(err(source)),
+                Err(_) => {
+                    return Err(err(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        format!("no connection within {CONNECT_TIMEOUT:?}"),
+                    )))
+                }
+            };
+            conn.set_protocol_version(MavlinkVersion::V2);
+            conn.set_allow_recv_any_version(true);
+            Ok(Io::Stream(Box::new(conn)))
         }
         _ => {
             let open = ::mavlink::connect_async::<MavMessage>(url);
