@@ -311,6 +311,64 @@ def pymavlink_upload_url(url, n, timeout=60):
     return run_json(argv, timeout + 30)[-1]
 
 
+SITL_TCP = os.environ.get("SITL_TCP")
+SITL_LOSS_TOOLS = os.environ.get("SITL_LOSS_TOOLS", "skyrelay").split(",")
+
+
+def sitl_urls(transport):
+    """(skyrelay, MAVSDK, pymavlink) connection strings for the SITL over `transport`."""
+    if transport == "udp":
+        return (f"udpin:127.0.0.1:{SITL_UDP}", f"udpin://127.0.0.1:{SITL_UDP}",
+                f"udpin:127.0.0.1:{SITL_UDP}")
+    return (f"tcpout:127.0.0.1:{SITL_TCP}", f"tcpout://127.0.0.1:{SITL_TCP}",
+            f"tcp:127.0.0.1:{SITL_TCP}")
+
+
+def sitl_speed():
+    transports = [t for t, port in (("udp", SITL_UDP), ("tcp", SITL_TCP)) if port]
+    print(f"== speed against the real ArduCopter SITL ({', '.join(transports)}), {RUNS} runs "
+          f"each, median (upload only: MISSION_COUNT to final ACK; skyrelay verified by "
+          f"read-back)", flush=True)
+    rows = []
+    for tr in transports:
+        sky_url, sdk_url, pym_url = sitl_urls(tr)
+        for n in SIZES:
+            wpl = os.path.join(TMP, f"sitl-speed-{n}.waypoints")
+            write_wpl(make_items(n, home_item=True), wpl)
+            res = {}
+            for name, extra in (("skyrelay", []), ("skyrelay W=1", ["--upload-window", "1"])):
+                argv = [SKYRELAY, "upload", "--waypoints", wpl, "--connect", sky_url, "--json",
+                        *extra]
+                res[name] = [run_json(argv, 120)[-1] for _ in range(RUNS)]
+            res["MAVSDK"] = run_json([PY, os.path.join(HERE, "mavsdk_upload.py"), "--url",
+                                      sdk_url, "--items", str(n), "--runs", str(RUNS),
+                                      "--home-item"], 60 + 30 * RUNS)
+            res["pymavlink"] = [run_json([PY, os.path.join(HERE, "pymavlink_upload.py"),
+                                          "--connect", pym_url, "--items", str(n),
+                                          "--home-item", "--timeout", "60"], 90)[-1]
+                                for _ in range(RUNS)]
+            for name, rs in res.items():
+                oks = [r for r in rs if r.get("ok")]
+                secs = [r.get("upload_seconds", r.get("seconds")) for r in oks]
+                ver = sum(1 for r in oks if r.get("verified"))
+                med_s = statistics.median(secs) if secs else None
+                rng = f"{min(secs):.3f}–{max(secs):.3f}" if secs else "n/a"
+                rate_ = n / med_s if med_s else None
+                verified = f", {ver} verified" if name.startswith("skyrelay") else ""
+                print(f"{tr.upper()} N={n:4d} {name:13s} {len(oks)}/{len(rs)} ok{verified}: "
+                      f"median {med_s or 0:.3f} s ({rng}), {fmt(rate_)} items/s", flush=True)
+                rows.append((tr, n, name, len(oks), len(rs), ver, med_s, rng, rate_))
+                for r in [r for r in rs if not r.get("ok")][:2]:
+                    print("        failure:", json.dumps(r)[:300])
+    print("\n| link | items | uploader | ok | median s (range) | items/s |")
+    print("|---|---|---|---|---|---|")
+    for tr, n, name, ok, tot, ver, med_s, rng, rate_ in rows:
+        okv = f"{ok}/{tot}" + (f", {ver} verified" if name.startswith("skyrelay") else "")
+        med = f"{med_s:.3f} ({rng})" if med_s else "n/a"
+        print(f"| {tr.upper()} | {n} | {name} | {okv} | {med} | {fmt(rate_).strip()} |")
+    print(flush=True)
+
+
 def main():
     if not os.path.exists(SKYRELAY):
         print(f"no skyrelay binary at {SKYRELAY} (cargo build --release)")

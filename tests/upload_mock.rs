@@ -237,6 +237,43 @@ fn px4_30_percent_loss_200() {
 }
 
 /// Duplicated, reordered and bit-flipped datagrams (CRC fails: garbage) on top of 10 % loss.
+/// The send window against the mock, as seen on ArduCopter 4.5.7 SITL (2026-12-21): every
+/// queued MISSION_ITEM_INT whose turn has come is stored in order, so items sent ahead of the
+/// request cost nothing on a lossless link: no resend (a few at most from the mock's own
+/// stalls), the mission read back exact.
+/// One item per request (`upload_window` 1) gives the same mission.
+#[test]
+fn send_window_uploads_exactly_without_resends() {
+    let rt = runtime();
+    for personality in ["ardupilot", "px4"] {
+        let ap = personality == "ardupilot";
+        for window in [32u16, 1] {
+            let mock = Mock::start(&["--personality", personality, "--capacity", "2000"]);
+            let items = mission(500, ap);
+            let cfg = UploadConfig {
+                upload_window: window,
+                ..test_cfg()
+            };
+            let r = rt.block_on(async {
+                let link = connect(mock.url()).await;
+                mission::upload(&link, &items, &cfg).await
+            });
+            report_line(
+                &format!("personality={personality} window={window}"),
+                500,
+                &r,
+            );
+            let r = r.unwrap();
+            assert!(r.verified);
+            // On the SITL: none. The Python mock on a loaded box can stall past the 20 ms timer
+            // floor now and then (a spurious resend); a window resending what is in flight
+            // would cost hundreds.
+            assert!(r.retries <= 25, "{personality} window {window}: {r:?}");
+            assert_mock_holds(&mock, &items, ap);
+        }
+    }
+}
+
 #[test]
 fn duplicates_reordering_and_corruption_are_survived() {
     for personality in ["ardupilot", "px4"] {

@@ -40,6 +40,9 @@ fn fast_cfg() -> UploadConfig {
         ack_timeout: Duration::from_millis(600),
         item_timeout: Duration::from_millis(50),
         retries: 5,
+        // One item per request: the machine as the spec's client (the send window has its own
+        // tests in upload/tests.rs).
+        upload_window: 1,
         ..UploadConfig::default()
     }
 }
@@ -1357,7 +1360,10 @@ fn item_timer_follows_the_measured_round_trip() {
             _ => None,
         })
     };
-    let cfg = UploadConfig::default();
+    let cfg = UploadConfig {
+        upload_window: 1,
+        ..UploadConfig::default()
+    };
     for (answer_ms, lo, hi) in [(3u64, 20u64, 20u64), (100, 100, 250)] {
         let mut m = UploadMachine::new(&mission(50), TGT, Some(Autopilot::Px4), &cfg).unwrap();
         m.step_at(ms(0), Event::Start);

@@ -85,7 +85,7 @@ pub struct UploadMachine {
     clock: Option<Duration>,
     rtt: RttEstimator,
     sends: SendTimes,
-    /// When MISSION_COUNT first went out in this attempt, and whether it was resent.
+    /// When MISSION_COUNT last went out in this attempt, and whether it was resent.
     count_at: Option<Duration>,
     count_resent: bool,
     /// Timeouts in a row without progress (doubles the adaptive timer).
@@ -419,6 +419,7 @@ impl UploadMachine {
                 }
                 self.resends += 1;
                 self.count_resent = true;
+                self.count_at = self.clock;
                 out.push(Action::Send(self.count_msg()));
                 self.backoff += 1;
                 let t = self.cfg.first_answer_timer(&self.rtt, self.backoff);
@@ -565,6 +566,12 @@ impl UploadMachine {
                 if let Some(now) = self.clock {
                     let sample = match (self.requested_max, seq) {
                         (None, 0) if !self.count_resent => self.count_at.map(|t| now - t),
+                        // COUNT went out more than once: the answer may be to an earlier copy
+                        // (Karn), but without any estimate the item timer would sit at its
+                        // ceiling (250 ms per lost item, seen at 30 % loss). Take the time
+                        // since the last copy as the first estimate only: an underestimate
+                        // costs a spurious resend, and silent timeouts double it.
+                        (None, 0) if self.rtt.samples() == 0 => self.count_at.map(|t| now - t),
                         (_, 0) => None,
                         (_, s) => self.sends.answered(s - 1, now),
                     };

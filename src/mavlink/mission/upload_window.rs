@@ -2,15 +2,18 @@
 //! stores every queued MISSION_ITEM_INT whose turn has come in one pass of its loop (PX4 one by
 //! one as they arrive), so W items in flight carry W items per round trip instead of one.
 //!
-//! The size adapts, as a transport's congestion window does: it starts at 1 (one item per
-//! request, the spec's client) and doubles each round while the delivered rate grows by at
+//! The size adapts, as a transport's congestion window does: it starts at 2 and doubles each
+//! round while the delivered rate grows by at
 //! least a quarter (BBR's start-up, "full pipe" after two rounds without that growth; a round
 //! is `max(W, 8)` items of progress); the window of the best rate is then its ceiling — beyond
 //! it items only queue (in a slow radio's buffer, or behind a vehicle reading one datagram per
 //! loop), and every early copy costs a NACK back on a lost item. A loss (our item timer
-//! expiring, the vehicle re-requesting, a burst of INVALID_SEQUENCE NACKs) halves it
-//! (multiplicative decrease); each later round without loss adds one, up to the ceiling
-//! (additive increase). Pure: times are given.
+//! expiring, the vehicle re-requesting, a round with too many INVALID_SEQUENCE NACKs) halves
+//! it (multiplicative decrease), never below 2 (RFC 5681's floor of ssthresh, 2 segments: with
+//! one item in flight every lost request stalls the upload for a timeout, with two the next
+//! request supersedes it, for one NACK per lost item); each later round without loss adds
+//! one, up to the ceiling (additive increase). A maximum of 1 is the spec's client: one item
+//! per request. Pure: times are given.
 
 use std::time::Duration;
 
@@ -44,11 +47,11 @@ pub struct SendWindow {
 }
 
 impl SendWindow {
-    /// A window of 1 growing up to `max` (at least 1).
+    /// A window of 2 (1 if `max` is 1) growing up to `max` (at least 1).
     pub fn new(max: u16) -> Self {
         let max = max.max(1);
         Self {
-            size: 1,
+            size: Self::floor_of(max),
             max,
             probing: max > 1,
             round: None,
@@ -58,6 +61,11 @@ impl SendWindow {
             ceiling: max,
             losses: 0,
         }
+    }
+
+    /// The smallest window: 2 (RFC 5681's 2-segment floor), 1 when that is the maximum.
+    fn floor_of(max: u16) -> u16 {
+        max.min(2)
     }
 
     /// Items to keep in flight ahead of the vehicle's request (1 = one per request).
@@ -129,7 +137,8 @@ impl SendWindow {
     }
 
     /// A loss: the item timer expired, the vehicle re-requested, or NACKs showed an item
-    /// missing. Halves the window (at least 1), ends the probing, restarts the round.
+    /// missing. Halves the window (at least 2, or the maximum if below), ends the probing,
+    /// restarts the round.
     pub fn on_loss(&mut self) {
         self.losses += 1;
         if self.probing {
@@ -137,7 +146,7 @@ impl SendWindow {
             // The window that saw the loss is too large: it is the ceiling now.
             self.ceiling = self.size.max(1);
         }
-        self.size = (self.size / 2).max(1);
+        self.size = (self.size / 2).max(Self::floor_of(self.max));
         self.round = None;
         self.nacks = 0;
     }
@@ -171,7 +180,7 @@ mod tests {
         // ArduCopter over TCP: ~170 items/s per window item, up to 64 (measured 2026-12-21).
         let mut w = SendWindow::new(32);
         let seen = run(&mut w, 400, |w| 170.0 * f64::from(w));
-        assert_eq!(seen, vec![1, 2, 4, 8, 16, 32]);
+        assert_eq!(seen, vec![2, 4, 8, 16, 32]);
         assert!(!w.probing());
         assert_eq!(w.size(), 32);
     }
@@ -182,13 +191,13 @@ mod tests {
         // and 32 bring nothing, so the window settles back at 8.
         let mut w = SendWindow::new(32);
         let seen = run(&mut w, 400, |w| (200.0 * f64::from(w)).min(1600.0));
-        assert_eq!(seen, vec![1, 2, 4, 8, 16, 32, 8]);
+        assert_eq!(seen, vec![2, 4, 8, 16, 32, 8]);
         assert_eq!(w.size(), 8);
         assert!(!w.probing());
-        // A 57,600-baud radio: ~110 items/s whatever the window: stays small.
+        // A 57,600-baud radio: ~110 items/s whatever the window: stays at the floor.
         let mut w = SendWindow::new(32);
         run(&mut w, 300, |_| 110.0);
-        assert_eq!(w.size(), 1, "no growth at all: one item per request");
+        assert_eq!(w.size(), 2, "no growth at all: two items in flight");
     }
 
     #[test]
@@ -203,11 +212,11 @@ mod tests {
         w.on_loss();
         w.on_loss();
         w.on_loss();
-        assert_eq!(w.size(), 1, "never below 1");
+        assert_eq!(w.size(), 2, "never below 2");
         assert_eq!(w.losses(), 6);
         // Additive increase: +1 per round of max(W, 8) items, never past the ceiling (32).
         let seen = run(&mut w, 200, |w| 170.0 * f64::from(w));
-        assert_eq!(&seen[..4], &[1, 2, 3, 4], "{seen:?}");
+        assert_eq!(&seen[..4], &[2, 3, 4, 5], "{seen:?}");
         assert!(w.size() <= 32);
     }
 

@@ -87,33 +87,30 @@ fn the_window_sends_ahead_once_the_rate_grows_and_never_twice_what_is_in_flight(
     let cfg = UploadConfig::default();
     let mut m = UploadMachine::new(&mission(100), TGT, Some(Autopilot::Ardupilot), &cfg).unwrap();
     m.step_at(ms(0.0), Event::Start);
-    // One item per request during the first round (window 1: the spec's client).
+    // Two items in flight from the start: the first request brings its item and the next;
+    // every later request only the one new item (the one it asks for is on its way).
     let mut t = 5.0;
-    for s in 0..8 {
-        assert_eq!(
-            items_sent(&m.step_at(ms(t), Event::Message(&req(s)))),
-            vec![s]
-        );
+    let sent = |m: &mut UploadMachine, t: f64, s: u16| {
+        items_sent(&m.step_at(ms(t), Event::Message(&req(s))))
+    };
+    assert_eq!(sent(&mut m, t, 0), vec![0, 1]);
+    for s in 1..8 {
         t += 5.0;
+        assert_eq!(sent(&mut m, t, s), vec![s + 1]);
     }
-    // Round over (8 items at 200/s): window 2. The next request brings its item and one more.
-    assert_eq!(
-        items_sent(&m.step_at(ms(t), Event::Message(&req(8)))),
-        vec![8, 9]
-    );
-    assert_eq!(m.window(), 2);
-    // Item 9 is on its way: its request only brings the new one.
+    // Round over (8 items at 200/s): window 4. The next request brings three new items.
     t += 2.5;
-    assert_eq!(
-        items_sent(&m.step_at(ms(t), Event::Message(&req(9)))),
-        vec![10]
-    );
+    assert_eq!(sent(&mut m, t, 8), vec![9, 10, 11]);
+    assert_eq!(m.window(), 4);
+    t += 2.5;
+    assert_eq!(sent(&mut m, t, 9), vec![12]);
     // The rate grows with the window (a vehicle storing a window per loop pass): it doubles.
     for s in 10..60 {
         t += 5.0 / f64::from(m.window());
         m.step_at(ms(t), Event::Message(&req(s)));
     }
-    assert!(m.window() >= 8, "window {}", m.window());
+    assert!(m.window() >= 16, "window {}", m.window());
+    assert_eq!(m.resends, 0, "nothing sent twice");
 }
 
 #[test]
@@ -153,17 +150,14 @@ fn a_duplicate_request_moments_after_our_answer_is_not_answered_again() {
     let cfg = UploadConfig::default();
     let mut m = UploadMachine::new(&mission(10), TGT, Some(Autopilot::Ardupilot), &cfg).unwrap();
     m.step_at(ms(0.0), Event::Start);
-    assert_eq!(
-        items_sent(&m.step_at(ms(5.0), Event::Message(&req(0)))),
-        vec![0]
-    );
+    let sent =
+        |m: &mut UploadMachine, t: f64| items_sent(&m.step_at(ms(t), Event::Message(&req(0))));
+    assert_eq!(sent(&mut m, 5.0), vec![0, 1]);
     // The link duplicated the request: the item is on its way.
-    assert!(items_sent(&m.step_at(ms(5.1), Event::Message(&req(0)))).is_empty());
-    // The vehicle asks again much later: answered.
-    assert_eq!(
-        items_sent(&m.step_at(ms(900.0), Event::Message(&req(0)))),
-        vec![0]
-    );
+    assert!(sent(&mut m, 5.1).is_empty());
+    // The vehicle asks again much later: answered, with the window after it (ArduPilot
+    // NACKed item 1 as early).
+    assert_eq!(sent(&mut m, 900.0), vec![0, 1]);
 }
 
 #[test]
@@ -268,17 +262,18 @@ fn a_vehicle_asking_again_for_an_older_item_gets_it() {
     for s in 0..3 {
         m.step_at(ms(1.0 + f64::from(s)), Event::Message(&req(s)));
     }
+    let sent = |m: &mut UploadMachine, t: f64, s: u16| {
+        items_sent(&m.step_at(ms(t), Event::Message(&req(s))))
+    };
     // Once: a stale request (a late copy): ignored.
-    assert!(items_sent(&m.step_at(ms(5.0), Event::Message(&req(0)))).is_empty());
+    assert!(sent(&mut m, 5.0, 0).is_empty());
     // A link duplicate of it: ignored too.
-    assert!(items_sent(&m.step_at(ms(5.5), Event::Message(&req(0)))).is_empty());
-    // The vehicle's own re-request a second later: go back to 0.
-    let a = m.step_at(ms(1005.0), Event::Message(&req(0)));
-    assert_eq!(items_sent(&a), vec![0]);
-    assert_eq!(
-        items_sent(&m.step_at(ms(1010.0), Event::Message(&req(1)))),
-        vec![1]
-    );
+    assert!(sent(&mut m, 5.5, 0).is_empty());
+    // The vehicle's own re-request a second later: go back to 0, with the window after it.
+    assert_eq!(sent(&mut m, 1005.0, 0), vec![0, 1]);
+    // 1 is on its way again; 2 went out before it: resent, with the window after it.
+    assert!(sent(&mut m, 1010.0, 1).is_empty());
+    assert_eq!(sent(&mut m, 1015.0, 2), vec![2, 3]);
 }
 
 /// A vehicle over an in-order link with `delay` each way. ArduCopter (`pass` = its loop
