@@ -7,6 +7,10 @@
 #   LOSS_TOOLS=skyrelay,pymavlink LOSS_PERSONALITIES=ardupilot,px4
 # Real ArduCopter SITL through sitl/lossy_relay.py: SITL_UDP=PORT (the UDP port the SITL sends
 #   to, 14590 for `start-arducopter 4`) SITL_LOSSES=0.1,0.3 SITL_DUP=0 SITL_ONLY=1
+#   SITL_LOSS_TOOLS=skyrelay[,mavsdk,pymavlink]
+# Speed against the real ArduCopter SITL, UDP and TCP side by side (skyrelay with its window and
+#   with --upload-window 1, MAVSDK's uploader, plain pymavlink; SIZES items, RUNS runs):
+#   SITL_UDP=14590 SITL_TCP=5800 SITL_ONLY=1 bash sitl/bench_upload.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=sitl/.venv

@@ -1,9 +1,11 @@
 //! The upload state machine: MISSION_COUNT, items on request and up to a send window ahead of
 //! it (see [`super::upload_window`]), resends and speculative bursts on our own short timer,
 //! the final MISSION_ACK. Pure: no socket, no clock. The vehicle's answers (MISSION_ACK and the
-//! rest) are handled in `upload/ack.rs`.
+//! rest) are handled in `upload/ack.rs`, what goes out when (the window, go-back-N) in
+//! `upload/send.rs`.
 
 mod ack;
+mod send;
 
 use super::error::{MissionError, PreviousMission, Step};
 use super::rtt::{RttEstimator, SendTimes};
@@ -246,55 +248,6 @@ impl UploadMachine {
     /// The item timer: measured (see [`UploadConfig::adaptive_timeout`]) or fixed.
     fn item_timer(&self) -> Duration {
         self.cfg.item_timer(&self.rtt, self.backoff)
-    }
-
-    fn item_msg(&mut self, seq: u16) -> MavMessage {
-        let now = self.clock.unwrap_or_default();
-        if self.clock.is_some() {
-            self.sends.sent(seq, now);
-        }
-        self.tx_count += 1;
-        self.last_tx[usize::from(seq)] = Some((self.tx_count, now));
-        self.sent_max = Some(self.sent_max.map_or(seq, |m| m.max(seq)));
-        MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone())
-    }
-
-    /// Whether the vehicle, asking for `seq` now, may not hold a copy of it on the way: never
-    /// sent, or its last copy went out before the last copy of `seq - 1` (on an in-order link
-    /// a copy sent after the one the vehicle stored arrives when the vehicle waits for it).
-    fn needs_copy(&self, seq: u16) -> bool {
-        let i = usize::from(seq);
-        match (
-            self.last_tx[i],
-            i.checked_sub(1).and_then(|p| self.last_tx[p]),
-        ) {
-            (None, _) => true,
-            (Some((n, _)), Some((prev, _))) => n < prev,
-            (Some(_), None) => false,
-        }
-    }
-
-    /// Sends `seq` and the window after it: items up to `seq + window - 1` that were never
-    /// sent or that went out before this copy of `seq` (go-back-N), in order.
-    fn send_from(&mut self, seq: u16, resend: bool, out: &mut Vec<Action<UploadOutcome>>) {
-        let hi = seq
-            .saturating_add(self.window.size().max(1) - 1)
-            .min(self.count() - 1);
-        let before = self.tx_count;
-        if resend {
-            self.resends += 1;
-        }
-        let m = self.item_msg(seq);
-        out.push(Action::Send(m));
-        for s in seq.saturating_add(1)..=hi {
-            match self.last_tx[usize::from(s)] {
-                None => {}
-                Some((n, _)) if n <= before => self.resends += 1,
-                Some(_) => continue,
-            }
-            let m = self.item_msg(s);
-            out.push(Action::Send(m));
-        }
     }
 
     fn arm(&mut self, out: &mut Vec<Action<UploadOutcome>>, d: Duration) {
