@@ -8,8 +8,10 @@ use skyrelay::plan::sweep::{random_mission, run_case};
 
 /// Short missions (N < 200) from the sweep's seeds, both schemes.
 const SHORT: &[u64] = &[32, 33, 44, 6, 53];
-/// Missions of at least 1000 slots.
-const LONG: &[u64] = &[24, 38];
+/// Missions of at least 1000 slots: the two of seeds 1–40 whose reference runs cheapest
+/// (22:50 UTC, load average ≈ 5: seed 38 9 s + 91 s, seed 40 40 s + 76 s; seed 24 107 s +
+/// 138 s, seeds 11 and 19 several minutes).
+const LONG: &[u64] = &[38, 40];
 
 fn check(seed: u64) {
     let m = random_mission(seed);
@@ -78,11 +80,8 @@ fn sweep_short_missions_reach_the_reference() {
     }
 }
 
-/// Ignored in CI for now: seed 24 alone took 452 s (production) + 497 s (reference) on this
-/// machine at a load average of ~18 (machine-speed reference 2.7 s against ≈ 64 ms quiet).
-/// Run it with `cargo test --release --test planner_sweep -- --ignored`.
+/// About 30 s on a quiet machine, a few minutes beside CI's SITL flights.
 #[test]
-#[ignore = "minutes on a loaded 2-core machine; run with --ignored"]
 fn sweep_long_missions_reach_the_reference() {
     for &seed in LONG {
         assert!(random_mission(seed).slots() >= 1000, "seed {seed}");
