@@ -101,7 +101,16 @@ fn main() {
             flying.horizon.duration_s = tau + 200.0;
             let base = skyrelay::plan::make_plan(&flying).expect("flying plan");
             let base = ActivePlan::new(base, 0.0, 0);
-            let items = wiring::build_items(&base, &flying, fw, home, true, 0.0).unwrap();
+            let items = wiring::build_items(
+                &base,
+                &flying,
+                fw,
+                home,
+                true,
+                0.0,
+                skyrelay::mission::legs::LegKinematics::default_for(fw),
+            )
+            .unwrap();
             wiring::upload(&link, &items, true)
                 .await
                 .expect("upload of the flying plan");
@@ -145,7 +154,16 @@ fn main() {
             };
             let t1 = Instant::now();
             let ap = ActivePlan::new(plan, tau, 1);
-            let items = wiring::build_items(&ap, &flying, fw, home, false, tau).unwrap();
+            let items = wiring::build_items(
+                &ap,
+                &flying,
+                fw,
+                home,
+                false,
+                tau,
+                skyrelay::mission::legs::LegKinematics::default_for(fw),
+            )
+            .unwrap();
             let t2 = Instant::now();
             wiring::upload(&link, &items, false).await.expect("upload");
             let t3 = Instant::now();

@@ -52,7 +52,7 @@ fn read_limits(sitl: &Sitl, ap: Autopilot) -> (VehicleLimits, Vec<String>) {
                 "no PARAM_VALUE for {first} in 45 s"
             );
         }
-        let set = read_params(&link, ap, param_names(ap), Duration::from_millis(1000), 2)
+        let set = read_params(&link, ap, &param_names(ap), Duration::from_millis(1000), 2)
             .await
             .expect("parameters");
         println!("PARAMS {ap:?} {:?} missing {:?}", set.values, set.missing);

@@ -200,6 +200,7 @@ fn items_for(
                         v
                     );
                     opts.autopilot = v;
+                    opts.kinematics = skyrelay::mission::legs::LegKinematics::default_for(v);
                 }
             }
             let mp = skyrelay::mission::waypoints::build_mission(&plan, &opts)?;

@@ -268,8 +268,16 @@ impl Flight {
                         n_items: 0,
                     })));
                 }
-                let items = wiring::build_items(&ap, &original, fw, home, false, start.tau_s)
-                    .map_err(ReplanError::Mission)?;
+                let items = wiring::build_items(
+                    &ap,
+                    &original,
+                    fw,
+                    home,
+                    false,
+                    start.tau_s,
+                    checks.kinematics(fw),
+                )
+                .map_err(ReplanError::Mission)?;
                 ph.store(PHASE_UPLOADING, Ordering::SeqCst);
                 let up = wiring::upload(&link, &items, false)
                     .await

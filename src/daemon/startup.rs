@@ -141,7 +141,7 @@ async fn read_limits(
     let set = params::read_params(
         link,
         fw,
-        limits::param_names(ap),
+        &limits::param_names(ap),
         params::PARAM_TIMEOUT,
         params::PARAM_RETRIES,
     )
@@ -371,6 +371,7 @@ impl Flight {
             home,
             self.cfg.mission.mission.takeoff,
             0.0,
+            self.checks.kinematics(self.fw),
         )
         .map_err(DaemonError::Mission)?;
         let link = self.link.clone();

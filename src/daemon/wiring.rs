@@ -6,6 +6,7 @@ use crate::config::{Geodetic, Mission};
 use crate::mavlink::mission::{self, UploadConfig};
 use crate::mavlink::transport::Link;
 use crate::mission::geo::LocalFrame;
+use crate::mission::legs::LegKinematics;
 use crate::mission::limits::{HomeInPlan, VehicleLimits};
 use crate::mission::waypoints::{build_mission, MissionOptions, MissionPlan};
 use mavlink::dialects::common::MavCmd;
@@ -37,7 +38,8 @@ impl MissionItems {
     }
 }
 
-/// Builds the mission for `plan` from mission time `from_tau` on, relative altitudes to `home`.
+/// Builds the mission for `plan` from mission time `from_tau` on, relative altitudes to `home`,
+/// its legs timed with `kinematics` ([`PlanChecks::kinematics`]).
 pub fn build_items(
     plan: &ActivePlan,
     mission: &Mission,
@@ -45,6 +47,7 @@ pub fn build_items(
     home: Geodetic,
     with_takeoff: bool,
     from_tau: f64,
+    kinematics: LegKinematics,
 ) -> Result<MissionItems, String> {
     let opts = MissionOptions {
         autopilot: fw,
@@ -52,6 +55,7 @@ pub fn build_items(
         tolerance_m: mission.mission.tolerance_m,
         home,
         start_s: (from_tau - plan.t0_s).max(0.0),
+        kinematics,
     };
     let mp = build_mission(&plan.plan, &opts).map_err(|e| e.to_string())?;
     crate::mission::wpl::check_items(&mp.items).map_err(|e| e.to_string())?;
@@ -97,6 +101,13 @@ pub struct PlanChecks {
 }
 
 impl PlanChecks {
+    /// How the vehicle flies mission legs: read with its limits, else `fw`'s defaults.
+    pub fn kinematics(&self, fw: Autopilot) -> LegKinematics {
+        self.limits
+            .as_ref()
+            .map_or(LegKinematics::default_for(fw), |l| l.kinematics)
+    }
+
     /// The checks with home at `home` for `mission` (local frame `frame`): its position in the
     /// plan's frame and the flight height above it.
     pub(crate) fn with_home(&self, mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {

@@ -96,6 +96,7 @@ pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, Exp
     let mut opts = MissionOptions::from_mission(m, plan);
     if let Some(a) = autopilot {
         opts.autopilot = a;
+        opts.kinematics = crate::mission::legs::LegKinematics::default_for(a);
     }
     let mission = waypoints::build_mission(plan, &opts)?;
     wpl::check_items(&mission.items)?;

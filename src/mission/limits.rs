@@ -21,6 +21,7 @@
 //! refused where that exceeds the tilt limit. Without a known drag k = 0. Pure: no I/O.
 
 use crate::autopilot::Autopilot;
+use crate::mission::legs::{LegKinematics, Px4Kinematics};
 use crate::trajectory::Plan;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -28,8 +29,22 @@ use std::fmt;
 /// Standard gravity, m/s².
 pub(crate) const G: f64 = 9.80665;
 
-/// The parameters [`VehicleLimits::from_params`] reads, per autopilot.
-pub fn param_names(ap: Autopilot) -> &'static [&'static str] {
+/// The parameters [`VehicleLimits::from_params`] reads, per autopilot: the limits, and the
+/// waypoint kinematics missions are timed with ([`crate::mission::legs`]).
+pub fn param_names(ap: Autopilot) -> Vec<&'static str> {
+    let mut v: Vec<&'static str> = limit_param_names(ap).to_vec();
+    if ap == Autopilot::Px4 {
+        for n in crate::mission::legs::PX4_PARAMS {
+            if !v.contains(n) {
+                v.push(n);
+            }
+        }
+    }
+    v
+}
+
+/// The limits' own parameters, per autopilot.
+fn limit_param_names(ap: Autopilot) -> &'static [&'static str] {
     match ap {
         Autopilot::Ardupilot => &[
             "WPNAV_SPEED",
@@ -99,6 +114,8 @@ pub struct VehicleLimits {
     /// Linear drag per unit mass k, 1/s (PX4 SIH: SIH_KDV / SIH_MASS); 0 when unknown.
     pub drag_per_s: f64,
     pub fence: Fence,
+    /// How the vehicle flies mission legs (PX4: its MPC_* / NAV_ACC_RAD parameters).
+    pub kinematics: LegKinematics,
 }
 
 impl VehicleLimits {
@@ -133,6 +150,7 @@ impl VehicleLimits {
                     tilt_max: lim("ANGLE_MAX", 0.01),
                     drag_per_s: 0.0,
                     fence,
+                    kinematics: LegKinematics::ConstantSpeed,
                 }
             }
             Autopilot::Px4 => {
@@ -156,6 +174,7 @@ impl VehicleLimits {
                     tilt_max: lim("MPC_TILTMAX_AIR", 1.0),
                     drag_per_s: drag,
                     fence,
+                    kinematics: LegKinematics::Px4(Px4Kinematics::from_params(p)),
                 }
             }
         }

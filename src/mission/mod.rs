@@ -4,6 +4,7 @@
 pub mod export;
 pub mod geo;
 pub mod home_check;
+pub mod legs;
 pub mod limits;
 pub(crate) mod plot;
 pub mod setpoints;
