@@ -16,6 +16,13 @@
 //! in whole seconds, so for ArduPilot holds are rounded down and the vehicle leaves the
 //! fraction earlier, with the next leg checked from that earlier departure.
 //!
+//! With [`LegKinematics::Px4`] (PX4 missions: the vehicle's own kinematics, read after connect,
+//! or PX4's defaults) the legs are instead the path simplified in space (every sample within
+//! half the tolerance of its leg) and cut into legs of at most 12 s, and each
+//! DO_CHANGE_SPEED is what PX4's modelled flight needs to follow the plan
+//! ([`crate::mission::legs`]); `worst_deviation_m` is then the modelled vehicle's distance to
+//! the plan, reported, not refused.
+//!
 //! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), [NAV_TAKEOFF], start waypoint at
 //! the plan's position at `start_s`, then per leg DO_CHANGE_SPEED + NAV_WAYPOINT.
 //! PX4: the same without the home item. NAV items use `WAYPOINT_FRAME`, DO items

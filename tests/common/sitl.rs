@@ -1644,7 +1644,8 @@ impl Bounds {
         };
         // Measured 19:05-19:45 UTC (load average 7-10): ArduCopter guided 0.50-0.51 / 1.80-1.96 m,
         // ratio 1.002 (goals met); PX4 guided (daemon-short-px4.toml, 7.5 m/s, drag fed forward) 0.60-0.71 /
-        // 1.34-2.96 m, ratio 0.998-0.999; PX4 mission 15.2-15.4 / 28.3-28.4 m, ratio 0.835.
+        // 1.34-2.96 m, ratio 0.998-0.999; PX4 mission (constant-speed legs) 15.2-15.4 /
+        // 28.3-28.4 m, ratio 0.835.
         match (stack, mode) {
             (Stack::ArduCopter, FlyMode::Guided) => goal,
             (Stack::Px4, FlyMode::Guided) => Bounds {
@@ -1652,10 +1653,13 @@ impl Bounds {
                 max_m: 5.0,
                 ratio: mode.ratio_goal(),
             },
+            // PX4 mission with legs timed by PX4's own kinematics (src/mission/legs.rs),
+            // 22:30-22:55 UTC: 2.59-5.46 / 8.36-9.57 m, ratio 0.968-1.003, no re-plan: the
+            // max and ratio goals are asserted, the mean with 2 m of margin.
             (Stack::Px4, FlyMode::Mission) => Bounds {
-                mean_m: 40.0,
-                max_m: 90.0,
-                ratio: 0.70,
+                mean_m: 7.0,
+                max_m: gx,
+                ratio: mode.ratio_goal(),
             },
             // Measured 22:05-22:20 UTC (load average 8-10), both starts, no re-plan uploaded
             // in flight: 52.8-53.3 / 64.8-65.6 m, ratio 0.682-0.685, 0 leg restarts. The vehicle
