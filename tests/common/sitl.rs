@@ -1654,7 +1654,7 @@ impl Bounds {
                 ratio: mode.ratio_goal(),
             },
             // PX4 mission with legs timed by PX4's own kinematics (src/mission/legs.rs),
-            // 22:30-22:55 UTC: 2.59-5.46 / 8.36-9.57 m, ratio 0.968-1.003, no re-plan: the
+            // 5 flights 22:30-23:13 UTC: 2.59-5.46 / 6.12-9.57 m, ratio 0.968-1.003, no re-plan: the
             // max and ratio goals are asserted, the mean with 2 m of margin.
             (Stack::Px4, FlyMode::Mission) => Bounds {
                 mean_m: 7.0,
