@@ -284,6 +284,19 @@ struct RawWaypoint {
     slot: Option<usize>,
 }
 
+impl RawWaypoint {
+    /// The start waypoint at the first check sample (on its slot when it sits on one).
+    fn start(plan: &Plan, k0: &Sample) -> RawWaypoint {
+        RawWaypoint {
+            arrival: k0.t,
+            hold: 0.0,
+            p: k0.p,
+            speed: 0.0,
+            slot: (plan.slots.iter().any(|s| (s.t_s - k0.t).abs() < 1e-9)).then_some(k0.slot),
+        }
+    }
+}
+
 /// Builds the mission for `plan` from `opts.start_s` to the plan's end.
 pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, WaypointError> {
     let m = &plan.parameters;
@@ -462,13 +475,7 @@ fn spatial_legs(
             h
         }
     };
-    let mut out = vec![RawWaypoint {
-        arrival: k0.t,
-        hold: 0.0,
-        p: k0.p,
-        speed: 0.0,
-        slot: (plan.slots.iter().any(|s| (s.t_s - k0.t).abs() < 1e-9)).then_some(k0.slot),
-    }];
+    let mut out = vec![RawWaypoint::start(plan, k0)];
     // Whether the plan hovers at key `k` over the next slot.
     let hovers_from = |k: usize, w: [f64; 2]| {
         k + 1 < n_keys
@@ -743,13 +750,7 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
     let key = |k: usize| &samples[k * step];
 
     let k0 = key(0);
-    let mut out = vec![RawWaypoint {
-        arrival: k0.t,
-        hold: 0.0,
-        p: k0.p,
-        speed: 0.0,
-        slot: (plan.slots.iter().any(|s| (s.t_s - k0.t).abs() < 1e-9)).then_some(k0.slot),
-    }];
+    let mut out = vec![RawWaypoint::start(plan, k0)];
     // ArduCopter stores a waypoint's hold (param1) in whole seconds: round holds down there
     // and let the vehicle leave the fraction earlier (the next leg is checked from then on).
     let whole_seconds = opts.autopilot == Autopilot::Ardupilot;

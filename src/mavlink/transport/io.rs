@@ -195,35 +195,11 @@ pub(super) async fn open_io(url: &str) -> Result<Io, LinkError> {
                     .connect_async::<MavMessage>()
                     .await
             };
-            let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
-                Ok(Ok(c)) => c,
-                Ok(Err(source)) => return Err(err(source)),
-                Err(_) => {
-                    return Err(err(std::io::Error::new(
-                        std::io::ErrorKind::TimedOut,
-                        format!("no connection within {CONNECT_TIMEOUT:?}"),
-                    )))
-                }
-            };
-            conn.set_protocol_version(MavlinkVersion::V2);
-            conn.set_allow_recv_any_version(true);
-            Ok(Io::Stream(Box::new(conn)))
+            stream_within_timeout(open, err).await
         }
         _ => {
             let open = ::mavlink::connect_async::<MavMessage>(url);
-            let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
-                Ok(Ok(c)) => c,
-                Ok(Err(source)) => return Err(err(source)),
-                Err(_) => {
-                    return Err(err(std::io::Error::new(
-                        std::io::ErrorKind::TimedOut,
-                        format!("no connection within {CONNECT_TIMEOUT:?}"),
-                    )))
-                }
-            };
-            conn.set_protocol_version(MavlinkVersion::V2);
-            conn.set_allow_recv_any_version(true);
-            Ok(Io::Stream(Box::new(conn)))
+            stream_within_timeout(open, err).await
         }
     }
 }
@@ -409,4 +385,25 @@ pub(super) async fn receive_loop(inner: Arc<Inner>) {
             }
         },
     }
+}
+
+/// Waits at most CONNECT_TIMEOUT for a stream connection (TCP, serial...) and sets it to
+/// speak MAVLink 2 while accepting either version.
+async fn stream_within_timeout(
+    open: impl std::future::Future<Output = std::io::Result<AsyncConnection<MavMessage>>>,
+    err: impl Fn(std::io::Error) -> LinkError,
+) -> Result<Io, LinkError> {
+    let mut conn = match tokio::time::timeout(CONNECT_TIMEOUT, open).await {
+        Ok(Ok(c)) => c,
+        Ok(Err(source)) => return Err(err(source)),
+        Err(_) => {
+            return Err(err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("no connection within {CONNECT_TIMEOUT:?}"),
+            )))
+        }
+    };
+    conn.set_protocol_version(MavlinkVersion::V2);
+    conn.set_allow_recv_any_version(true);
+    Ok(Io::Stream(Box::new(conn)))
 }
