@@ -238,3 +238,110 @@ fn a_queue_estimate_expires_after_its_max_age() {
         "queue value reused after its expiry"
     );
 }
+
+fn short_px4() -> String {
+    manifest_dir()
+        .join("tests/data/daemon-short-px4.toml")
+        .display()
+        .to_string()
+}
+
+/// The arming commands (MAV_CMD_COMPONENT_ARM_DISARM with param1 = 1) the mock received.
+fn arm_commands(mock: &Mock) -> usize {
+    commands(mock)
+        .iter()
+        .filter(|m| m["command"] == 400 && m["param1"].as_f64() == Some(1.0))
+        .count()
+}
+
+#[test]
+fn a_temporarily_rejected_arming_is_retried_and_the_flight_goes_on() {
+    // PX4 answers a denied arming with TEMPORARILY_REJECTED (seen once on its SIH in CI);
+    // the mock does so twice, then accepts.
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--personality",
+        "px4",
+        "--arm-reject",
+        "2",
+    ]);
+    let url = mock.url();
+    let m = short_px4();
+    let daemon = Skyrelay::spawn(&[
+        "--log",
+        "info",
+        "run",
+        &m,
+        "--connect",
+        &url,
+        "--arm",
+        "--mode",
+        "mission",
+    ]);
+    let armed = wait_until(Duration::from_secs(40), || {
+        let st = mock.state()?;
+        st["armed"].as_bool()?.then_some(())
+    });
+    daemon.signal(15);
+    let out = daemon.wait(Duration::from_secs(20));
+    assert!(armed.is_some(), "never armed\n{}", explain(&out, &mock));
+    assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
+    assert_eq!(
+        out.stderr.matches("arming temporarily rejected").count(),
+        2,
+        "{}",
+        explain(&out, &mock)
+    );
+    assert!(
+        out.stderr.contains("Preflight Fail: mock --arm-reject"),
+        "the vehicle's reason is not logged\n{}",
+        explain(&out, &mock)
+    );
+    assert_eq!(arm_commands(&mock), 3, "{}", explain(&out, &mock));
+}
+
+#[test]
+fn an_arming_rejected_every_time_ends_the_run_with_the_vehicles_reasons() {
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--personality",
+        "px4",
+        "--arm-reject",
+        "100",
+    ]);
+    let url = mock.url();
+    let m = short_px4();
+    let out = run_skyrelay(
+        &[
+            "--log",
+            "info",
+            "run",
+            &m,
+            "--connect",
+            &url,
+            "--arm",
+            "--mode",
+            "mission",
+        ],
+        Duration::from_secs(60),
+    );
+    assert_eq!(out.code, Some(6), "{}", explain(&out, &mock));
+    assert!(
+        out.stderr
+            .contains("arm: the vehicle answered MAV_RESULT_TEMPORARILY_REJECTED 4 times")
+            && out.stderr.contains("Preflight Fail: mock --arm-reject"),
+        "{}",
+        explain(&out, &mock)
+    );
+    // Bounded: four attempts, then nothing that flies (no mode change or takeoff).
+    assert_eq!(arm_commands(&mock), 4, "{}", explain(&out, &mock));
+    let flying: Vec<Value> = commands(&mock)
+        .into_iter()
+        .filter(|m| {
+            m["type"] == "COMMAND_LONG" && matches!(m["command"].as_u64(), Some(22 | 176 | 300))
+        })
+        .collect();
+    assert!(flying.is_empty(), "commanded after the refusal: {flying:?}");
+}

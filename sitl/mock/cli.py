@@ -88,6 +88,10 @@ def parse_args(argv):
                    help="ArduPilot personality: answer MISSION_COUNT with MAV_MISSION_NO_SPACE "
                         "(\"Only 0 items are supported\") for S seconds after boot, as ArduCopter "
                         "SITL does for ~2 s (default 0: off)")
+    p.add_argument("--arm-reject", type=int, default=0, metavar="N",
+                   help="answer the first N arming commands with MAV_RESULT_TEMPORARILY_REJECTED "
+                        "and a STATUSTEXT reason, as PX4 1.14 answers every denied arming "
+                        "(default 0: off)")
     p.add_argument("--pilot-mode-at", default="",
                    help='pilot mode switches "T:MODE,..." T seconds after start; MODE an '
                         'ArduCopter mode number, or for PX4 "MAIN.SUB" (e.g. 4.3 AUTO.LOITER)')
@@ -120,6 +124,8 @@ def parse_args(argv):
         p.error("--sysid must be 1..255 and --compid 0..255")
     if a.capacity < 0:
         p.error("--capacity must be >= 0")
+    if a.arm_reject < 0:
+        p.error("--arm-reject must be >= 0")
     try:
         mode, host, port = a.connect.split(":")
         port = int(port)

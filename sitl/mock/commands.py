@@ -8,6 +8,7 @@ from .consts import (
     CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_NAV_LAND, CMD_NAV_RTL,
     CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, DEFAULT_INTERVALS, GUIDED,
     LAND, LOITER, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
     MAV_RESULT_UNSUPPORTED, PX4_FIXED_STREAMS, PX4_MAIN_AUTO, PX4_SUB_LAND, PX4_SUB_MISSION,
     PX4_SUB_RTL, PX4_SUB_TAKEOFF, RTL, STABILIZE, STREAMABLE, now,
 )
@@ -68,6 +69,10 @@ class Commands:
         if p[0] >= 0.5:
             if self.armed:
                 return MAV_RESULT_ACCEPTED
+            if self.arm_rejects < self.a.arm_reject:
+                self.arm_rejects += 1
+                self.statustext(3, "Preflight Fail: mock --arm-reject", addr)
+                return MAV_RESULT_TEMPORARILY_REJECTED
             if self.ap and self.mode not in AP_ARMABLE and int(p[1]) != 2989:
                 self.statustext(3, f"Arm: {AP_MODE_NAMES.get(self.mode, 'Mode')} mode not armable", addr)
                 return MAV_RESULT_FAILED

@@ -33,6 +33,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.rng = random.Random(a.seed)
         self.t0 = now()
         self.boot_t = self.t0
+        self.arm_rejects = 0  # arming commands answered TEMPORARILY_REJECTED (--arm-reject)
         self.end_t = self.t0 + a.duration
         self.ap = a.personality == "ardupilot"
         self.geo = Geo(*a.home_lla)

@@ -165,6 +165,11 @@ pub enum CommandError {
         step: &'static str,
         result: MavResult,
     },
+    #[error(
+        "arm: the vehicle answered MAV_RESULT_TEMPORARILY_REJECTED {attempts} times; its \
+         reasons: {reasons}"
+    )]
+    ArmRejected { attempts: u32, reasons: String },
     #[error("{step}: accepted, but the vehicle's HEARTBEAT did not show it within {timeout:?}")]
     NotConfirmed {
         step: &'static str,
@@ -190,6 +195,32 @@ pub(crate) async fn command_accepted(
         Ok(())
     } else {
         Err(CommandError::Refused { step, result })
+    }
+}
+
+/// The target's STATUSTEXTs already queued on `rx` (received since it subscribed); waits for
+/// nothing.
+fn status_texts(
+    link: &Link,
+    rx: &mut broadcast::Receiver<super::transport::Received>,
+) -> Vec<String> {
+    let Some(target) = link.target() else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    loop {
+        match rx.try_recv() {
+            Ok(m) => {
+                let (h, msg) = &*m;
+                if let Some(Telemetry::StatusText { text, .. }) =
+                    classify(h, msg, target.system, target.component)
+                {
+                    out.push(text.trim().to_string());
+                }
+            }
+            Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
+            Err(_) => return out,
+        }
     }
 }
 
@@ -243,10 +274,55 @@ pub async fn set_mode(link: &Link, fw: Autopilot, mode: FlightMode) -> Result<()
         })
 }
 
-/// Arms: MAV_CMD_COMPONENT_ARM_DISARM accepted, then an armed HEARTBEAT.
+/// Arming attempts while the vehicle answers MAV_RESULT_TEMPORARILY_REJECTED ("valid, but
+/// cannot be executed at this time; retrying later should work", MAVLink common.xml), and
+/// the pause between them. PX4 1.14 answers every denied arming so (Commander: TRANSITION_DENIED),
+/// e.g. for a health check that has not yet come good; seen once on its SIH right after a
+/// mission upload on a loaded CI machine.
+pub(crate) const ARM_ATTEMPTS: u32 = 4;
+pub(crate) const ARM_RETRY_PAUSE: Duration = Duration::from_millis(1000);
+
+/// Arms: MAV_CMD_COMPONENT_ARM_DISARM accepted, then an armed HEARTBEAT. A temporary
+/// rejection is retried up to [`ARM_ATTEMPTS`] times, [`ARM_RETRY_PAUSE`] apart; the
+/// vehicle's STATUSTEXTs meanwhile (its reasons) are logged and go into the final error.
 pub async fn arm(link: &Link) -> Result<(), CommandError> {
     let step = "arm";
-    command_accepted(link, step, arm_params(true)).await?;
+    let mut attempt = 1;
+    loop {
+        let mut rx = link.subscribe();
+        let result = command_accepted(link, step, arm_params(true)).await;
+        match result {
+            Err(CommandError::Refused {
+                result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                ..
+            }) => {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                let reasons = status_texts(link, &mut rx).join("; ");
+                if attempt >= ARM_ATTEMPTS {
+                    return Err(CommandError::ArmRejected {
+                        attempts: attempt,
+                        reasons: if reasons.is_empty() {
+                            "none given".into()
+                        } else {
+                            reasons
+                        },
+                    });
+                }
+                tracing::warn!(
+                    attempt,
+                    of = ARM_ATTEMPTS,
+                    reasons = %reasons,
+                    "arming temporarily rejected; retrying in {ARM_RETRY_PAUSE:?}"
+                );
+                tokio::time::sleep(ARM_RETRY_PAUSE).await;
+                attempt += 1;
+            }
+            other => {
+                other?;
+                break;
+            }
+        }
+    }
     wait_heartbeat(link, CONFIRM_TIMEOUT, |hb| hb.armed)
         .await
         .map(|_| ())

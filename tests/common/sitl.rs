@@ -749,6 +749,52 @@ impl Link {
             .collect()
     }
 
+    /// The vehicle's positions as [`Link::positions`], each stamped with the vehicle's own
+    /// clock instead of its arrival: `anchor` + (time_boot_ms − the vehicle's time_boot_ms at
+    /// `anchor`, from the sample that arrived nearest it). PX4's lockstep SIH runs at 0.99 of
+    /// the wall clock on a loaded machine; a vehicle flying an uploaded mission flies on its own
+    /// clock, so on that clock the legs' timing is judged without the simulator's slowdown.
+    pub fn positions_on_vehicle_clock(&self, anchor: Instant) -> Vec<(Instant, [f64; 3])> {
+        let boots: Vec<(Instant, u32)> = self
+            .log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
+                _ => None,
+            })
+            .collect();
+        let signed = |a: Instant, b: Instant| {
+            if a >= b {
+                a.duration_since(b).as_secs_f64()
+            } else {
+                -b.duration_since(a).as_secs_f64()
+            }
+        };
+        let Some(&(t0, b0)) = boots.iter().min_by(|x, y| {
+            signed(x.0, anchor)
+                .abs()
+                .total_cmp(&signed(y.0, anchor).abs())
+        }) else {
+            return Vec::new();
+        };
+        // The vehicle's time_boot_ms at `anchor`, ms.
+        let b_anchor = b0 as f64 + 1e3 * signed(anchor, t0);
+        self.positions()
+            .into_iter()
+            .zip(boots)
+            .filter_map(|((_, p), (_, b))| {
+                let dt = (b as f64 - b_anchor) * 1e-3;
+                let t = if dt >= 0.0 {
+                    anchor + Duration::from_secs_f64(dt)
+                } else {
+                    anchor.checked_sub(Duration::from_secs_f64(-dt))?
+                };
+                Some((t, p))
+            })
+            .collect()
+    }
+
     /// The vehicle's clock rate against the wall clock over the link's recording
     /// (GLOBAL_POSITION_INT time_boot_ms vs arrival): PX4's lockstep SIH slows under load.
     pub fn clock_factor(&self) -> Option<f64> {
@@ -1836,14 +1882,28 @@ impl Flight {
         )
     }
 
+    /// As [`Flight::tracking`], the positions on the vehicle's own clock
+    /// ([`Link::positions_on_vehicle_clock`], anchored at the plan's epoch).
+    pub fn tracking_on_vehicle_clock(&self, to_s: f64) -> Option<Tracking> {
+        let epoch = self.daemon.plan_epoch()?;
+        tracking(
+            &self.plan,
+            epoch,
+            &self.link.positions_on_vehicle_clock(epoch),
+            0.0,
+            to_s.min(self.plan.end_s()),
+        )
+    }
+
     pub fn print_tracking(&self, tr: &Option<Tracking>, summary: &Value) {
         let (gm, gx) = self.mode.goal();
+        let vclock = tr.and_then(|t| self.tracking_on_vehicle_clock(t.to_s));
         match tr {
             Some(t) => println!(
                 "SITL-TRACKING stack={} mode={} start={:?} mean_m={:.2} max_m={:.2} samples={} \
                  window_s={:.0}..{:.0} goal_mean_m={gm} goal_max_m={gx} goal_met={} \
                  daemon_mean_m={} daemon_max_m={} outcome={} replans={} vehicle_clock={:.3} \
-                 test={}",
+                 vclock_mean_m={:.2} vclock_max_m={:.2} test={}",
                 self.stack.name(),
                 self.mode.arg(),
                 self.start,
@@ -1858,6 +1918,8 @@ impl Flight {
                 summary["outcome"],
                 summary["replans"].as_array().map_or(0, |a| a.len()),
                 self.link.clock_factor().unwrap_or(f64::NAN),
+                vclock.map_or(f64::NAN, |v| v.mean_m),
+                vclock.map_or(f64::NAN, |v| v.max_m),
                 self.test
             ),
             None => println!(
@@ -1964,11 +2026,21 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         .unwrap_or_else(|e| panic!("{test}: flown score: {e}\n{}", fl.explain()));
     let b = Bounds::of(stack, mode);
     let restarts = fl.link.leg_restarts();
+    // Mission mode is judged on the vehicle's own clock: an uploaded mission is flown on it,
+    // and PX4's lockstep SIH runs at 0.99 of the wall clock on a loaded machine (0.4 s over
+    // the 40 s flight: 3 m at 7.5 m/s), which a real vehicle does not. Guided mode is judged
+    // on the wall clock the daemon streams on. Both are printed (SITL-TRACKING).
+    let judged = match mode {
+        FlyMode::Mission => fl
+            .tracking_on_vehicle_clock(tr.to_s)
+            .unwrap_or_else(|| panic!("{test}: no vehicle-clock samples\n{}", fl.explain())),
+        FlyMode::Guided => tr,
+    };
     println!(
         "SITL-FLIGHT stack={} mode={} start={} track_mean_m={:.2} track_max_m={:.2} \
          flown_bps={:.4e} planned_bps={:.4e} ratio={:.4} covered_slots={}/{} \
          goal_track_m={}/{} goal_ratio={} asserted_track_m={}/{} asserted_ratio={} \
-         replans={} leg_restarts={} tlog={} test={test}",
+         replans={} leg_restarts={} judged_track_m={:.2}/{:.2} judged_on={} tlog={} test={test}",
         stack.name(),
         mode.arg(),
         start.arg(),
@@ -1987,6 +2059,12 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         b.ratio,
         summary["replans"].as_array().map_or(0, |a| a.len()),
         restarts.len(),
+        judged.mean_m,
+        judged.max_m,
+        match mode {
+            FlyMode::Mission => "vehicle_clock",
+            FlyMode::Guided => "wall_clock",
+        },
         sc.tlog.display()
     );
     // ArduCopter restarts the leg at every mission item stored while AUTO flies it: the daemon
@@ -2019,10 +2097,11 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
     );
     let (sm, sx) = (b.mean_m, b.max_m);
     assert!(
-        tr.mean_m <= sm && tr.max_m <= sx,
-        "{test}: tracking mean {:.1} m / max {:.1} m beyond the safety bound {sm} / {sx} m\n{}",
-        tr.mean_m,
-        tr.max_m,
+        judged.mean_m <= sm && judged.max_m <= sx,
+        "{test}: tracking mean {:.1} m / max {:.1} m beyond the safety bound {sm} / {sx} m \
+         (mission mode: on the vehicle's clock)\n{}",
+        judged.mean_m,
+        judged.max_m,
         fl.explain()
     );
     // The vehicle got to the plan's end (guided: and braked from the plan's final velocity
