@@ -755,15 +755,27 @@ impl Link {
     /// the wall clock on a loaded machine; a vehicle flying an uploaded mission flies on its own
     /// clock, so on that clock the legs' timing is judged without the simulator's slowdown.
     pub fn positions_on_vehicle_clock(&self, anchor: Instant) -> Vec<(Instant, [f64; 3])> {
-        let boots: Vec<(Instant, u32)> = self
+        let Some(on_vehicle) = self.vehicle_clock(anchor) else {
+            return Vec::new();
+        };
+        let boots = self
             .log()
             .into_iter()
             .filter(|r| self.is_autopilot(r))
             .filter_map(|r| match r.msg {
-                MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
+                MavMessage::GLOBAL_POSITION_INT(p) => Some(p.time_boot_ms),
                 _ => None,
-            })
-            .collect();
+            });
+        self.positions()
+            .into_iter()
+            .zip(boots)
+            .filter_map(|((_, p), b)| Some((on_vehicle(b)?, p)))
+            .collect()
+    }
+
+    /// time_boot_ms → the instant it stands for on the vehicle's clock anchored at `anchor`
+    /// (see [`Link::positions_on_vehicle_clock`]); `None` without a GLOBAL_POSITION_INT.
+    pub fn vehicle_clock(&self, anchor: Instant) -> Option<impl Fn(u32) -> Option<Instant>> {
         let signed = |a: Instant, b: Instant| {
             if a >= b {
                 a.duration_since(b).as_secs_f64()
@@ -771,28 +783,29 @@ impl Link {
                 -b.duration_since(a).as_secs_f64()
             }
         };
-        let Some(&(t0, b0)) = boots.iter().min_by(|x, y| {
-            signed(x.0, anchor)
-                .abs()
-                .total_cmp(&signed(y.0, anchor).abs())
-        }) else {
-            return Vec::new();
-        };
+        let (t0, b0) = self
+            .log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
+                _ => None,
+            })
+            .min_by(|x, y| {
+                signed(x.0, anchor)
+                    .abs()
+                    .total_cmp(&signed(y.0, anchor).abs())
+            })?;
         // The vehicle's time_boot_ms at `anchor`, ms.
         let b_anchor = b0 as f64 + 1e3 * signed(anchor, t0);
-        self.positions()
-            .into_iter()
-            .zip(boots)
-            .filter_map(|((_, p), (_, b))| {
-                let dt = (b as f64 - b_anchor) * 1e-3;
-                let t = if dt >= 0.0 {
-                    anchor + Duration::from_secs_f64(dt)
-                } else {
-                    anchor.checked_sub(Duration::from_secs_f64(-dt))?
-                };
-                Some((t, p))
-            })
-            .collect()
+        Some(move |b: u32| {
+            let dt = (b as f64 - b_anchor) * 1e-3;
+            if dt >= 0.0 {
+                Some(anchor + Duration::from_secs_f64(dt))
+            } else {
+                anchor.checked_sub(Duration::from_secs_f64(-dt))
+            }
+        })
     }
 
     /// The vehicle's clock rate against the wall clock over the link's recording
@@ -1582,6 +1595,47 @@ pub fn tracking(
     })
 }
 
+/// How far behind the plan the vehicle flies along it, at plan times 0, 5, 10, ... s: for the
+/// position nearest each time, the lag t − τ of the plan time τ ∈ [t − 15, t + 5] whose point
+/// is nearest that position (negative: ahead), and that nearest distance (the cross-track
+/// part). A diagnostic for where a mission's legs lose time.
+pub fn lag_profile(
+    plan: &PlannedPath,
+    epoch: Instant,
+    positions: &[(Instant, [f64; 3])],
+    to_s: f64,
+) -> Vec<(f64, f64, f64)> {
+    let dist = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    while t <= to_s {
+        let near = positions
+            .iter()
+            .filter_map(|(i, p)| Some((i.checked_duration_since(epoch)?.as_secs_f64(), *p)))
+            .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
+        if let Some((tp, p)) = near.filter(|(tp, _)| (tp - t).abs() < 0.5) {
+            let mut best = (f64::INFINITY, 0.0);
+            let mut tau = (tp - 15.0).max(0.0);
+            while tau <= tp + 5.0 {
+                if let Some(q) = plan.at(tau) {
+                    let d = dist(p, q);
+                    if d < best.0 {
+                        best = (d, tau);
+                    }
+                }
+                tau += 0.05;
+            }
+            if best.0.is_finite() {
+                out.push((t, tp - best.1, best.0));
+            }
+        }
+        t += 5.0;
+    }
+    out
+}
+
 /// The bundled short mission (home of both SITLs is its S).
 pub fn short_mission_file() -> String {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -1896,6 +1950,24 @@ impl Flight {
     }
 
     pub fn print_tracking(&self, tr: &Option<Tracking>, summary: &Value) {
+        if let (Some(epoch), Some(t)) = (self.daemon.plan_epoch(), tr) {
+            let positions = match self.mode {
+                FlyMode::Mission => self.link.positions_on_vehicle_clock(epoch),
+                FlyMode::Guided => self.link.positions(),
+            };
+            let prof: Vec<String> = lag_profile(&self.plan, epoch, &positions, t.to_s)
+                .iter()
+                .map(|(t, lag, off)| format!("{t:.0}:{lag:.2}s/{off:.1}m"))
+                .collect();
+            println!(
+                "SITL-LAG stack={} mode={} start={:?} plan_t:lag/off={} test={}",
+                self.stack.name(),
+                self.mode.arg(),
+                self.start,
+                prof.join(","),
+                self.test
+            );
+        }
         let (gm, gx) = self.mode.goal();
         let vclock = tr.and_then(|t| self.tracking_on_vehicle_clock(t.to_s));
         match tr {
@@ -2172,8 +2244,15 @@ pub struct JudgedScore {
 impl Link {
     /// Writes what this link received from the vehicle (its HEARTBEATs and
     /// GLOBAL_POSITION_INT with a fix) as a `.tlog` (8-byte big-endian µs since the Unix
-    /// epoch + MAVLink 2 frame) at `path`. Returns the arrival time of its first fix.
-    pub fn write_tlog(&self, path: &Path) -> std::io::Result<Option<Instant>> {
+    /// epoch + MAVLink 2 frame) at `path`. Each message is stamped with its arrival, or, with
+    /// `vehicle_clock: Some(anchor)`, each GLOBAL_POSITION_INT with its time_boot_ms on the
+    /// vehicle's clock anchored there ([`Link::vehicle_clock`]). Returns the time of its
+    /// first fix, stamped the same way.
+    pub fn write_tlog(
+        &self,
+        path: &Path,
+        vehicle_clock: Option<Instant>,
+    ) -> std::io::Result<Option<Instant>> {
         use skyrelay::record::tlog::TlogWriter;
         use std::time::SystemTime;
         let now_i = Instant::now();
@@ -2181,16 +2260,23 @@ impl Link {
             .duration_since(SystemTime::UNIX_EPOCH)
             .unwrap_or_default();
         let mut w = TlogWriter::new(std::io::BufWriter::new(File::create(path)?));
+        let on_vehicle = vehicle_clock.and_then(|a| self.vehicle_clock(a));
         let mut first_fix = None;
         for r in self.log().into_iter().filter(|r| self.is_autopilot(r)) {
+            let mut at = r.t;
             match &r.msg {
                 MavMessage::HEARTBEAT(_) => {}
-                MavMessage::GLOBAL_POSITION_INT(p) if p.lat != 0 || p.lon != 0 => {
-                    first_fix.get_or_insert(r.t);
+                MavMessage::GLOBAL_POSITION_INT(p) => {
+                    if let Some(f) = &on_vehicle {
+                        at = f(p.time_boot_ms).unwrap_or(r.t);
+                    }
+                    if p.lat != 0 || p.lon != 0 {
+                        first_fix.get_or_insert(at);
+                    }
                 }
                 _ => continue,
             }
-            let t = now_unix.saturating_sub(now_i.duration_since(r.t));
+            let t = now_unix.saturating_sub(now_i.saturating_duration_since(at));
             let h = MavHeader {
                 system_id: r.sys.into(),
                 component_id: r.comp,
@@ -2206,16 +2292,18 @@ impl Link {
 impl Flight {
     /// Records the judge link's telemetry as a tlog and scores it against the mission with
     /// `skyrelay::record::score_file`, slot 0 at the plan's epoch (status lines). None when
-    /// the flight has no epoch or fix.
+    /// the flight has no epoch or fix. Mission mode is stamped and scored on the vehicle's
+    /// own clock (as its tracking: see `matrix_flight`), guided mode on arrival.
     pub fn judged_score(&self) -> Result<JudgedScore, String> {
         use skyrelay::record::{score_file, StartTime, TrackFormat};
         let path = tlog_dir().join(format!("{}.tlog", self.test));
+        let epoch = self.daemon.plan_epoch().ok_or("no plan epoch")?;
+        let clock = (self.mode == FlyMode::Mission).then_some(epoch);
         let first = self
             .link
-            .write_tlog(&path)
+            .write_tlog(&path, clock)
             .map_err(|e| format!("tlog {}: {e}", path.display()))?
             .ok_or("no position fix on the judge link")?;
-        let epoch = self.daemon.plan_epoch().ok_or("no plan epoch")?;
         let after = epoch
             .checked_duration_since(first)
             .ok_or("plan epoch before the first fix")?
