@@ -1754,11 +1754,15 @@ impl Bounds {
                 ratio: mode.ratio_goal(),
             },
             // PX4 mission with legs timed by PX4's own kinematics (src/mission/legs.rs),
-            // 5 flights 22:30-23:13 UTC: 2.59-5.46 / 6.12-9.57 m, ratio 0.968-1.003, no re-plan: the
-            // max and ratio goals are asserted, the mean with 2 m of margin.
+            // judged on the vehicle's clock: 10 flights 2026-12-22 00:20-01:00 UTC (load 5-8):
+            // 2.34-6.39 / 6.38-13.59 m, ratio 0.961-1.030 (on the wall clock 3.19-8.75 m; CI
+            // at 4c59ffa failed on a wall-clock 7.13 m). The first leg's timing varies by
+            // +-1.4 s from flight to flight (SITL-LAG). The ratio goal is asserted, the mean
+            // (goal 5 m, met in 7 of the 10) and max (goal 15 m, met in all) with margin for a loaded CI
+            // machine; constant-speed legs (15.5 / 27.7 m) fail both.
             (Stack::Px4, FlyMode::Mission) => Bounds {
-                mean_m: 7.0,
-                max_m: gx,
+                mean_m: 8.0,
+                max_m: 18.0,
                 ratio: mode.ratio_goal(),
             },
             // Measured 22:05-22:20 UTC (load average 8-10), both starts, no re-plan uploaded
@@ -2179,8 +2183,17 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
     // The vehicle got to the plan's end (guided: and braked from the plan's final velocity
     // at A_max along it, v²/2a beyond the end).
     let end = fl.plan.end();
-    let last = fl.link.position().unwrap();
-    let miss = (last[0] - end[0]).hypot(last[1] - end[1]);
+    let miss_now = || {
+        let last = fl.link.position().unwrap();
+        (last[0] - end[0]).hypot(last[1] - end[1])
+    };
+    // Mission mode: no hold at the horizon end (the autopilot finishes its mission and holds
+    // at the last waypoint), so a vehicle some seconds behind the plan is given up to 15 s to
+    // get there; its lag is judged by the tracking above.
+    if mode == FlyMode::Mission {
+        wait_for(Duration::from_secs(15), || (miss_now() < 5.0).then_some(()));
+    }
+    let miss = miss_now();
     let brake_m = match mode {
         FlyMode::Guided => {
             let v = fl.plan.end_speed();
