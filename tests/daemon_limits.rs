@@ -330,13 +330,13 @@ fn an_arming_rejected_every_time_ends_the_run_with_the_vehicles_reasons() {
     assert_eq!(out.code, Some(6), "{}", explain(&out, &mock));
     assert!(
         out.stderr
-            .contains("arm: the vehicle answered MAV_RESULT_TEMPORARILY_REJECTED 4 times")
+            .contains("arm: the vehicle answered MAV_RESULT_TEMPORARILY_REJECTED 10 times")
             && out.stderr.contains("Preflight Fail: mock --arm-reject"),
         "{}",
         explain(&out, &mock)
     );
-    // Bounded: four attempts, then nothing that flies (no mode change or takeoff).
-    assert_eq!(arm_commands(&mock), 4, "{}", explain(&out, &mock));
+    // Bounded: ten attempts, then nothing that flies (no mode change or takeoff).
+    assert_eq!(arm_commands(&mock), 10, "{}", explain(&out, &mock));
     let flying: Vec<Value> = commands(&mock)
         .into_iter()
         .filter(|m| {

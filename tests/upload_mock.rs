@@ -266,9 +266,9 @@ fn send_window_uploads_exactly_without_resends() {
             let r = r.unwrap();
             assert!(r.verified);
             // On the SITL: none. The Python mock on a loaded box can stall past the 20 ms timer
-            // floor now and then (a spurious resend); a window resending what is in flight
-            // would cost hundreds.
-            assert!(r.retries <= 25, "{personality} window {window}: {r:?}");
+            // floor now and then (a spurious resend; 37 seen with 5 SITLs and two builds on 2
+            // cores); a window resending what is in flight would cost hundreds.
+            assert!(r.retries <= 100, "{personality} window {window}: {r:?}");
             assert_mock_holds(&mock, &items, ap);
         }
     }

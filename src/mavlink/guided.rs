@@ -277,9 +277,10 @@ pub async fn set_mode(link: &Link, fw: Autopilot, mode: FlightMode) -> Result<()
 /// Arming attempts while the vehicle answers MAV_RESULT_TEMPORARILY_REJECTED ("valid, but
 /// cannot be executed at this time; retrying later should work", MAVLink common.xml), and
 /// the pause between them. PX4 1.14 answers every denied arming so (Commander: TRANSITION_DENIED),
-/// e.g. for a health check that has not yet come good; seen once on its SIH right after a
-/// mission upload on a loaded CI machine.
-pub(crate) const ARM_ATTEMPTS: u32 = 4;
+/// e.g. for a health check that has not yet come good. Seen on its SIH on a loaded 2-core
+/// machine right after a mission upload: "Preflight Fail: No valid data from Baro 0 /
+/// Compass 0" (the simulator starved of CPU) for more than 3 s; 10 attempts bound it at ~12 s.
+pub(crate) const ARM_ATTEMPTS: u32 = 10;
 pub(crate) const ARM_RETRY_PAUSE: Duration = Duration::from_millis(1000);
 
 /// Arms: MAV_CMD_COMPONENT_ARM_DISARM accepted, then an armed HEARTBEAT. A temporary
@@ -302,7 +303,9 @@ pub async fn arm(link: &Link) -> Result<(), CommandError> {
                     return Err(CommandError::ArmRejected {
                         attempts: attempt,
                         reasons: if reasons.is_empty() {
-                            "none given".into()
+                            "no STATUSTEXT on this link (PX4 sends its arming checks' \
+                             reasons to its GCS link only)"
+                                .into()
                         } else {
                             reasons
                         },
