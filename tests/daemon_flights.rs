@@ -100,8 +100,11 @@ fn mission_mode_without_disturbance_tracks_the_plan_and_ends_at_the_horizon() {
     assert!(f(&s["flown_s"]) >= 40.0 && f(&s["flown_s"]) < 41.0, "{s}");
     assert_eq!(s["replans"].as_array().map(|a| a.len()), Some(0), "{s}");
     // Tolerance 5 m plus the mock's control lag: V_max 10 m/s x (0.3 s velocity loop + 0.2 s
-    // of position-loop settling) = 5 m.
-    let bound = 5.0 + 10.0 * 0.5;
+    // of position-loop settling) = 5 m, plus 3 m for the start: the legs are timed for
+    // ArduCopter's S-curves, whose first leg blends in during the approach from home
+    // (measured on SITL), while the mock starts it from rest at the start waypoint (10.4 m
+    // measured here).
+    let bound = 5.0 + 10.0 * 0.5 + 3.0;
     let max = f(&s["tracking_error_max_m"]);
     assert!(max < bound, "max tracking error {max} m >= {bound} m");
     assert!(fl.status.len() >= 38, "{} status lines", fl.status.len());
@@ -146,7 +149,7 @@ fn a_mission_without_a_start_state_is_planned_from_home() {
         fl.explain(&mock)
     );
     assert_eq!(s["replans"].as_array().map(|a| a.len()), Some(0), "{s}");
-    let bound = 5.0 + 10.0 * 0.5; // as in the no-disturbance flight
+    let bound = 5.0 + 10.0 * 0.5 + 3.0; // as in the no-disturbance flight
     let max = f(&s["tracking_error_max_m"]);
     assert!(max < bound, "max tracking error {max} m >= {bound} m");
 }

@@ -123,7 +123,12 @@ fn dry_run_writes_every_file_loadable_by_third_parties() {
         assert!(text.contains(s), "summary lacks {s:?}:\n{text}");
     }
     assert!(report.limits.max_speed_mps <= m.vehicle.v_max_mps * (1.0 + 1e-6));
-    assert!(report.worst_deviation_m <= m.mission.tolerance_m);
+    // ArduPilot legs are timed with ArduCopter 4.5.7's default kinematics (WPNAV_ACCEL
+    // 2.5 m/s², WPNAV_JERK 1 m/s³): this 50 m/s, 5 m/s² plan is beyond them, and the reported
+    // deviation is the modelled vehicle's distance to the plan, not the tolerance.
+    assert!(
+        report.worst_deviation_m.is_finite() && report.worst_deviation_m > m.mission.tolerance_m
+    );
 
     // A second run replaces the folder of the first (and leaves no temporary folder behind).
     let out_px4 = dir.path().join("out");
@@ -155,11 +160,11 @@ fn nothing_written_in_part_on_error() {
     );
     assert!(!out.exists());
 
-    // A previous export stays whole when the next one fails (impossible tolerance).
+    // A previous export stays whole when the next one fails (a slot that is not finite).
     export::dry_run(&good, &out, None).unwrap();
     let before = std::fs::read_to_string(out.join("mission.waypoints")).unwrap();
     let mut tight = good.clone();
-    tight.parameters.mission.tolerance_m = 0.01;
+    tight.slots[12].x_m = f64::NAN;
     let e = export::dry_run(&tight, &out, None).unwrap_err();
     assert!(matches!(e, ExportError::Waypoints(_)), "{e}");
     assert!(e.to_string().contains("slot"), "{e}");

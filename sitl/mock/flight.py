@@ -9,7 +9,8 @@ from .consts import (
     CMD_NAV_LOITER_UNLIM, CMD_NAV_RTL, CMD_NAV_SPLINE_WAYPOINT, CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT, DISARM_DELAY_S, GUIDED, GUID_TIMEOUT_S, LAND, POS_P, PX4_DISARM_PRFLT_S,
     PX4_MAIN_AUTO, PX4_OFFBOARD_LOSS_S, PX4_REACHED_COPIES, PX4_SUB_LOITER, PX4_SUB_RTL,
-    PX4_SUB_TAKEOFF, RESTART_RAMP_MPS2, RTL, RTL_ALT_M, SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
+    PX4_SUB_TAKEOFF, RESTART_RAMP_MPS2, RTL, RTL_ALT_M, SCURVE_ACCEL_MPS2, SCURVE_JERK_MPS3,
+    SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
     WPNAV_SPEED_MPS, now,
 )
 from .geo import vnorm, vclamp
@@ -231,10 +232,31 @@ class FlightModel:
         return self.approach(tgt, self.wp_speed)
 
     def leg_speed(self, nav, t):
-        """The leg's commanded speed: WPNAV's, from zero again after a restart mid-leg."""
-        if nav.get("restarted_t") is None:
-            return self.wp_speed
-        return min(self.wp_speed, RESTART_RAMP_MPS2 * (t - nav["restarted_t"]))
+        """The leg's commanded speed: WPNAV's, from zero again after a restart mid-leg; on
+        ArduPilot changed along an S-curve (scurve_speed)."""
+        want = self.wp_speed
+        if nav.get("restarted_t") is not None:
+            want = min(want, RESTART_RAMP_MPS2 * (t - nav["restarted_t"]))
+        return self.scurve_speed(want, t) if self.ap else want
+
+    def scurve_speed(self, want, t):
+        """ArduCopter's S-curve legs change speed jerk-limited (WPNAV_JERK 1 m/s^3, WPNAV_ACCEL
+        2.5 m/s^2): 0 -> 10 m/s took 6.8 s on ArduCopter 4.5.7 SITL, where this mock's own
+        acceleration limit alone would take 2 s. Restarts from the vehicle's speed after a
+        stop."""
+        dt = t - self.sc_t if self.sc_t is not None else 0.0
+        self.sc_t = t
+        ground = vnorm(self.vel[:2])
+        if dt <= 0 or dt > 0.5 or self.sc_v > ground + 1.5:
+            self.sc_v, self.sc_a = min(self.sc_v, ground), 0.0
+        dv = want - self.sc_v
+        a_d = math.copysign(min(SCURVE_ACCEL_MPS2, math.sqrt(2 * SCURVE_JERK_MPS3 * abs(dv))), dv)
+        j = SCURVE_JERK_MPS3 * dt
+        self.sc_a += max(-j, min(j, a_d - self.sc_a))
+        self.sc_v += self.sc_a * dt
+        if (want - self.sc_v) * dv <= 0:
+            self.sc_v, self.sc_a = want, 0.0
+        return max(0.0, self.sc_v)
 
     def reached(self, nav, t):
         self.item_reached(nav["seq"])

@@ -92,6 +92,8 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.restarts_total = 0  # ArduPilot: NAV commands restarted by mission writes
         self.last_nav_tgt = None
         self.wp_speed = min(WPNAV_SPEED_MPS, a.v_max)
+        # ArduPilot's S-curve speed along the current leg (flight.scurve_speed)
+        self.sc_v, self.sc_a, self.sc_t = 0.0, 0.0, None
         self.last_sim = now()
         self.est_latest = {}
         self.est_next = 0

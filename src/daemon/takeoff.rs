@@ -145,7 +145,7 @@ impl Flight {
         let tol = self.cfg.mission.mission.tolerance_m.max(2.0);
         let start_xy = self.active.sample(0.0).pos;
         let mut last_log = Instant::now();
-        loop {
+        let clock_ran_s = loop {
             let m = tokio::select! {
                 _ = shutdown.wait() => return Ok(Some(Outcome::Signal)),
                 r = tokio::time::timeout_at(deadline, Self::recv(rx)) => r,
@@ -175,17 +175,20 @@ impl Flight {
                     "climb done: holding at the plan's start point"
                 );
             }
-            let ready = self.authority.holds()
-                && if guided {
-                    // Armed in GUIDED/OFFBOARD, at altitude and near the start point.
-                    start_hold_set
-                        && (meas.pos[2] - h).abs() < 0.1 * h + 1.0
-                        && (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol
-                } else {
-                    self.mission_start_reached(meas.pos, start_xy, tol)
-                };
-            if ready {
-                break;
+            // Seconds the plan's clock has run when it starts now (None: not yet).
+            let started = if !self.authority.holds() {
+                None
+            } else if guided {
+                // Armed in GUIDED/OFFBOARD, at altitude and near the start point.
+                (start_hold_set
+                    && (meas.pos[2] - h).abs() < 0.1 * h + 1.0
+                    && (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol)
+                    .then_some(0.0)
+            } else {
+                self.mission_started(meas.pos, start_xy, tol)
+            };
+            if let Some(since) = started {
+                break since;
             }
             if last_log.elapsed() > Duration::from_secs(10) {
                 last_log = Instant::now();
@@ -197,8 +200,12 @@ impl Flight {
                     "waiting for the flight to start"
                 );
             }
-        }
-        self.epoch = Some(Instant::now());
+        };
+        let now = Instant::now();
+        self.epoch = Some(
+            now.checked_sub(Duration::from_secs_f64(clock_ran_s))
+                .unwrap_or(now),
+        );
         self.recorder.set_plan(&self.active.plan, self.active.t0_s);
         if guided {
             let src = self.follow_source(self.active.clone(), None);
@@ -208,20 +215,27 @@ impl Flight {
         Ok(None)
     }
 
-    /// Mission mode: the plan's clock starts at the start waypoint (the first NAV waypoint
-    /// after the takeoff; the vehicle flies there from home at the autopilot's own speed):
-    /// when the vehicle reaches it, or the autopilot's current NAV item is already past it.
-    /// MISSION_CURRENT reports the current NAV item on ArduPilot (never a DO item), so the
-    /// test is on the start waypoint's own seq, not on its neighbours.
-    fn mission_start_reached(&self, pos: [f64; 3], start_xy: [f64; 2], tol: f64) -> bool {
+    /// Mission mode: when the plan's clock starts, as the seconds it has already run then.
+    /// PX4: at the start waypoint (the first NAV waypoint after the takeoff; the vehicle flies
+    /// there from home at the autopilot's own speed), when the vehicle reaches it or the
+    /// current NAV item is already past it (0 s). ArduPilot: when MISSION_CURRENT moves past
+    /// the start waypoint, i.e. when the vehicle leaves it for the first leg (its hold, if
+    /// any, already run): on ArduCopter 4.5.7 SITL 2.5 s after MISSION_CURRENT first named it
+    /// near it, while it finished the climb and the approach from home; the legs are timed
+    /// from that moment ([`crate::mission::legs::arducopter`]). A mission without a waypoint
+    /// after the start one starts as on PX4. MISSION_CURRENT reports the current NAV item on
+    /// ArduPilot (never a DO item), so the test is on the start waypoint's own seq, not on its
+    /// neighbours.
+    fn mission_started(&self, pos: [f64; 3], start_xy: [f64; 2], tol: f64) -> Option<f64> {
         let near = (pos[0] - start_xy[0]).hypot(pos[1] - start_xy[1]) < tol;
-        let Some(items) = &self.items else {
-            return false;
-        };
+        let items = self.items.as_ref()?;
+        let wps = &items.mission.waypoints;
+        let departs = self.fw == Autopilot::Ardupilot && wps.len() > 1;
         match (items.start_seq, self.current_item) {
-            (Some(s), Some(c)) => c > s || (c == s && near),
-            (None, Some(_)) => near,
-            _ => false,
+            (Some(s), Some(c)) if departs => (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s)),
+            (Some(s), Some(c)) => (c > s || (c == s && near)).then_some(0.0),
+            (None, Some(_)) => near.then_some(0.0),
+            _ => None,
         }
     }
 

@@ -28,9 +28,16 @@
 //!   DO_CHANGE_SPEED applies from then. The first leg after NAV_TAKEOFF starts
 //!   [`Px4Kinematics::start_lag_s`] after MISSION_CURRENT reaches the start waypoint.
 //!
+//! [`arducopter`] models ArduCopter 4.5's S-curve legs ([`scurve`]) the same way.
+//!
 //! Pure: no I/O.
 
 use crate::autopilot::Autopilot;
+
+pub mod arducopter;
+pub mod scurve;
+
+pub use arducopter::{AcKinematics, ARDUCOPTER_PARAMS};
 
 /// PX4 1.14 multicopter mission kinematics (names: its parameters; defaults: its defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,19 +154,21 @@ impl Px4Kinematics {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LegKinematics {
     /// Straight legs at constant commanded speeds, arriving on time; the autopilot's
-    /// accelerations and turns come on top (ArduPilot today).
+    /// accelerations and turns come on top.
     ConstantSpeed,
     /// PX4 1.14's mission kinematics and position control.
     Px4(Px4Kinematics),
+    /// ArduCopter 4.5's S-curve waypoint navigation ([`arducopter`]).
+    ArduCopter(AcKinematics),
 }
 
 impl LegKinematics {
-    /// What a mission for `ap` assumes without a vehicle to read (dry runs): PX4's defaults
-    /// for PX4, constant-speed legs for ArduPilot.
+    /// What a mission for `ap` assumes without a vehicle to read (dry runs): each autopilot's
+    /// defaults (PX4 1.14, ArduCopter 4.5.7).
     pub fn default_for(ap: Autopilot) -> Self {
         match ap {
             Autopilot::Px4 => LegKinematics::Px4(Px4Kinematics::default()),
-            Autopilot::Ardupilot => LegKinematics::ConstantSpeed,
+            Autopilot::Ardupilot => LegKinematics::ArduCopter(AcKinematics::default()),
         }
     }
 }

@@ -21,7 +21,7 @@
 //! refused where that exceeds the tilt limit. Without a known drag k = 0. Pure: no I/O.
 
 use crate::autopilot::Autopilot;
-use crate::mission::legs::{LegKinematics, Px4Kinematics};
+use crate::mission::legs::{AcKinematics, LegKinematics, Px4Kinematics};
 use crate::trajectory::Plan;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -33,11 +33,13 @@ pub(crate) const G: f64 = 9.80665;
 /// waypoint kinematics missions are timed with ([`crate::mission::legs`]).
 pub fn param_names(ap: Autopilot) -> Vec<&'static str> {
     let mut v: Vec<&'static str> = limit_param_names(ap).to_vec();
-    if ap == Autopilot::Px4 {
-        for n in crate::mission::legs::PX4_PARAMS {
-            if !v.contains(n) {
-                v.push(n);
-            }
+    let kinematic = match ap {
+        Autopilot::Px4 => crate::mission::legs::PX4_PARAMS,
+        Autopilot::Ardupilot => crate::mission::legs::ARDUCOPTER_PARAMS,
+    };
+    for n in kinematic {
+        if !v.contains(n) {
+            v.push(n);
         }
     }
     v
@@ -114,7 +116,8 @@ pub struct VehicleLimits {
     /// Linear drag per unit mass k, 1/s (PX4 SIH: SIH_KDV / SIH_MASS); 0 when unknown.
     pub drag_per_s: f64,
     pub fence: Fence,
-    /// How the vehicle flies mission legs (PX4: its MPC_* / NAV_ACC_RAD parameters).
+    /// How the vehicle flies mission legs (PX4: its MPC_* / NAV_ACC_RAD parameters;
+    /// ArduCopter: WPNAV_* / ATC_*).
     pub kinematics: LegKinematics,
 }
 
@@ -150,7 +153,7 @@ impl VehicleLimits {
                     tilt_max: lim("ANGLE_MAX", 0.01),
                     drag_per_s: 0.0,
                     fence,
-                    kinematics: LegKinematics::ConstantSpeed,
+                    kinematics: LegKinematics::ArduCopter(AcKinematics::from_params(p)),
                 }
             }
             Autopilot::Px4 => {

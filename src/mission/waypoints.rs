@@ -31,7 +31,7 @@
 use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, Mission};
 use crate::mission::geo::{deg_to_e7, LocalFrame};
-use crate::mission::legs::{self, Leg, LegKinematics, Px4Kinematics, Px4State};
+use crate::mission::legs::LegKinematics;
 use crate::trajectory::Plan;
 use mavlink::dialects::common::{MavCmd, MavFrame, MavMissionType, MISSION_ITEM_INT_DATA};
 
@@ -305,8 +305,13 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
     let (raw, model_t0, predicted) = match &opts.kinematics {
         LegKinematics::ConstantSpeed => (simplify(plan, opts)?, 0.0, None),
         LegKinematics::Px4(k) => {
-            let mut raw = spatial_legs(plan, opts, &samples)?;
-            let (t0, pred) = time_px4_legs(plan, opts, k, &samples, &mut raw);
+            let mut raw = timed::spatial_legs(plan, opts, &samples)?;
+            let (t0, pred) = timed::time_px4_legs(plan, opts, k, &samples, &mut raw);
+            (raw, t0, Some(pred))
+        }
+        LegKinematics::ArduCopter(k) => {
+            let mut raw = timed::spatial_legs(plan, opts, &samples)?;
+            let (t0, pred) = timed::time_ac_legs(plan, opts, k, &samples, &mut raw);
             (raw, t0, Some(pred))
         }
     };
@@ -425,7 +430,7 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
     for s in &samples {
         let p = match &predicted {
             None => fly_legs(&waypoints, s.t),
-            Some(pred) => predicted_position(pred, &raw, s.t - model_t0),
+            Some(pred) => timed::predicted_position(pred, &raw, s.t - model_t0),
         };
         let d = dist(s.p, p);
         if d > worst.0 {
@@ -442,234 +447,6 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         worst_deviation_m: worst.0,
         worst_deviation_t_s: worst.1,
     })
-}
-
-/// Longest leg (plan time) of a mission timed with the autopilot's kinematics: each
-/// DO_CHANGE_SPEED corrects the modelled vehicle's timing, so straight runs are cut into
-/// legs this long (a last leg up to 1.5 times).
-pub(crate) const MAX_KINEMATIC_LEG_S: f64 = 12.0;
-
-/// Slowest commanded speed of a kinematically timed leg, m/s.
-const MIN_COMMAND_MPS: f64 = 0.5;
-
-/// Legs for a kinematically timed mission: the path simplified in space (every sample within
-/// half the tolerance of its leg's segment), legs at most [`MAX_KINEMATIC_LEG_S`] long, a
-/// hold wherever the plan hovers (as [`simplify`]); speeds are set by [`time_px4_legs`].
-fn spatial_legs(
-    plan: &Plan,
-    opts: &MissionOptions,
-    samples: &[Sample],
-) -> Result<Vec<RawWaypoint>, WaypointError> {
-    let tol = 0.5 * opts.tolerance_m;
-    let hold_eps = (0.5 * opts.tolerance_m).min(0.5);
-    let step = SUBSAMPLES + 1;
-    let n_keys = (samples.len() - 1) / step + 1;
-    let key = |k: usize| &samples[k * step];
-    let k0 = key(0);
-    let end_t = key(n_keys - 1).t;
-    let whole_seconds = opts.autopilot == Autopilot::Ardupilot;
-    let quantize = |h: f64| {
-        if whole_seconds {
-            (h + 1e-6).floor().max(0.0)
-        } else {
-            h
-        }
-    };
-    let mut out = vec![RawWaypoint::start(plan, k0)];
-    // Whether the plan hovers at key `k` over the next slot.
-    let hovers_from = |k: usize, w: [f64; 2]| {
-        k + 1 < n_keys
-            && samples[k * step + 1..=(k + 1) * step]
-                .iter()
-                .all(|s| dist(s.p, w) < hold_eps)
-    };
-    let mut cur = 0usize;
-    while cur + 1 < n_keys {
-        let w = out.last().map(|r| r.p).unwrap_or(k0.p);
-        let mut hold_end = cur;
-        while hovers_from(hold_end, w) {
-            hold_end += 1;
-        }
-        if hold_end > cur {
-            if let Some(last) = out.last_mut() {
-                last.hold = quantize(key(hold_end).t - last.arrival);
-            }
-            cur = hold_end;
-            continue;
-        }
-        let t_dep = key(cur).t;
-        let mut best = cur + 1;
-        for j in cur + 1..n_keys {
-            let e = key(j).p;
-            let within = samples[cur * step..=j * step]
-                .iter()
-                .all(|s| segment_distance(s.p, w, e) <= tol);
-            let short = key(j).t - t_dep <= MAX_KINEMATIC_LEG_S + 1e-9
-                || end_t - t_dep <= 1.5 * MAX_KINEMATIC_LEG_S + 1e-9;
-            if !(within && short) {
-                break;
-            }
-            best = j;
-            if hovers_from(j, e) {
-                break;
-            }
-        }
-        let kj = key(best);
-        out.push(RawWaypoint {
-            arrival: kj.t,
-            hold: 0.0,
-            p: kj.p,
-            speed: 0.0,
-            slot: Some(kj.slot),
-        });
-        cur = best;
-    }
-    Ok(out)
-}
-
-/// Distance from `p` to the segment a–b.
-fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let l2 = dx * dx + dy * dy;
-    let f = if l2 > 0.0 {
-        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    dist(p, [a[0] + f * dx, a[1] + f * dy])
-}
-
-/// The model's legs between consecutive waypoints of `raw`.
-fn model_legs(raw: &[RawWaypoint]) -> Vec<Leg> {
-    (1..raw.len())
-        .map(|i| {
-            let (a, b) = (raw[i - 1].p, raw[i].p);
-            let turn_alpha = match raw.get(i + 1) {
-                Some(c) => {
-                    let u = [a[0] - b[0], a[1] - b[1]];
-                    let v = [c.p[0] - b[0], c.p[1] - b[1]];
-                    let (lu, lv) = (u[0].hypot(u[1]), v[0].hypot(v[1]));
-                    if lu > 0.0 && lv > 0.0 {
-                        ((u[0] * v[0] + u[1] * v[1]) / (lu * lv))
-                            .clamp(-1.0, 1.0)
-                            .acos()
-                    } else {
-                        std::f64::consts::PI
-                    }
-                }
-                None => std::f64::consts::PI,
-            };
-            Leg {
-                length_m: dist(a, b),
-                speed_mps: 0.0,
-                hold_s: raw[i].hold,
-                turn_alpha,
-            }
-        })
-        .collect()
-}
-
-/// Sets the commanded speeds of `raw` with PX4's kinematics ([`legs::time_legs`]): each leg
-/// timed so that the modelled vehicle passes its end waypoint (within NAV_ACC_RAD) when the
-/// plan passes that point. Returns the plan time of the model's time 0 and the modelled
-/// flight.
-fn time_px4_legs(
-    plan: &Plan,
-    opts: &MissionOptions,
-    k: &Px4Kinematics,
-    samples: &[Sample],
-    raw: &mut [RawWaypoint],
-) -> (f64, Vec<(f64, usize, f64)>) {
-    let mut legs = model_legs(raw);
-    // The model's clock starts when the vehicle leaves the start waypoint: after the start
-    // lag of a mission that takes off, after the start waypoint's hold.
-    let lag = if opts.takeoff { k.start_lag_s } else { 0.0 };
-    let t0 = opts.start_s + lag + raw.first().map_or(0.0, |r| r.hold);
-    let v0 = match (raw.first(), raw.get(1)) {
-        (Some(a), Some(b)) if !opts.takeoff && a.hold <= 0.0 => {
-            let st = plan.sample(opts.start_s);
-            let (dx, dy) = (b.p[0] - a.p[0], b.p[1] - a.p[1]);
-            let l = dx.hypot(dy);
-            if l > 0.0 {
-                ((st.vel[0] * dx + st.vel[1] * dy) / l).max(0.0)
-            } else {
-                0.0
-            }
-        }
-        _ => 0.0,
-    };
-    // Each leg's window: from its departure to when the plan passes its end waypoint
-    // (within NAV_ACC_RAD), the plan's distance along the leg.
-    let windows: Vec<Vec<(f64, f64)>> = (0..legs.len())
-        .map(|i| {
-            let (a, b) = (&raw[i], &raw[i + 1]);
-            let to = pass_time(samples, a, b, k.accept_radius_m);
-            let from = a.arrival + a.hold;
-            let (dx, dy) = (b.p[0] - a.p[0], b.p[1] - a.p[1]);
-            let l = dx.hypot(dy).max(1e-9);
-            samples
-                .iter()
-                .filter(|s| s.t > from + 1e-9 && s.t <= to + 1e-9 && s.t > t0)
-                .map(|s| {
-                    let q = ((s.p[0] - a.p[0]) * dx + (s.p[1] - a.p[1]) * dy) / l;
-                    (s.t - t0, q)
-                })
-                .collect()
-        })
-        .collect();
-    let start = Px4State::start(0.0, v0, k);
-    legs::time_legs(k, &mut legs, &windows, start, MIN_COMMAND_MPS);
-    for (r, l) in raw.iter_mut().skip(1).zip(&legs) {
-        r.speed = l.speed_mps;
-    }
-    let until = samples.last().map_or(0.0, |s| s.t) - t0 + 10.0;
-    (t0, legs::px4_predict(k, &legs, start, until))
-}
-
-/// Plan time at which the plan passes the point `radius` before `b` on the leg a → b (its
-/// projection onto the leg); `b`'s arrival if the leg is shorter than `radius`.
-fn pass_time(samples: &[Sample], a: &RawWaypoint, b: &RawWaypoint, radius: f64) -> f64 {
-    let (dx, dy) = (b.p[0] - a.p[0], b.p[1] - a.p[1]);
-    let l = dx.hypot(dy);
-    let x = l - radius;
-    if x <= 0.0 {
-        return b.arrival;
-    }
-    let proj = |p: [f64; 2]| ((p[0] - a.p[0]) * dx + (p[1] - a.p[1]) * dy) / l;
-    let from = a.arrival + a.hold;
-    let mut prev: Option<(f64, f64)> = None;
-    for s in samples
-        .iter()
-        .filter(|s| s.t >= from - 1e-9 && s.t <= b.arrival + 1e-9)
-    {
-        let q = proj(s.p);
-        if q >= x {
-            return match prev {
-                Some((t0, q0)) if q > q0 => t0 + (x - q0) / (q - q0) * (s.t - t0),
-                _ => s.t,
-            };
-        }
-        prev = Some((s.t, q));
-    }
-    b.arrival
-}
-
-/// Where the modelled flight puts the vehicle at model time `t` (local x, y).
-fn predicted_position(pred: &[(f64, usize, f64)], raw: &[RawWaypoint], t: f64) -> [f64; 2] {
-    let first = raw.first().map_or([0.0, 0.0], |r| r.p);
-    if t <= 0.0 || pred.is_empty() || raw.len() < 2 {
-        return first;
-    }
-    let i = ((t / legs::DT).round() as usize).min(pred.len() - 1);
-    let (_, leg, s) = pred[i];
-    let (a, b) = (raw[leg].p, raw[leg + 1].p);
-    let l = dist(a, b);
-    let f = if l > 0.0 {
-        (s / l).clamp(-1.0, 1.0)
-    } else {
-        1.0
-    };
-    [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
 }
 
 /// Slot samples from `start_s` on (the first at `start_s` itself), with SUBSAMPLES sub-slot
@@ -847,6 +624,8 @@ fn simplify(plan: &Plan, opts: &MissionOptions) -> Result<Vec<RawWaypoint>, Wayp
     }
     Ok(out)
 }
+
+mod timed;
 
 #[cfg(test)]
 mod tests;

@@ -16,6 +16,15 @@ scheme = "static"
     .unwrap()
 }
 
+/// The mission's options with constant-speed legs (the time-aware simplification these tests
+/// are about; ArduPilot's default is its S-curve model).
+fn constant_speed(m: &Mission, plan: &Plan) -> MissionOptions {
+    MissionOptions {
+        kinematics: LegKinematics::ConstantSpeed,
+        ..MissionOptions::from_mission(m, plan)
+    }
+}
+
 /// Hover, accelerate to 30 m/s along x, cruise, brake, hover; then a circular arc.
 fn curvy_plan(m: &Mission) -> Plan {
     let mut acc = transfer_accelerations(1500.0, 30.0, 5.0, 1.0, 80, 5);
@@ -39,7 +48,7 @@ fn curvy_plan(m: &Mission) -> Plan {
 fn every_sample_within_tolerance_and_timing_kept() {
     let m = mission("");
     let plan = curvy_plan(&m);
-    let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+    let mp = build_mission(&plan, &constant_speed(&m, &plan)).unwrap();
     assert!(
         mp.worst_deviation_m <= m.mission.tolerance_m,
         "{}",
@@ -75,7 +84,7 @@ fn tighter_tolerance_gives_more_waypoints_and_stays_within() {
     let mut counts = vec![];
     for tol in [20.0, 5.0, 1.0] {
         let m = mission(&format!("[mission]\ntolerance_m = {tol}"));
-        let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+        let mp = build_mission(&plan, &constant_speed(&m, &plan)).unwrap();
         assert!(
             mp.worst_deviation_m <= tol,
             "tol {tol}: {}",
@@ -90,7 +99,7 @@ fn tighter_tolerance_gives_more_waypoints_and_stays_within() {
 fn impossible_tolerance_names_slot_and_deviation() {
     let m = mission("[mission]\ntolerance_m = 0.01");
     let plan = curvy_plan(&m);
-    let e = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap_err();
+    let e = build_mission(&plan, &constant_speed(&m, &plan)).unwrap_err();
     match &e {
         WaypointError::Tolerance {
             slot, deviation_m, ..
@@ -108,7 +117,7 @@ fn impossible_tolerance_names_slot_and_deviation() {
 fn item_layout_ardupilot_and_px4() {
     let m = mission("");
     let plan = curvy_plan(&m);
-    let mut opts = MissionOptions::from_mission(&m, &plan);
+    let mut opts = constant_speed(&m, &plan);
     let ap = build_mission(&plan, &opts).unwrap();
     assert_eq!(ap.items[0].frame, MavFrame::MAV_FRAME_GLOBAL);
     assert_eq!(ap.items[0].current, 1);
@@ -151,7 +160,7 @@ fn item_layout_ardupilot_and_px4() {
 fn relative_altitude_follows_home() {
     let m = mission("");
     let plan = curvy_plan(&m);
-    let mut opts = MissionOptions::from_mission(&m, &plan);
+    let mut opts = constant_speed(&m, &plan);
     opts.home.alt_m += 12.0; // home 12 m above S: fly 12 m less above home
     let mp = build_mission(&plan, &opts).unwrap();
     assert!(mp
@@ -164,7 +173,7 @@ fn relative_altitude_follows_home() {
 fn start_mid_plan_and_next_seq() {
     let m = mission("");
     let plan = curvy_plan(&m);
-    let full = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+    let full = build_mission(&plan, &constant_speed(&m, &plan)).unwrap();
     // next_seq: during the start hover, the start waypoint; mid-leg, the leg's speed item.
     assert_eq!(full.next_seq(1.0), full.waypoints[0].seq);
     let w2 = full.waypoints[2];
@@ -172,7 +181,7 @@ fn start_mid_plan_and_next_seq() {
     assert_eq!(full.next_seq(t), w2.speed_seq.unwrap());
     assert_eq!(full.next_seq(1e9), full.waypoints.last().unwrap().seq);
 
-    let mut opts = MissionOptions::from_mission(&m, &plan);
+    let mut opts = constant_speed(&m, &plan);
     opts.start_s = 37.25;
     opts.takeoff = false;
     let re = build_mission(&plan, &opts).unwrap();
@@ -194,7 +203,7 @@ fn start_mid_plan_and_next_seq() {
 fn ardupilot_holds_are_whole_seconds_from_a_fractional_start() {
     let m = mission("");
     let plan = curvy_plan(&m);
-    let mut opts = MissionOptions::from_mission(&m, &plan);
+    let mut opts = constant_speed(&m, &plan);
     opts.start_s = 0.4; // inside the first hover
     opts.takeoff = false;
     let ap = build_mission(&plan, &opts).unwrap();
@@ -221,7 +230,7 @@ fn ardupilot_holds_are_whole_seconds_from_a_fractional_start() {
 fn static_hover_is_one_waypoint_with_the_whole_hold() {
     let m = mission("");
     let plan = plan_from_accelerations(&m, 0.0, [700.0, 0.0], [0.0, 0.0], &vec![[0.0, 0.0]; 200]);
-    let mp = build_mission(&plan, &MissionOptions::from_mission(&m, &plan)).unwrap();
+    let mp = build_mission(&plan, &constant_speed(&m, &plan)).unwrap();
     assert_eq!(mp.waypoints.len(), 1);
     assert_eq!(mp.waypoints[0].hold_s, 200.0);
     assert_eq!(mp.worst_deviation_m, 0.0);
