@@ -1765,15 +1765,17 @@ impl Bounds {
                 max_m: 18.0,
                 ratio: mode.ratio_goal(),
             },
-            // Measured 22:05-22:20 UTC (load average 8-10), both starts, no re-plan uploaded
-            // in flight: 52.8-53.3 / 64.8-65.6 m, ratio 0.682-0.685, 0 leg restarts. The vehicle
-            // flies the legs ~5 s behind the plan (the clock starts before it leaves the start
-            // waypoint; WPNAV's S-curves against constant-speed legs). A crawl (every re-plan
-            // upload restarting the leg) scored 0.37, hovering at S 0.33.
+            // Legs timed with ArduCopter's S-curve kinematics (src/mission/legs/arducopter.rs),
+            // the plan's clock from MISSION_CURRENT leaving the start waypoint: 3 runs of both
+            // starts 00:55-01:40 UTC 2026-12-22 (load average 4-6), no re-plan, 0 leg restarts:
+            // --arm 1.87-1.94 / 3.31-3.36 m, ratio 0.985-0.986; pilot 3.00-3.74 / 4.31-4.98 m,
+            // 0.973-0.978. Asserted: the max and ratio goals, the mean with 1 m over the goal
+            // for a loaded CI machine. Constant-speed legs (52.8-53.3 / 64.8-65.6 m, 0.68) fail
+            // all three; a crawl (every re-plan upload restarting the leg) scored 0.37.
             (Stack::ArduCopter, FlyMode::Mission) => Bounds {
-                mean_m: 60.0,
-                max_m: 75.0,
-                ratio: 0.62,
+                mean_m: gm + 1.0,
+                max_m: gx,
+                ratio: mode.ratio_goal(),
             },
         }
     }
