@@ -4,7 +4,8 @@
 //! 2. Per-SCA-iteration cost for N = 200 … 3200 (T = N·1 s, P1, hover start, a fixed number of
 //!    SCA iterations): SCA iterations, interior-point iterations per SCA iteration, ms.
 //!
-//! Run: `cargo bench --bench planner` (add `-- --quick` for fewer repetitions). `-- --sizes=1600`
+//! Run: `cargo bench --bench planner` (add `-- --quick` for fewer repetitions, `-- --whole` for
+//! table 1 only). `-- --sizes=1600`
 //! runs only table 2 at the given N (comma-separated), e.g. under
 //! `valgrind --tool=cachegrind` to count instructions, which, unlike wall time on a shared VM,
 //! are exactly reproducible.
@@ -49,6 +50,9 @@ fn main() {
     if only.is_none() {
         whole_plans(reps);
     }
+    if std::env::args().any(|a| a == "--whole") {
+        return;
+    }
     let default_sizes: &[usize] = if quick {
         &[200, 400, 800, 1600]
     } else {
@@ -60,8 +64,13 @@ fn main() {
 fn whole_plans(reps: usize) {
     println!("Whole plan, paper default N = 200, all starts ({reps} runs; goal ≤ 150 ms each)");
     println!(
-        "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8}  starts (SCA its, x = pruned, ! = unconverged)",
+        "{:<22} {:>12} {:>9} {:>8} {:>8} {:>8} {:>7} {:>8} {:>7} {:>8} {:>3} {:>6}  starts (own-slot SCA its, x = pruned, ! = unconverged)",
         "case", "exact bit/s", "median ms", "min ms", "max ms", "CPU ms", "SCA its", "IPM its",
+        "c. SCA", "c. IPM", "f", "work",
+    );
+    println!(
+        "  (SCA / IPM its: all starts on the mission's own slots; c.: the coarse stage at slot ×f; \
+         work: all IPM iterations in N = 200 equivalents)"
     );
     let cases = [
         ("P1 LQ=2.5e9 Lreq=5", Scheme::DelayLimited, 2.5e9, Some(5.0)),
@@ -112,16 +121,35 @@ fn whole_plans(reps: usize) {
             .iter()
             .map(|s| s.ipm_iterations.iter().sum::<u32>())
             .sum();
+        // The coarse stage (δt·f, N/f slots): its SCA and IPM iterations, and all the IPM work
+        // in N = 200 equivalents (an IPM iteration costs ∝ N).
+        let c_sca: usize = rep.coarse.iter().map(|s| s.convergence.len()).sum();
+        let c_ipm: u32 = rep
+            .coarse
+            .iter()
+            .map(|s| s.ipm_iterations.iter().sum::<u32>())
+            .sum();
+        let work: f64 = rep
+            .coarse
+            .iter()
+            .chain(&rep.starts)
+            .map(|s| s.ipm_iterations.iter().sum::<u32>() as f64 * s.slots as f64 / 200.0)
+            .sum();
+        let fine_sca: usize = rep.starts.iter().map(|s| s.convergence.len()).sum();
         println!(
-            "{:<22} {:>12.5e} {:>9.1} {:>8.1} {:>8.1} {:>8} {:>7} {:>8}  {}",
+            "{:<22} {:>12.5e} {:>9.1} {:>8.1} {:>8.1} {:>8} {:>7} {:>8} {:>7} {:>8} {:>3} {:>6.0}  {}",
             name,
             plan.summary.avg_throughput_bps,
             median(&mut ms),
             lo,
             hi,
             cpu,
-            plan.summary.iterations,
+            fine_sca,
             ipm,
+            c_sca,
+            c_ipm,
+            rep.coarse_factor.max(1),
+            work,
             starts.join(" ")
         );
     }

@@ -4,7 +4,9 @@
 //! tolerance 1e-7); prints one row per mission and the worst ratio.
 //!
 //! Run: `cargo bench --bench sweep` (seeds 1..=32); `-- --count=N` for seeds 1..=N,
-//! `-- --seeds=3,17` for given seeds, `-- --list` to print the missions without planning.
+//! `-- --seeds=3,17` for given seeds, `-- --list` to print the missions without planning;
+//! `-- --production [--trace]` times the production planner alone (with each start's IPM
+//! iterations and per-iteration gains), `-- --production --mission=FILE` on a mission file.
 
 use skyrelay::config::Scheme;
 use skyrelay::plan::sweep::{machine_reference_ms, random_mission, run_case};
@@ -31,8 +33,18 @@ fn main() {
     let mut worst: Option<(f64, u64)> = None;
     let mut bad = 0;
     let mut unconverged = 0;
+    // `--mission=FILE` (with `--production`): plan that mission file instead of the seeds.
+    let file = arg("--mission=");
+    let seeds = if file.is_some() { vec![0] } else { seeds };
     for &seed in &seeds {
-        let m = random_mission(seed);
+        let m = match &file {
+            Some(f) => {
+                let text = std::fs::read_to_string(f).unwrap_or_else(|e| panic!("{f}: {e}"));
+                skyrelay::config::Mission::from_toml_str(&text)
+                    .unwrap_or_else(|e| panic!("{f}: {e}"))
+            }
+            None => random_mission(seed),
+        };
         let head = format!(
             "{:>4} {:>2} {:>5} {:>4} {:>5} {:>4} {:>4} {:>4} {:>5} {:>8} {:>5}",
             seed,
@@ -66,14 +78,15 @@ fn main() {
             match skyrelay::plan::make_plan_report(&m) {
                 Ok((p, rep)) => {
                     if std::env::args().any(|a| a == "--trace") {
-                        for s in &rep.starts {
+                        let tagged = rep.coarse.iter().map(|s| ("coarse ", s));
+                        for (tag, s) in tagged.chain(rep.starts.iter().map(|s| ("", s))) {
                             let c = &s.convergence;
                             let rel: Vec<String> = c
                                 .windows(2)
                                 .map(|w| format!("{:.0e}", (w[1] - w[0]) / w[1].abs().max(1.0)))
                                 .collect();
                             println!(
-                                "  {} first {:.4e} last {:.4e} ipm {:?} ms {:.0} | {}",
+                                "  {tag}{} first {:.4e} last {:.4e} ipm {:?} ms {:.0} | {}",
                                 s.name,
                                 c.first().copied().unwrap_or(f64::NAN),
                                 c.last().copied().unwrap_or(f64::NAN),
@@ -83,8 +96,38 @@ fn main() {
                             );
                         }
                     }
+                    let ipm: u32 = rep
+                        .starts
+                        .iter()
+                        .map(|s| s.ipm_iterations.iter().sum::<u32>())
+                        .sum();
+                    let sca: usize = rep.starts.iter().map(|s| s.convergence.len()).sum();
+                    let c_ipm: u32 = rep
+                        .coarse
+                        .iter()
+                        .map(|s| s.ipm_iterations.iter().sum::<u32>())
+                        .sum();
+                    let c_sca: usize = rep.coarse.iter().map(|s| s.convergence.len()).sum();
+                    // Interior-point work in N = 200 equivalents (an IPM iteration's cost is
+                    // linear in N): load-independent, comparable across the coarse levels.
+                    let work: f64 = rep
+                        .coarse
+                        .iter()
+                        .chain(&rep.starts)
+                        .map(|s| {
+                            s.ipm_iterations.iter().sum::<u32>() as f64 * s.slots as f64 / 200.0
+                        })
+                        .sum();
+                    let coarse = if rep.coarse.is_empty() {
+                        String::new()
+                    } else {
+                        format!(
+                            " (+ coarse ×{}: SCA its {c_sca} IPM its {c_ipm})",
+                            rep.coarse_factor
+                        )
+                    };
                     println!(
-                        "{head} {:>11.4e} {:>9.0} ms conv {} | {}",
+                        "{head} {:>11.4e} {:>9.0} ms conv {} SCA its {sca} IPM its {ipm}{coarse} work {work:.0} | {}",
                         p.summary.avg_throughput_bps,
                         t.elapsed().as_secs_f64() * 1e3,
                         p.summary.converged,

@@ -67,6 +67,8 @@ pub(super) struct CoarseStarts {
     pub(super) starts: Vec<(&'static str, Vec<(f64, f64)>)>,
     pub(super) iterations: Vec<(&'static str, u32)>,
     pub(super) factor: usize,
+    /// Every coarse start's record.
+    pub(super) reports: Vec<super::StartReport>,
 }
 
 /// Runs the multi-start SCA on the coarse mission and resamples its survivors for `p`.
@@ -79,18 +81,20 @@ pub(super) fn coarse_starts(
     let cm = coarse_mission(m, f);
     let cp = Problem::new(&cm, cm.planner.scheme)?;
     let (_, _, best) = best_of(&cp, starts(&cp, &cm), search)?;
+    let iterations = best
+        .all
+        .iter()
+        .map(|r| (r.name, r.convergence.len() as u32))
+        .collect();
     Ok(CoarseStarts {
         starts: best
             .finals
             .iter()
             .map(|(name, t)| (*name, resample(t, cp.dt, p.dt, p.n + 2)))
             .collect(),
-        iterations: best
-            .all
-            .iter()
-            .map(|r| (r.name, r.convergence.len() as u32))
-            .collect(),
+        iterations,
         factor: f,
+        reports: best.all,
     })
 }
 

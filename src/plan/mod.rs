@@ -97,6 +97,9 @@ pub struct PlanReport {
     pub starts: Vec<StartReport>,
     /// Name of the start that was kept.
     pub best: Option<&'static str>,
+    /// The coarse stage's starts (empty when planned directly), with its slot factor.
+    pub coarse: Vec<StartReport>,
+    pub coarse_factor: u32,
 }
 
 /// Plans the mission's scheme and returns the plan with its exact score.
@@ -152,6 +155,8 @@ pub(crate) fn make_plan_search(
                     Ok(c) => {
                         coarse_factor = c.factor as u32;
                         coarse_its = c.iterations;
+                        report.coarse = c.reports;
+                        report.coarse_factor = coarse_factor;
                         c.starts
                     }
                     Err(e) => {

@@ -17,6 +17,8 @@ pub struct StartReport {
     /// Wall-clock per SCA iteration (update + solve), ms.
     pub iteration_ms: Vec<f64>,
     pub setup_ms: f64,
+    /// Slots N of the problem this start ran on (the coarse stage's are fewer).
+    pub slots: usize,
     /// Exact score of the start's final trajectory, bit/s (`None` if pruned or failed).
     pub exact_bps: Option<f64>,
     /// Dropped early as dominated by another start.
@@ -200,6 +202,7 @@ pub(super) fn best_of(
             ipm_iterations: run.iterations.iter().map(|i| i.ipm_iterations).collect(),
             iteration_ms: run.iterations.iter().map(|i| i.ms).collect(),
             setup_ms: run.setup_ms,
+            slots: p.n,
             exact_bps: None,
             pruned: was_pruned,
             converged,
