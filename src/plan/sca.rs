@@ -166,6 +166,16 @@ impl<'a> ScaState<'a> {
         }
         let r = r.unwrap_or_else(|| guarded(self, None));
         match r {
+            // The plain step from x_k did not improve on it (the subproblem admits x_k itself,
+            // so only the solver's tolerance can make it lower): x_k is the fixed point. Keep
+            // it, so the record stays monotone and the run returns its best iterate.
+            Ok((_, obj, ipm)) if last.is_some_and(|l| obj < l) => {
+                if let Some(rec) = self.iterations.last_mut() {
+                    rec.ipm_iterations += ipm + wasted;
+                }
+                self.done = true;
+                self.converged = true;
+            }
             Ok((traj, obj, ipm)) => {
                 self.iterations.push(IterationRecord {
                     objective_bps: obj,
