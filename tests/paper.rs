@@ -194,8 +194,9 @@ fn table_p2_infinite_buffer() {
         "P2 inf: {}",
         p.summary.avg_throughput_bps
     );
-    // Several starts ran and the best was kept.
-    assert!(rep.starts.len() >= 3);
+    // Several starts ran (the coarse stage's included) and the best was kept.
+    assert!(rep.starts.len() + rep.coarse.len() >= 3);
+    assert!(p.summary.starts.len() >= 3);
     let best = rep
         .starts
         .iter()

@@ -8,12 +8,16 @@ use skyrelay::plan::sweep::{random_mission, run_case};
 
 /// Short missions (N < 200) from the sweep's seeds, both schemes.
 const SHORT: &[u64] = &[32, 33, 44, 6, 53];
+/// Missions of 100–1000 slots, which start from the coarse stage at slot ×2–4 (seed 2: P2,
+/// N = 142, ×2; seed 28: P1, N = 137, ×2; seed 8: P2, N = 431, ×4).
+const MEDIUM: &[u64] = &[2, 28, 8];
 /// Missions of at least 1000 slots: the two of seeds 1–40 whose reference runs cheapest
 /// (22:50 UTC, load average ≈ 5: seed 38 9 s + 91 s, seed 40 40 s + 76 s; seed 24 107 s +
 /// 138 s, seeds 11 and 19 several minutes).
 const LONG: &[u64] = &[38, 40];
 
-fn check(seed: u64) {
+/// Checks one seed; returns the production plan's coarse factor.
+fn check(seed: u64) -> u32 {
     let m = random_mission(seed);
     let c = run_case(&m).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
     println!(
@@ -70,6 +74,7 @@ fn check(seed: u64) {
     }
     // The reference is planned directly, every start to the end.
     assert_eq!(c.reference.summary.coarse_factor, 1, "seed {seed}");
+    s.coarse_factor
 }
 
 #[test]
@@ -77,6 +82,15 @@ fn sweep_short_missions_reach_the_reference() {
     for &seed in SHORT {
         assert!(random_mission(seed).slots() < 200, "seed {seed}");
         check(seed);
+    }
+}
+
+#[test]
+fn sweep_medium_missions_reach_the_reference() {
+    for &seed in MEDIUM {
+        let m = random_mission(seed);
+        assert!((100..1000).contains(&m.slots()), "seed {seed}");
+        assert!(check(seed) >= 2, "seed {seed}: planned directly");
     }
 }
 

@@ -1,6 +1,6 @@
-//! Coarse-to-fine starts for long horizons: the SCA runs first on the same mission at a
-//! coarser slot (f·δt, the same horizon, buffer and average-delay limit in seconds), where an
-//! iteration costs about 1/f as much; every coarse start that survives (converged, not
+//! Coarse-to-fine starts for every horizon of 100 slots or more: the SCA runs first on the same
+//! mission at a coarser slot (f·δt, the same horizon, buffer and average-delay limit in seconds),
+//! where an iteration costs about 1/f as much; every coarse start that survives (converged, not
 //! coinciding with a better one) is resampled to the mission's own slots and becomes a start
 //! of the fine SCA, which then only has to refine it.
 //!
@@ -14,14 +14,22 @@ use super::problem::{Problem, Trajectory};
 use super::{PlanError, Search};
 use crate::config::Mission;
 
-/// The coarse problem's target slot count: a coarse SCA iteration then costs about what an
-/// iteration of the paper default (N = 200) costs.
+/// Long horizons: at most this many coarse slots (a coarse SCA iteration then costs about what
+/// an iteration of the paper default, N = 200, costs).
 const COARSE_SLOTS: usize = 200;
 
-/// The coarsening factor for `m`: ⌊N / 200⌋, capped so that a delay limit keeps at least two
-/// coarse slots; `None` below a factor of 2 (short horizons are planned directly).
+/// Short horizons: a coarse problem of at least this many slots, with a factor of at most
+/// [`SHORT_FACTOR`]. The SCA needs about as many iterations at any slot count (the paper default
+/// P2, all starts: 99 at N = 200, 77 at N = 50), so its creeping part runs where an iteration is
+/// cheap and the mission's own slots only refine (7–25 iterations there on the paper default).
+const SHORT_SLOTS: usize = 50;
+const SHORT_FACTOR: usize = 4;
+
+/// The coarsening factor for `m`: max(⌊N/200⌋, min(⌊N/50⌋, 4)), capped so that a delay limit
+/// keeps at least two coarse slots; `None` below a factor of 2 (N < 100 is planned directly).
 pub(super) fn factor(m: &Mission) -> Option<usize> {
-    let mut f = m.slots() / COARSE_SLOTS;
+    let n = m.slots();
+    let mut f = (n / COARSE_SLOTS).max((n / SHORT_SLOTS).min(SHORT_FACTOR));
     if m.planner.scheme == crate::config::Scheme::DelayLimited {
         if let Some(l) = m.buffer.delay_limit_slots {
             f = f.min((l / 2.0).floor().max(0.0) as usize);
@@ -115,8 +123,12 @@ mod tests {
     }
 
     #[test]
-    fn factor_targets_200_coarse_slots_and_keeps_two_delay_slots() {
-        assert_eq!(factor(&mission(200.0, 1.0, Some(5.0))), None);
+    fn factor_targets_50_to_200_coarse_slots_and_keeps_two_delay_slots() {
+        assert_eq!(factor(&mission(200.0, 1.0, Some(5.0))), Some(2));
+        assert_eq!(factor(&mission(200.0, 1.0, None)), Some(4));
+        assert_eq!(factor(&mission(100.0, 1.0, None)), Some(2));
+        assert_eq!(factor(&mission(99.0, 1.0, None)), None);
+        assert_eq!(factor(&mission(600.0, 1.0, None)), Some(4));
         assert_eq!(factor(&mission(1000.0, 1.0, None)), Some(5));
         assert_eq!(factor(&mission(1000.0, 1.0, Some(6.9))), Some(3));
         assert_eq!(factor(&mission(1000.0, 1.0, Some(3.0))), None);
