@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{free_udp_port, run_skyrelay, run_skyrelay_env, Mock};
+use common::{free_udp_port, run_skyrelay, run_skyrelay_env, Mock, Skyrelay};
 use std::time::Duration;
 
 const T: Duration = Duration::from_secs(60);
@@ -325,4 +325,57 @@ fn upload_refuses_a_mission_far_from_the_vehicles_home() {
     );
     assert_eq!(out.code, Some(0), "{out:?}");
     assert!(out.stdout.contains("verified"), "{}", out.stdout);
+}
+
+/// In flight the control loop feeds systemd: STATUS= lines with the flight's state, plan time
+/// and tracking error, and WATCHDOG=1 pings while the loop beats (guided flight on the mock).
+#[test]
+fn a_flight_reports_its_state_and_pings_the_watchdog_from_the_control_loop() {
+    let mock = Mock::start(&["--duration", "90"]);
+    let m = mission("tests/data/daemon-short.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sd = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
+    sd.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let url = mock.url();
+    let daemon = Skyrelay::spawn_env(
+        &["run", &m, "--connect", &url, "--arm", "--mode", "guided"],
+        &[
+            ("RUST_LOG", "warn"),
+            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "400000"),
+        ],
+    );
+    let mut got = Vec::new();
+    let mut buf = [0u8; 512];
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    // Until two flying states with different plan times, and pings after the first.
+    let flying = |g: &[String]| {
+        g.iter()
+            .filter(|s| s.starts_with("STATUS=Flying: plan time "))
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+    };
+    while std::time::Instant::now() < deadline && flying(&got) < 2 {
+        if let Ok(n) = sd.recv(&mut buf) {
+            got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        }
+    }
+    let first = got
+        .iter()
+        .position(|s| s.starts_with("STATUS=Flying"))
+        .unwrap_or(got.len());
+    daemon.signal(15);
+    let out = daemon.wait(Duration::from_secs(20));
+    assert!(flying(&got) >= 2, "{got:?}\n{}", out.stderr);
+    assert!(
+        got[first..].iter().any(|s| s == "WATCHDOG=1"),
+        "no ping in flight: {got:?}"
+    );
+    assert!(
+        got.iter()
+            .any(|s| s.contains("tracking error") && s.contains("authority held")),
+        "{got:?}"
+    );
+    assert_eq!(out.code, Some(0), "{}", out.stderr);
 }

@@ -4,6 +4,7 @@
 use anyhow::Context as _;
 use skyrelay::autopilot::Autopilot;
 use skyrelay::config::Mission;
+use skyrelay::daemon::pulse::Pulse;
 use skyrelay::daemon::status::Outcome;
 use skyrelay::daemon::{shutdown, DaemonError, LimitsPolicy, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
@@ -206,7 +207,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     let result = rt.block_on(async {
         let _watchdog = notifier
             .watchdog_period()
-            .map(|p| tokio::spawn(watchdog_pings(notifier.clone(), p)));
+            .map(|p| tokio::spawn(watchdog_pings(notifier.clone(), cfg.pulse.clone(), p)));
         notify_logged(notifier.ready());
         notify_logged(notifier.status("connecting"));
         skyrelay::daemon::run(cfg, token).await
@@ -281,12 +282,33 @@ fn notify_logged(r: std::io::Result<bool>) {
     }
 }
 
-/// `WATCHDOG=1` every `period` while the runtime runs (the daemon loop may take this over).
-async fn watchdog_pings(n: std::sync::Arc<Notifier>, period: Duration) {
-    let mut tick = tokio::time::interval(period.max(Duration::from_millis(100)));
+/// Every `period`: `WATCHDOG=1` while the run is alive (its control loop beat within the
+/// period, or it is outside the loop: see [`Pulse::alive`]), and `STATUS=` when the run's
+/// state line changed. A control loop that stops beating stops the pings, so systemd's
+/// WatchdogSec sees a hung flight loop, not only a hung runtime.
+async fn watchdog_pings(
+    n: std::sync::Arc<Notifier>,
+    pulse: std::sync::Arc<Pulse>,
+    period: Duration,
+) {
+    let period = period.max(Duration::from_millis(100));
+    let mut tick = tokio::time::interval(period);
+    let mut last_state = String::new();
+    let mut warned = false;
     loop {
         tick.tick().await;
-        notify_logged(n.watchdog());
+        if pulse.alive(period) {
+            notify_logged(n.watchdog());
+            warned = false;
+        } else if !warned {
+            tracing::error!(?period, "control loop silent: no watchdog ping");
+            warned = true;
+        }
+        let st = pulse.state();
+        if !st.is_empty() && st != last_state {
+            notify_logged(n.status(&st));
+            last_state = st;
+        }
     }
 }
 

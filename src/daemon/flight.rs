@@ -371,8 +371,22 @@ impl Flight {
         self.link.last_target_heartbeat().map(|t| t.elapsed())
     }
 
-    /// The main loop, from the start of the plan's clock to the horizon's end.
+    /// The main loop, from the start of the plan's clock to the horizon's end; it beats the
+    /// run's pulse on every tick.
     pub async fn fly(
+        &mut self,
+        rx: &mut Rx,
+        est_rx: &mut mpsc::Receiver<Estimate>,
+        shutdown: &mut Shutdown,
+    ) -> Outcome {
+        let pulse = self.cfg.pulse.clone();
+        pulse.set_looping(true);
+        let out = self.fly_loop(rx, est_rx, shutdown).await;
+        pulse.set_looping(false);
+        out
+    }
+
+    async fn fly_loop(
         &mut self,
         rx: &mut Rx,
         est_rx: &mut mpsc::Receiver<Estimate>,
@@ -412,8 +426,12 @@ impl Flight {
                         None => tracing::error!("re-plan task vanished"),
                     }
                 }
-                _ = status_tick.tick() => self.print_status(),
+                _ = status_tick.tick() => {
+                    self.print_status();
+                    self.cfg.pulse.set_state(self.pulse_state());
+                }
                 _ = tick.tick() => {
+                    self.cfg.pulse.beat();
                     let Some(tau) = self.tau() else { continue };
                     if tau >= horizon {
                         self.flown_s = tau;
@@ -484,6 +502,24 @@ impl Flight {
         } else {
             tracing::error!("HEARTBEAT lost for more than 3 s: re-plans suspended (the autopilot keeps flying its mission)");
         }
+    }
+
+    /// One line for a supervisor (systemd's STATUS=): state, plan time, tracking error,
+    /// re-plans, authority.
+    fn pulse_state(&self) -> String {
+        let tau = self.tau();
+        let err = match (tau, self.measured) {
+            (Some(t), Some(m)) => Some(tracking_error_m(&self.active, t, [m.pos[0], m.pos[1]])),
+            _ => None,
+        };
+        format!(
+            "{:?}: plan time {} s, tracking error {} m, {} re-plan(s), authority {}",
+            self.state,
+            tau.map_or("-".into(), |t| format!("{t:.0}")),
+            err.map_or("-".into(), |e| format!("{e:.1}")),
+            self.records.len(),
+            self.authority.as_str()
+        )
     }
 
     pub(crate) fn print_status(&mut self) {

@@ -24,6 +24,7 @@ pub mod estimates;
 mod finish;
 mod flight;
 pub(crate) mod policy;
+pub mod pulse;
 pub mod replan;
 mod replan_task;
 pub mod shutdown;
@@ -115,6 +116,9 @@ pub struct RunConfig {
     pub record_dir: Option<std::path::PathBuf>,
     /// The vehicle's own limits: refuse (default), clamp or ignore.
     pub limits: LimitsPolicy,
+    /// Beaten by the control loop on every tick, with a one-line state each second (the
+    /// binary's systemd watchdog reads it).
+    pub pulse: std::sync::Arc<pulse::Pulse>,
 }
 
 impl std::fmt::Debug for RunConfig {
@@ -143,6 +147,7 @@ impl RunConfig {
             planner: default_planner(),
             record_dir: None,
             limits: LimitsPolicy::Refuse,
+            pulse: Default::default(),
         }
     }
 }

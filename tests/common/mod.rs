@@ -488,8 +488,14 @@ pub struct Skyrelay {
 
 impl Skyrelay {
     pub fn spawn(args: &[&str]) -> Skyrelay {
+        Self::spawn_env(args, &[])
+    }
+
+    /// As [`Skyrelay::spawn`], with extra environment variables.
+    pub fn spawn_env(args: &[&str], env: &[(&str, &str)]) -> Skyrelay {
         let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
             .args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
