@@ -288,7 +288,9 @@ fn sigterm_mid_flight(stack: Stack, mode: FlyMode, test: &str) {
 }
 
 /// ArduCopter, mission mode `--arm`: at plan time 2 s the judge link sets SIM_WIND_SPD 10 m/s
-/// from the north (SIM_WIND_DIR 0; the plan flies east). The vehicle falls behind the plan, the
+/// from the east (SIM_WIND_DIR 90, where the air comes from: a headwind, the plan flies east;
+/// since the legs are timed with ArduCopter's S-curves a 10 m/s wind from the north no longer
+/// drifts it 25 m: 0 re-plans due in 40 s, 01:50 UTC 2026-12-22). The vehicle falls behind the plan, the
 /// daemon's drift trigger fires and, since every item stored while AUTO flies restarts the leg
 /// on ArduCopter, uploads nothing: the vehicle flies on in AUTO with no leg restart. 3 s after
 /// the first deferred drift re-plan, SIGTERM: the vehicle ends holding in the wind.
@@ -304,7 +306,7 @@ fn arducopter_wind_drift_then_sigterm(test: &str) {
     );
     let wind_s = fl.daemon.plan_time().unwrap_or(2.0);
     assert!(
-        fl.link.set_param("SIM_WIND_DIR", 0.0) && fl.link.set_param("SIM_WIND_SPD", 10.0),
+        fl.link.set_param("SIM_WIND_DIR", 90.0) && fl.link.set_param("SIM_WIND_SPD", 10.0),
         "{test}: PARAM_SET SIM_WIND_* not echoed"
     );
     const DEFERRED: &str = "re-plan not uploaded";
