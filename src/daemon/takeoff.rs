@@ -179,11 +179,15 @@ impl Flight {
             let started = if !self.authority.holds() {
                 None
             } else if guided {
-                // Armed in GUIDED/OFFBOARD, at altitude and near the start point.
+                // Armed in GUIDED/OFFBOARD, holding at the start point.
                 (start_hold_set
-                    && (meas.pos[2] - h).abs() < 0.1 * h + 1.0
-                    && (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]) < tol)
-                    .then_some(0.0)
+                    && at_guided_start(
+                        meas.pos[2] - h,
+                        meas.climb_mps,
+                        (meas.pos[0] - start_xy[0]).hypot(meas.pos[1] - start_xy[1]),
+                        tol,
+                    ))
+                .then_some(0.0)
             } else {
                 self.mission_started(meas.pos, start_xy, tol)
             };
@@ -244,5 +248,37 @@ impl Flight {
         // origin_ned[2] is the down-offset of the LOCAL_NED origin (home) from S.
         let rel = h + self.origin_ned[2];
         (rel.max(1.0), self.origin_ned[2])
+    }
+}
+
+/// Guided mode: the plan's clock may start once the vehicle holds at the start point: within
+/// [`GUIDED_START_DZ_M`] of the flight height, climbing or sinking slower than
+/// [`GUIDED_START_VZ_MPS`], and within `tol_m` of S horizontally. Started at 10 % of the
+/// height + 1 m, PX4 was still 3 m below and climbing when the plan set off (SITL-LAG:
+/// 3.2 m at plan time 0 of a PX4 `--arm` flight, 01:20 UTC 2026-12-22).
+fn at_guided_start(dz_m: f64, climb_mps: f64, horizontal_m: f64, tol_m: f64) -> bool {
+    dz_m.abs() < GUIDED_START_DZ_M && climb_mps.abs() < GUIDED_START_VZ_MPS && horizontal_m < tol_m
+}
+
+/// See [`at_guided_start`].
+const GUIDED_START_DZ_M: f64 = 1.0;
+const GUIDED_START_VZ_MPS: f64 = 0.5;
+
+#[cfg(test)]
+mod tests {
+    use super::at_guided_start;
+
+    #[test]
+    fn the_guided_plan_waits_for_the_vehicle_to_hold_at_the_start() {
+        // 3 m below, climbing at 2 m/s: the old rule (10 % + 1 m of 20 m) started here.
+        assert!(!at_guided_start(-2.9, 2.0, 0.5, 5.0));
+        // At height but still climbing through it.
+        assert!(!at_guided_start(0.3, 1.0, 0.5, 5.0));
+        // Holding: within 1 m, nearly still, near S.
+        assert!(at_guided_start(-0.4, 0.2, 0.5, 5.0));
+        // Holding at height but away from S.
+        assert!(!at_guided_start(0.0, 0.0, 6.0, 5.0));
+        // Unknown climb rate (NaN) never counts as holding.
+        assert!(!at_guided_start(0.0, f64::NAN, 0.0, 5.0));
     }
 }
