@@ -362,30 +362,41 @@ pub fn time_legs(
             }
             sum
         };
-        let (mut a, mut b) = (min_mps, cap);
-        let g = 0.5 * (5f64.sqrt() - 1.0);
-        let (mut c1, mut c2) = (b - g * (b - a), a + g * (b - a));
-        let (mut f1, mut f2) = (cost(legs, c1), cost(legs, c2));
-        for _ in 0..40 {
-            if f1 <= f2 {
-                b = c2;
-                c2 = c1;
-                f2 = f1;
-                c1 = b - g * (b - a);
-                f1 = cost(legs, c1);
-            } else {
-                a = c1;
-                c1 = c2;
-                f1 = f2;
-                c2 = a + g * (b - a);
-                f2 = cost(legs, c2);
-            }
-        }
-        legs[i].speed_mps = 0.5 * (a + b);
+        legs[i].speed_mps = golden_section_min(|c| cost(legs, c), min_mps, cap, 40);
         let until = w.last().map_or(x.t, |p| p.0) + 120.0;
         run_leg(k, legs, &mut x, until);
     }
     start
+}
+
+/// The minimiser of a unimodal `f` on [`lo`, `hi`] by golden-section search, `iters` steps
+/// (the bracket shrinks by 0.618 each): the midpoint of the last bracket.
+pub(crate) fn golden_section_min(
+    mut f: impl FnMut(f64) -> f64,
+    lo: f64,
+    hi: f64,
+    iters: usize,
+) -> f64 {
+    let (mut a, mut b) = (lo, hi);
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut c1, mut c2) = (b - g * (b - a), a + g * (b - a));
+    let (mut f1, mut f2) = (f(c1), f(c2));
+    for _ in 0..iters {
+        if f1 <= f2 {
+            b = c2;
+            c2 = c1;
+            f2 = f1;
+            c1 = b - g * (b - a);
+            f1 = f(c1);
+        } else {
+            a = c1;
+            c1 = c2;
+            f1 = f2;
+            c2 = a + g * (b - a);
+            f2 = f(c2);
+        }
+    }
+    0.5 * (a + b)
 }
 
 /// The modelled flight of `legs` from `start`: (time, leg, distance along it) every `DT`,

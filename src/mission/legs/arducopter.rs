@@ -376,26 +376,7 @@ pub fn ac_time_legs(
             }
             sum
         };
-        let (mut a, mut b) = (min_mps, cap);
-        let g = 0.5 * (5f64.sqrt() - 1.0);
-        let (mut c1, mut c2) = (b - g * (b - a), a + g * (b - a));
-        let (mut f1, mut f2) = (cost(legs, c1), cost(legs, c2));
-        for _ in 0..30 {
-            if f1 <= f2 {
-                b = c2;
-                c2 = c1;
-                f2 = f1;
-                c1 = b - g * (b - a);
-                f1 = cost(legs, c1);
-            } else {
-                a = c1;
-                c1 = c2;
-                f1 = f2;
-                c2 = a + g * (b - a);
-                f2 = cost(legs, c2);
-            }
-        }
-        let best = 0.5 * (a + b);
+        let best = super::golden_section_min(|c| cost(legs, c), min_mps, cap, 30);
         legs[i].speed_mps = best;
         if let Some(n) = legs.get_mut(i + 1) {
             n.speed_mps = best;

@@ -162,3 +162,12 @@ fn straight_through_a_waypoint_keeps_the_speed() {
     }
     assert!(min_v > 7.8, "{min_v} m/s");
 }
+
+#[test]
+fn golden_section_finds_the_minimum_of_a_unimodal_function() {
+    let x = super::golden_section_min(|x| (x - 2.0).powi(2), 0.0, 5.0, 40);
+    assert!((x - 2.0).abs() < 1e-6, "{x}");
+    // At a bound when the minimum lies outside the bracket.
+    let x = super::golden_section_min(|x| x, 1.0, 3.0, 40);
+    assert!((x - 1.0).abs() < 1e-6, "{x}");
+}

@@ -110,16 +110,7 @@ fn model_legs(raw: &[RawWaypoint]) -> Vec<Leg> {
             let (a, b) = (raw[i - 1].p, raw[i].p);
             let turn_alpha = match raw.get(i + 1) {
                 Some(c) => {
-                    let u = [a[0] - b[0], a[1] - b[1]];
-                    let v = [c.p[0] - b[0], c.p[1] - b[1]];
-                    let (lu, lv) = (u[0].hypot(u[1]), v[0].hypot(v[1]));
-                    if lu > 0.0 && lv > 0.0 {
-                        ((u[0] * v[0] + u[1] * v[1]) / (lu * lv))
-                            .clamp(-1.0, 1.0)
-                            .acos()
-                    } else {
-                        std::f64::consts::PI
-                    }
+                    angle_between([a[0] - b[0], a[1] - b[1]], [c.p[0] - b[0], c.p[1] - b[1]])
                 }
                 None => std::f64::consts::PI,
             };
@@ -246,17 +237,7 @@ pub(super) fn time_ac_legs(
             let u = [h[0] - a.p[0], h[1] - a.p[1]];
             let lu = u[0].hypot(u[1]);
             let alpha = match next {
-                Some(b) => {
-                    let v = [b.p[0] - a.p[0], b.p[1] - a.p[1]];
-                    let lv = v[0].hypot(v[1]);
-                    if lu > 0.0 && lv > 0.0 {
-                        ((u[0] * v[0] + u[1] * v[1]) / (lu * lv))
-                            .clamp(-1.0, 1.0)
-                            .acos()
-                    } else {
-                        std::f64::consts::PI
-                    }
-                }
+                Some(b) => angle_between(u, [b.p[0] - a.p[0], b.p[1] - a.p[1]]),
                 None => std::f64::consts::PI,
             };
             (lu, alpha)
@@ -301,4 +282,17 @@ fn leg_windows(
                 .collect()
         })
         .collect()
+}
+
+/// The angle between two horizontal vectors, radians in [0, π]; π (straight on) when either
+/// is zero.
+fn angle_between(u: [f64; 2], v: [f64; 2]) -> f64 {
+    let (lu, lv) = (u[0].hypot(u[1]), v[0].hypot(v[1]));
+    if lu > 0.0 && lv > 0.0 {
+        ((u[0] * v[0] + u[1] * v[1]) / (lu * lv))
+            .clamp(-1.0, 1.0)
+            .acos()
+    } else {
+        std::f64::consts::PI
+    }
 }
