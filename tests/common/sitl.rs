@@ -758,18 +758,10 @@ impl Link {
         let Some(on_vehicle) = self.vehicle_clock(anchor) else {
             return Vec::new();
         };
-        let boots = self
-            .log()
-            .into_iter()
-            .filter(|r| self.is_autopilot(r))
-            .filter_map(|r| match r.msg {
-                MavMessage::GLOBAL_POSITION_INT(p) => Some(p.time_boot_ms),
-                _ => None,
-            });
         self.positions()
             .into_iter()
-            .zip(boots)
-            .filter_map(|((_, p), b)| Some((on_vehicle(b)?, p)))
+            .zip(self.boot_stamps())
+            .filter_map(|((_, p), (_, b))| Some((on_vehicle(b)?, p)))
             .collect()
     }
 
@@ -783,19 +775,11 @@ impl Link {
                 -b.duration_since(a).as_secs_f64()
             }
         };
-        let (t0, b0) = self
-            .log()
-            .into_iter()
-            .filter(|r| self.is_autopilot(r))
-            .filter_map(|r| match r.msg {
-                MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
-                _ => None,
-            })
-            .min_by(|x, y| {
-                signed(x.0, anchor)
-                    .abs()
-                    .total_cmp(&signed(y.0, anchor).abs())
-            })?;
+        let (t0, b0) = self.boot_stamps().into_iter().min_by(|x, y| {
+            signed(x.0, anchor)
+                .abs()
+                .total_cmp(&signed(y.0, anchor).abs())
+        })?;
         // The vehicle's time_boot_ms at `anchor`, ms.
         let b_anchor = b0 as f64 + 1e3 * signed(anchor, t0);
         Some(move |b: u32| {
@@ -808,18 +792,22 @@ impl Link {
         })
     }
 
-    /// The vehicle's clock rate against the wall clock over the link's recording
-    /// (GLOBAL_POSITION_INT time_boot_ms vs arrival): PX4's lockstep SIH slows under load.
-    pub fn clock_factor(&self) -> Option<f64> {
-        let v: Vec<(Instant, u32)> = self
-            .log()
+    /// (arrival, time_boot_ms) of each GLOBAL_POSITION_INT from the autopilot.
+    fn boot_stamps(&self) -> Vec<(Instant, u32)> {
+        self.log()
             .into_iter()
             .filter(|r| self.is_autopilot(r))
             .filter_map(|r| match r.msg {
                 MavMessage::GLOBAL_POSITION_INT(p) => Some((r.t, p.time_boot_ms)),
                 _ => None,
             })
-            .collect();
+            .collect()
+    }
+
+    /// The vehicle's clock rate against the wall clock over the link's recording
+    /// (GLOBAL_POSITION_INT time_boot_ms vs arrival): PX4's lockstep SIH slows under load.
+    pub fn clock_factor(&self) -> Option<f64> {
+        let v = self.boot_stamps();
         let (a, b) = (v.first()?, v.last()?);
         let wall = b.0.duration_since(a.0).as_secs_f64();
         (wall > 10.0).then(|| (b.1 as f64 - a.1 as f64) * 1e-3 / wall)
