@@ -8,6 +8,12 @@
 //! at any slot length, so V_max/A_max carry over; the delay limit L_req slots becomes L_req/f
 //! coarse slots (the same seconds). What it cannot represent is a delay limit shorter than two
 //! coarse slots (data wait at least one slot), so the factor is capped there.
+//!
+//! Long horizons cascade: between the coarse stage and the mission's own slots the survivors are
+//! refined at the intermediate factors f/2, f/4, … ≥ 2 whose problems still have at least
+//! [`CASCADE_SLOTS`] slots (e.g. N = 1022: ×5 → ×2 → ×1; N = 3200: ×16 → ×8 → ×4 → ×2 → ×1).
+//! The SCA creeps (1e-5–5e-4 per iteration) at every level toward the optimum of that level's
+//! resolution; each intermediate level moves most of that creep to half the cost.
 
 use super::multistart::{best_of, starts};
 use super::problem::{Problem, Trajectory};
@@ -25,6 +31,11 @@ const COARSE_SLOTS: usize = 200;
 const SHORT_SLOTS: usize = 50;
 const SHORT_FACTOR: usize = 4;
 
+/// An intermediate level of the cascade has at least this many slots (below, the mission's own
+/// slots are cheap enough: on the sweep's missions of 400–800 slots a ×2 level saved −18 % to
+/// +13 % of the work, on those of 800–1550 slots 14–43 %).
+const CASCADE_SLOTS: usize = 400;
+
 /// The coarsening factor for `m`: max(⌊N/200⌋, min(⌊N/50⌋, 4)), capped so that a delay limit
 /// keeps at least two coarse slots; `None` below a factor of 2 (N < 100 is planned directly).
 pub(super) fn factor(m: &Mission) -> Option<usize> {
@@ -36,6 +47,14 @@ pub(super) fn factor(m: &Mission) -> Option<usize> {
         }
     }
     (f >= 2).then_some(f)
+}
+
+/// The cascade's intermediate factors after the coarse factor `f` for a mission of `n` slots:
+/// f/2, f/4, … (integer halving) while ≥ 2 and n/factor ≥ [`CASCADE_SLOTS`], coarsest first.
+pub(super) fn cascade(n: usize, f: usize) -> Vec<usize> {
+    std::iter::successors(Some(f / 2), |g| Some(g / 2))
+        .take_while(|&g| g >= 2 && n / g >= CASCADE_SLOTS)
+        .collect()
 }
 
 /// `m` at slot f·δt over (about) the same horizon, its delay limit in the same seconds.
@@ -79,7 +98,8 @@ pub(super) struct CoarseStarts {
     pub(super) reports: Vec<super::StartReport>,
 }
 
-/// Runs the multi-start SCA on the coarse mission and resamples its survivors for `p`.
+/// Runs the multi-start SCA on the coarse mission, refines its survivors through the cascade's
+/// intermediate levels and resamples the last level's survivors for `p`.
 pub(super) fn coarse_starts(
     m: &Mission,
     p: &Problem,
@@ -89,20 +109,48 @@ pub(super) fn coarse_starts(
     let cm = coarse_mission(m, f);
     let cp = Problem::new(&cm, cm.planner.scheme)?;
     let (_, _, best) = best_of(&cp, starts(&cp, &cm), search)?;
-    let iterations = best
+    let mut iterations: Vec<(&'static str, u32)> = best
         .all
         .iter()
         .map(|r| (r.name, r.convergence.len() as u32))
         .collect();
-    Ok(CoarseStarts {
-        starts: best
-            .finals
+    let (mut finals, mut reports, mut dt_c) = (best.finals, best.all, cp.dt);
+    for g in cascade(m.slots(), f) {
+        let gm = coarse_mission(m, g);
+        let Ok(gp) = Problem::new(&gm, gm.planner.scheme) else {
+            break;
+        };
+        let init = finals
             .iter()
-            .map(|(name, t)| (*name, resample(t, cp.dt, p.dt, p.n + 2)))
+            .map(|(name, t)| (*name, resample(t, dt_c, gp.dt, gp.n + 2)))
+            .collect();
+        // A level that fails hands on the previous level's survivors.
+        let level = match best_of(&gp, init, search) {
+            Ok((_, _, level)) => level,
+            Err(e) => {
+                tracing::warn!(
+                    "cascade level (slot ×{g}) failed ({e}); refining the previous level"
+                );
+                break;
+            }
+        };
+        for r in &level.all {
+            if let Some(e) = iterations.iter_mut().find(|e| e.0 == r.name) {
+                e.1 += r.convergence.len() as u32;
+            }
+        }
+        finals = level.finals;
+        reports.extend(level.all);
+        dt_c = gp.dt;
+    }
+    Ok(CoarseStarts {
+        starts: finals
+            .iter()
+            .map(|(name, t)| (*name, resample(t, dt_c, p.dt, p.n + 2)))
             .collect(),
         iterations,
         factor: f,
-        reports: best.all,
+        reports,
     })
 }
 
@@ -133,6 +181,17 @@ mod tests {
         assert_eq!(factor(&mission(1000.0, 1.0, Some(6.9))), Some(3));
         assert_eq!(factor(&mission(1000.0, 1.0, Some(3.0))), None);
         assert_eq!(factor(&mission(3200.0, 0.5, None)), Some(32));
+    }
+
+    #[test]
+    fn cascade_halves_while_levels_keep_400_slots() {
+        assert_eq!(cascade(200, 4), Vec::<usize>::new());
+        assert_eq!(cascade(799, 4), Vec::<usize>::new());
+        assert_eq!(cascade(818, 4), vec![2]);
+        assert_eq!(cascade(1022, 5), vec![2]);
+        assert_eq!(cascade(1548, 7), vec![3]);
+        assert_eq!(cascade(3200, 16), vec![8, 4, 2]);
+        assert_eq!(cascade(1000, 3), Vec::<usize>::new());
     }
 
     #[test]

@@ -97,7 +97,8 @@ pub struct PlanReport {
     pub starts: Vec<StartReport>,
     /// Name of the start that was kept.
     pub best: Option<&'static str>,
-    /// The coarse stage's starts (empty when planned directly), with its slot factor.
+    /// The coarse stage's starts (empty when planned directly), with its slot factor; on long
+    /// horizons also those of the cascade's intermediate levels (each with its `slots`).
     pub coarse: Vec<StartReport>,
     pub coarse_factor: u32,
 }
