@@ -121,16 +121,30 @@ pub(super) fn best_of(
     let mut pruned = vec![false; states.len()];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     while states.iter().any(|s| !s.done()) {
-        // One thread per core, each stepping its share of the live starts in turn (more
-        // threads than cores would only time-slice the cores and thrash their caches).
-        let mut live_states: Vec<&mut sca::ScaState> =
-            states.iter_mut().filter(|s| !s.done()).collect();
-        let per = live_states.len().div_ceil(threads);
+        // One thread per core (more threads than cores would only time-slice the cores and
+        // thrash their caches), each taking the next live start not yet stepped this round: a
+        // start's step costs one or two solves (a rejected extrapolation), so a fixed share per
+        // thread left one core idle while the other finished its share. Each start steps
+        // exactly once per round on its own solver, so the result does not depend on which
+        // thread stepped it.
+        let live_states: Vec<std::sync::Mutex<&mut sca::ScaState>> = states
+            .iter_mut()
+            .filter(|s| !s.done())
+            .map(std::sync::Mutex::new)
+            .collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
         std::thread::scope(|sc| {
-            for chunk in live_states.chunks_mut(per.max(1)) {
-                sc.spawn(move || chunk.iter_mut().for_each(|st| st.step()));
+            for _ in 0..threads.min(live_states.len()) {
+                sc.spawn(|| loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    match live_states.get(i) {
+                        Some(st) => st.lock().unwrap_or_else(|e| e.into_inner()).step(),
+                        None => break,
+                    }
+                });
             }
         });
+        drop(live_states);
         // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
         // converging to the same fixed point: the one behind in objective (the later one on a
         // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged
