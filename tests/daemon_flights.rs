@@ -674,3 +674,54 @@ fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
 fn a_pilots_mode_change_in_mission_mode_stops_every_command_px4() {
     assert_takeover("px4", "mission", "4.3", 30.0);
 }
+
+/// Mission mode on PX4: a vehicle that holds only 85 % of each leg's commanded speed (PX4 1.14
+/// SIH holds 95–98 %) is kept on the plan's clock by the daemon's pace commands
+/// (MAV_CMD_DO_CHANGE_SPEED along each leg); with `mission.pace = false` it falls behind.
+#[test]
+fn px4_mission_pacing_keeps_a_slow_vehicle_on_the_plans_clock() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let base = std::fs::read_to_string(mission("daemon-short-px4.toml")).expect("mission");
+    let off = dir.path().join("no-pace.toml");
+    std::fs::write(&off, format!("{base}\n[mission]\npace = false\n")).expect("write");
+    let slow = [
+        "--duration",
+        "150",
+        "--personality",
+        "px4",
+        "--speed-efficiency",
+        "0.85",
+    ];
+    let mut results = vec![];
+    for file in [mission("daemon-short-px4.toml"), off.display().to_string()] {
+        let mock = Mock::start(&slow);
+        let fl = fly(&mock, &file, &[]);
+        assert!(fl.out.success(), "{}", fl.explain(&mock));
+        let paces: Vec<Value> = logged(&mock, "COMMAND_LONG")
+            .into_iter()
+            .filter(|c| c["command"] == 178)
+            .collect();
+        results.push((fl.summary.clone(), paces));
+    }
+    let (on, on_cmds) = &results[0];
+    let (off, off_cmds) = &results[1];
+    let mean = |s: &Value| f(&s["tracking_error_mean_m"]);
+    assert!(
+        on["pace_commands"].as_u64().unwrap_or(0) >= 2 && on["pace_off"].is_null(),
+        "{on}"
+    );
+    assert_eq!(on_cmds.len() as u64, on["pace_commands"].as_u64().unwrap());
+    // Ground speed (param1 = 1), faster than any leg's own speed at 85 % would need.
+    assert!(
+        on_cmds.iter().all(|c| f(&c["param1"]) == 1.0),
+        "{on_cmds:?}"
+    );
+    assert!(on_cmds.iter().any(|c| f(&c["param2"]) > 7.6), "{on_cmds:?}");
+    assert!(off_cmds.is_empty() && off["pace_commands"] == 0, "{off}");
+    assert!(
+        mean(on) < 0.5 * mean(off),
+        "tracking mean with pacing {} m, without {} m",
+        mean(on),
+        mean(off)
+    );
+}

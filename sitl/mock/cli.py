@@ -62,6 +62,9 @@ def parse_args(argv):
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter the mock answers PARAM_REQUEST_READ with (repeatable); "
                         "the defaults are the SITLs' (sitl/mock/params.py)")
+    p.add_argument("--speed-efficiency", type=float, default=1.0, metavar="F",
+                   help="PX4: fly mission legs at F times the commanded speed (PX4 1.14 SIH: "
+                        "0.95-0.98; default 1)")
     p.add_argument("--lag-s", type=float, default=0.3,
                    help="first-order velocity-loop time constant in s (default 0.3)")
     p.add_argument("--wind", default="0,0", help="constant drift N,E in m/s added to the motion "

@@ -5,7 +5,8 @@ import math
 
 from .consts import (
     AP_ARMABLE, AP_MODE_NAMES, AP_TAKEOFF_MODES, AUTO, BRAKE, CMD_COMPONENT_ARM_DISARM,
-    CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_MISSION_START, CMD_NAV_LAND, CMD_NAV_RTL,
+    CMD_DO_CHANGE_SPEED, CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_MISSION_START,
+    CMD_NAV_LAND, CMD_NAV_RTL,
     CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, DEFAULT_INTERVALS, GUIDED,
     LAND, LOITER, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
     MAV_RESULT_TEMPORARILY_REJECTED,
@@ -44,6 +45,13 @@ class Commands:
             else:
                 r = MAV_RESULT_FAILED if self.ap else MAV_RESULT_DENIED
                 self.statustext(3, f"Mission set current failed: {seq}", addr)
+        elif cmd == CMD_DO_CHANGE_SPEED and not self.ap:
+            # PX4 1.14 SIH: ACCEPTED, and the mission's cruise speed changes at once until the
+            # next DO_CHANGE_SPEED item (the daemon's mission-mode pacing). ArduPilot's
+            # answer is not checked: UNSUPPORTED here.
+            if p[1] > 0:
+                self.wp_speed = min(p[1], self.a.v_max)
+            r = MAV_RESULT_ACCEPTED
         elif cmd == CMD_MISSION_START:
             r = self.cmd_set_mode_internal_auto()
             if r == MAV_RESULT_ACCEPTED and self.armed:

@@ -235,6 +235,9 @@ class FlightModel:
         """The leg's commanded speed: WPNAV's, from zero again after a restart mid-leg; on
         ArduPilot changed along an S-curve (scurve_speed)."""
         want = self.wp_speed
+        if not self.ap:
+            # PX4 1.14 SIH holds 95-98 % of a mission's commanded speed (--speed-efficiency).
+            want *= self.a.speed_efficiency
         if nav.get("restarted_t") is not None:
             want = min(want, RESTART_RAMP_MPS2 * (t - nav["restarted_t"]))
         return self.scurve_speed(want, t) if self.ap else want

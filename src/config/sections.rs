@@ -293,6 +293,9 @@ pub struct MissionExport {
     pub autopilot: Autopilot,
     /// Start the mission with NAV_TAKEOFF.
     pub takeoff: bool,
+    /// Mission mode on PX4: keep the vehicle on the plan's clock along each leg with
+    /// MAV_CMD_DO_CHANGE_SPEED (the daemon's pacing, `daemon::pace`).
+    pub pace: bool,
 }
 
 impl Default for MissionExport {
@@ -302,6 +305,7 @@ impl Default for MissionExport {
             setpoint_hz: 10.0,
             autopilot: Autopilot::Ardupilot,
             takeoff: true,
+            pace: true,
         }
     }
 }

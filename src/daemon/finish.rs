@@ -111,6 +111,8 @@ impl Flight {
             tracking_error_mean_m: self.errors.mean_m(),
             tracking_error_max_m: self.errors.max_m,
             heartbeat_losses: self.hb_losses,
+            pace_commands: self.pacer.sent,
+            pace_off: self.pacer.off.clone(),
             final_plan_avg_throughput_bps: self.active.plan.summary.avg_throughput_bps,
             estimates_received: self.estimates_received,
             estimates_rejected: self.estimates_rejected,

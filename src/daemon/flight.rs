@@ -46,6 +46,15 @@ pub(super) struct Measured {
     pub at: Instant,
 }
 
+/// Seconds since `epoch`, negative while it is still ahead.
+pub(crate) fn clock_reading(epoch: Instant) -> f64 {
+    let now = Instant::now();
+    match now.checked_duration_since(epoch) {
+        Some(d) => d.as_secs_f64(),
+        None => -(epoch - now).as_secs_f64(),
+    }
+}
+
 /// Everything the loop owns.
 pub(super) struct Flight {
     pub cfg: RunConfig,
@@ -85,6 +94,8 @@ pub(super) struct Flight {
     pub replan_failures: u32,
     pub upload_failures: u32,
     pub(crate) hb_losses: u32,
+    /// Mission-mode schedule keeping (PX4).
+    pub(crate) pacer: super::pace::Pacer,
     pub estimates_received: u32,
     pub(crate) estimates_rejected: u32,
     /// Expected trigger-to-switch latency, s (the lead a re-plan plans ahead by).
@@ -173,6 +184,7 @@ impl Flight {
             replan_failures: 0,
             upload_failures: 0,
             hb_losses: 0,
+            pacer: Default::default(),
             estimates_received: 0,
             estimates_rejected: 0,
             lead_s: lead,
@@ -194,8 +206,9 @@ impl Flight {
         }
     }
 
+    /// The plan's clock, seconds (negative before its epoch: a mission's clock delay).
     pub fn tau(&self) -> Option<f64> {
-        self.epoch.map(|e| e.elapsed().as_secs_f64())
+        self.epoch.map(clock_reading)
     }
 
     pub(crate) fn set_state(&mut self, s: FlightState) {
@@ -304,6 +317,7 @@ impl Flight {
             t.abort();
         }
         self.stream = None;
+        self.pacer.stop();
         if let Some(r) = self.replan.take() {
             if let Some(held) = r.abort(self.fw) {
                 self.vehicle_mission = Some(held);
@@ -477,12 +491,55 @@ impl Flight {
             let e = tracking_error_m(&self.active, tau, [m.pos[0], m.pos[1]]);
             self.errors.add(e);
             self.policy.on_tracking_error(tau, e);
+            self.pace(tau, [m.pos[0], m.pos[1]]);
         }
         if self.replan.is_none() {
             if let Some(reasons) = self.policy.poll(tau) {
                 self.replan = self.start_replan(tau, reasons);
             }
         }
+    }
+
+    /// Mission mode on PX4: keeps the vehicle on the plan's clock along the current leg
+    /// ([`super::pace`]), while the daemon has authority and no re-plan is being switched in.
+    fn pace(&mut self, tau: f64, vehicle_pos: [f64; 2]) {
+        if self.cfg.mode != RunMode::Mission
+            || self.fw != Autopilot::Px4
+            || !self.cfg.mission.mission.pace
+            || !self.may_command()
+            || self.replan.is_some()
+            || self.pending.is_some()
+        {
+            return;
+        }
+        let (Some(items), Some(c)) = (&self.items, self.current_item) else {
+            return;
+        };
+        let wps = &items.mission.waypoints;
+        let Some(i) = wps.iter().position(|w| w.seq == c).filter(|&i| i > 0) else {
+            return;
+        };
+        let (a, b) = (&wps[i - 1], &wps[i]);
+        if a.hold_s > 0.0 && tau - self.active.t0_s < a.departure_s() {
+            return;
+        }
+        let leg = super::pace::PacedLeg {
+            seq: b.seq,
+            from: [a.x_m, a.y_m],
+            to: [b.x_m, b.y_m],
+            speed_mps: b.speed_mps,
+            arrival_s: b.arrival_s + self.active.t0_s,
+        };
+        let plan_pos = self.active.sample(tau).pos;
+        let autopilot_cap = match self.checks.kinematics(self.fw) {
+            crate::mission::legs::LegKinematics::Px4(k) => k.command_cap_mps(),
+            _ => f64::INFINITY,
+        };
+        let ground = self.measured.map_or(0.0, |m| m.vel[0].hypot(m.vel[1]));
+        let v_max = self.cfg.mission.vehicle.v_max_mps;
+        let cap = super::pace::pace_cap_mps(v_max, autopilot_cap, ground);
+        self.pacer
+            .tick(&self.link, tau, leg, plan_pos, vehicle_pos, cap);
     }
 
     /// The HEARTBEAT stopped: stop streaming and leave the vehicle to its own failsafe

@@ -23,6 +23,7 @@ pub mod error;
 pub mod estimates;
 mod finish;
 mod flight;
+mod pace;
 pub(crate) mod policy;
 pub mod pulse;
 pub mod replan;

@@ -140,6 +140,9 @@ pub(crate) fn propagate(state: PlanarState, lead_s: f64, v_max: f64) -> PlanarSt
     }
 }
 
+/// A re-plan's start speed is capped at this share of V_max (see [`replan_mission`]).
+const START_SPEED_MARGIN: f64 = 0.999;
+
 /// The Mission a re-plan solves: the original mission with the start state q_I, v_I set to
 /// `start`, the queue Q[0] set, the horizon shortened to the whole slots left before the
 /// original horizon T, and the latest link estimates. Validated like a mission file.
@@ -157,7 +160,10 @@ pub fn replan_mission(original: &Mission, start: &ReplanStart) -> Result<Mission
     let mut m = original.clone();
     m.horizon.duration_s = slots as f64 * dt;
     let v_max = m.vehicle.v_max_mps;
-    m.vehicle.start = Some(propagate(start.state, 0.0, v_max * (1.0 - 1e-9)));
+    // A start exactly at V_max puts the speed cone's boundary at slot 0, and the interior
+    // point's answer then misses the plan's own dynamics by ~2e-5 (relative; the check allows
+    // 1e-6): every re-plan of a vehicle flying at V_max failed. 0.1 % below V_max: 3e-8.
+    m.vehicle.start = Some(propagate(start.state, 0.0, v_max * START_SPEED_MARGIN));
     let cap = if m.buffer.size_bits.is_finite() {
         m.buffer.size_bits
     } else {
@@ -271,6 +277,29 @@ size_bits = 1e9
     }
 
     #[test]
+    fn a_replan_of_a_vehicle_at_v_max_keeps_its_own_dynamics() {
+        // tests/data/daemon-short.toml (V_max 10 m/s) 18 s in, flying at V_max: from V_max
+        // itself the plan missed its dynamics by 1.7e-5 (the check allows 1e-6).
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/daemon-short.toml");
+        let m = Mission::load(path).unwrap();
+        let start = ReplanStart {
+            tau_s: 18.0,
+            state: PlanarState {
+                x_m: 130.0,
+                y_m: 8.0,
+                vx_mps: 10.0,
+                vy_mps: 0.0,
+            },
+            queue_bits: 0.0,
+            visibility_km: m.fso.visibility_km,
+            reference_snr_db: m.rf.reference_snr_db,
+        };
+        let r = replan_mission(&m, &start).unwrap();
+        let plan = crate::plan::make_plan(&r).unwrap();
+        crate::mission::export::check_flyable(&plan).unwrap();
+    }
+
+    #[test]
     fn replan_mission_sets_start_queue_horizon_and_links() {
         let m = mission();
         let start = ReplanStart {
@@ -288,8 +317,9 @@ size_bits = 1e9
         let r = replan_mission(&m, &start).unwrap();
         assert_eq!(r.horizon.duration_s, 27.0);
         let s = r.vehicle.start.unwrap();
-        assert!(s.vx_mps <= 50.0 && s.vx_mps > 49.99);
+        assert!(s.vx_mps <= 50.0 * START_SPEED_MARGIN + 1e-9 && s.vx_mps > 49.9);
         assert_eq!((s.x_m, s.y_m), (120.0, -3.0));
+
         assert_eq!(r.buffer.initial_bits, 1e9);
         assert_eq!(r.fso.visibility_km, 0.2);
         assert_eq!(r.rf.reference_snr_db, 4.0);

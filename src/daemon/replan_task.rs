@@ -282,7 +282,7 @@ impl Flight {
                 let up = wiring::upload(&link, &items, false)
                     .await
                     .map_err(ReplanError::Upload)?;
-                let now = epoch.map_or(start.tau_s, |e| e.elapsed().as_secs_f64());
+                let now = epoch.map_or(start.tau_s, super::flight::clock_reading);
                 let seq = items.item_to_fly_next(now);
                 wiring::set_current(&link, seq)
                     .await
@@ -414,6 +414,7 @@ impl Flight {
         } else {
             self.active = ap;
             self.items = items;
+            self.pacer.reset();
         }
         // Keep the lead a bit above what (warm) re-plans take.
         if d.reasons.refine_only() {

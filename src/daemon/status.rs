@@ -136,6 +136,10 @@ pub struct RunSummary {
     pub tracking_error_mean_m: f64,
     pub tracking_error_max_m: f64,
     pub heartbeat_losses: u32,
+    /// Mission-mode pace commands sent (MAV_CMD_DO_CHANGE_SPEED, PX4: `daemon::pace`).
+    pub pace_commands: u32,
+    /// Why pacing stopped during the flight, if it did.
+    pub pace_off: Option<String>,
     /// Average throughput of the plan flying at the end (its own horizon), bit/s.
     pub(crate) final_plan_avg_throughput_bps: f64,
     pub estimates_received: u32,
@@ -171,6 +175,8 @@ impl RunSummary {
             tracking_error_mean_m: 0.0,
             tracking_error_max_m: 0.0,
             heartbeat_losses: 0,
+            pace_commands: 0,
+            pace_off: None,
             final_plan_avg_throughput_bps: f64::NAN,
             estimates_received: 0,
             estimates_rejected: 0,

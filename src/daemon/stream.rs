@@ -168,6 +168,7 @@ impl Flight {
     /// nothing is sent.
     pub(super) async fn stop_with_hold(&mut self, outcome: Outcome) {
         let guided = self.cfg.mode == RunMode::Guided;
+        self.pacer.stop();
         if !self.may_command() || self.holding {
             return;
         }

@@ -189,7 +189,7 @@ impl Flight {
                     ))
                 .then_some(0.0)
             } else {
-                self.mission_started(meas.pos, start_xy, tol)
+                self.mission_started(meas.pos, meas.vel, start_xy, tol)
             };
             if let Some(since) = started {
                 break since;
@@ -206,10 +206,12 @@ impl Flight {
             }
         };
         let now = Instant::now();
-        self.epoch = Some(
+        self.epoch = Some(if clock_ran_s >= 0.0 {
             now.checked_sub(Duration::from_secs_f64(clock_ran_s))
-                .unwrap_or(now),
-        );
+                .unwrap_or(now)
+        } else {
+            now + Duration::from_secs_f64(-clock_ran_s)
+        });
         self.recorder.set_plan(&self.active.plan, self.active.t0_s);
         if guided {
             let src = self.follow_source(self.active.clone(), None);
@@ -219,10 +221,16 @@ impl Flight {
         Ok(None)
     }
 
-    /// Mission mode: when the plan's clock starts, as the seconds it has already run then.
-    /// PX4: at the start waypoint (the first NAV waypoint after the takeoff; the vehicle flies
-    /// there from home at the autopilot's own speed), when the vehicle reaches it or the
-    /// current NAV item is already past it (0 s). ArduPilot: when MISSION_CURRENT moves past
+    /// Mission mode: when the plan's clock starts, as the seconds it has already run then
+    /// (negative: it starts that much later, the mission's clock delay,
+    /// [`MissionPlan::clock_delay_s`](crate::mission::waypoints::MissionPlan::clock_delay_s)).
+    /// PX4, a mission that takes off: once MISSION_CURRENT has reached the start waypoint
+    /// and the vehicle has left it along the first leg as far as the mission's modelled
+    /// [`Departure`](crate::mission::waypoints::Departure) (the plan time the model is there;
+    /// MISSION_CURRENT alone came up to 0.7 s late on PX4 1.14 SIH's API link, and the
+    /// vehicle leaves a moment after it). PX4 otherwise: at the start waypoint (the vehicle
+    /// flies there from home at the autopilot's own speed), when the vehicle reaches it or
+    /// the current NAV item is already past it (0 s). ArduPilot: when MISSION_CURRENT moves past
     /// the start waypoint, i.e. when the vehicle leaves it for the first leg (its hold, if
     /// any, already run): on ArduCopter 4.5.7 SITL 2.5 s after MISSION_CURRENT first named it
     /// near it, while it finished the climb and the approach from home; the legs are timed
@@ -230,17 +238,32 @@ impl Flight {
     /// after the start one starts as on PX4. MISSION_CURRENT reports the current NAV item on
     /// ArduPilot (never a DO item), so the test is on the start waypoint's own seq, not on its
     /// neighbours.
-    fn mission_started(&self, pos: [f64; 3], start_xy: [f64; 2], tol: f64) -> Option<f64> {
+    fn mission_started(
+        &self,
+        pos: [f64; 3],
+        vel: [f64; 2],
+        start_xy: [f64; 2],
+        tol: f64,
+    ) -> Option<f64> {
         let near = (pos[0] - start_xy[0]).hypot(pos[1] - start_xy[1]) < tol;
         let items = self.items.as_ref()?;
         let wps = &items.mission.waypoints;
         let departs = self.fw == Autopilot::Ardupilot && wps.len() > 1;
-        match (items.start_seq, self.current_item) {
-            (Some(s), Some(c)) if departs => (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s)),
-            (Some(s), Some(c)) => (c > s || (c == s && near)).then_some(0.0),
-            (None, Some(_)) => near.then_some(0.0),
+        let delay = items.mission.clock_delay_s;
+        // The first leg's end waypoint: a vehicle already past it started before the daemon.
+        let first_leg_end = wps.get(1).map(|w| w.seq);
+        let ran = match (items.start_seq, self.current_item, &items.mission.departure) {
+            (Some(s), Some(c), _) if departs => {
+                (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s))
+            }
+            (Some(s), Some(c), Some(dep)) if first_leg_end.is_none_or(|e| c <= e) => (c >= s
+                && dep.reached([pos[0], pos[1]], vel, tol))
+            .then_some(dep.plan_time_s + delay),
+            (Some(s), Some(c), _) => (c > s || (c == s && near)).then_some(0.0),
+            (None, Some(_), _) => near.then_some(0.0),
             _ => None,
-        }
+        };
+        ran.map(|r| r - delay)
     }
 
     /// The takeoff altitude relative to home for the plan's height above S.

@@ -348,25 +348,53 @@ pub fn time_legs(
                 n.speed_mps = c;
             }
             let mut y = x;
-            let mut sum = 0.0;
-            for &(t, s_plan) in w {
-                while y.t < t - 0.5 * DT {
-                    px4_step(k, legs, &mut y);
-                }
-                let s = match y.leg.cmp(&i) {
-                    std::cmp::Ordering::Equal => y.s,
-                    std::cmp::Ordering::Greater => y.s + legs[i].length_m,
-                    std::cmp::Ordering::Less => 0.0,
-                };
-                sum += (s - s_plan).powi(2);
-            }
-            sum
+            squared_errors(k, legs, i, w, &mut y)
         };
         legs[i].speed_mps = golden_section_min(|c| cost(legs, c), min_mps, cap, 40);
         let until = w.last().map_or(x.t, |p| p.0) + 120.0;
         run_leg(k, legs, &mut x, until);
     }
     start
+}
+
+/// Sum over `windows` (as [`time_legs`] takes them) of the squared along-track distance
+/// between the modelled flight of `legs` from `start` and the plan, m².
+pub fn px4_window_cost(
+    k: &Px4Kinematics,
+    legs: &[Leg],
+    windows: &[Vec<(f64, f64)>],
+    start: Px4State,
+) -> f64 {
+    let mut y = start;
+    let mut sum = 0.0;
+    for (i, w) in windows.iter().enumerate().take(legs.len()) {
+        sum += squared_errors(k, legs, i, w, &mut y);
+    }
+    sum
+}
+
+/// Flies the model `y` through leg `i`'s window `w`, summing the squared along-track
+/// distance to the plan (m²); a vehicle still before the leg counts at its start.
+fn squared_errors(
+    k: &Px4Kinematics,
+    legs: &[Leg],
+    i: usize,
+    w: &[(f64, f64)],
+    y: &mut Px4State,
+) -> f64 {
+    let mut sum = 0.0;
+    for &(t, s_plan) in w {
+        while y.t < t - 0.5 * DT {
+            px4_step(k, legs, y);
+        }
+        let s = match y.leg.cmp(&i) {
+            std::cmp::Ordering::Equal => y.s,
+            std::cmp::Ordering::Greater => y.s + legs[i].length_m,
+            std::cmp::Ordering::Less => 0.0,
+        };
+        sum += (s - s_plan).powi(2);
+    }
+    sum
 }
 
 /// The minimiser of a unimodal `f` on [`lo`, `hi`] by golden-section search, `iters` steps

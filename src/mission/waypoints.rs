@@ -157,6 +157,69 @@ pub struct MissionPlan {
     pub worst_deviation_m: f64,
     /// Plan time of that largest distance, seconds.
     pub(crate) worst_deviation_t_s: f64,
+    /// Mean distance between plan and leg model over the check samples, metres.
+    pub mean_deviation_m: f64,
+    /// Seconds after the vehicle is seen to start the mission (PX4: MISSION_CURRENT at the
+    /// start waypoint; ArduPilot: past it) at which the plan's clock reads 0: a head start
+    /// for the autopilot's slower, jerk-limited start from rest (0 for a mission that does
+    /// not take off, and for ArduPilot).
+    pub clock_delay_s: f64,
+    /// Where the modelled vehicle, setting off from the start waypoint, is a short way along
+    /// the first leg, and when (PX4 missions that take off; `None` otherwise).
+    pub departure: Option<Departure>,
+}
+
+/// A point of the modelled departure: the vehicle `distance_m` along the first leg (from
+/// the start waypoint `from_m`, towards the unit vector `dir`) at plan time `plan_time_s`.
+/// The daemon starts the plan's clock when the vehicle gets there: the position telemetry
+/// comes many times a second, MISSION_CURRENT (what the start waits for otherwise) is late
+/// by up to 0.7 s on PX4 1.14's API link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Departure {
+    pub from_m: [f64; 2],
+    pub dir: [f64; 2],
+    pub distance_m: f64,
+    pub plan_time_s: f64,
+}
+
+impl Departure {
+    /// Whether a vehicle at `pos` (local x, y) moving at `vel` has departed: at least
+    /// `distance_m` along the first leg (and not more than `distance_m` + `tol_m` beyond
+    /// it), within `tol_m` of its line, moving along it.
+    pub fn reached(&self, pos: [f64; 2], vel: [f64; 2], tol_m: f64) -> bool {
+        let (rx, ry) = (pos[0] - self.from_m[0], pos[1] - self.from_m[1]);
+        let along = rx * self.dir[0] + ry * self.dir[1];
+        let across = (rx * self.dir[1] - ry * self.dir[0]).abs();
+        let v_along = vel[0] * self.dir[0] + vel[1] * self.dir[1];
+        along >= self.distance_m
+            && along <= self.distance_m + tol_m
+            && across < tol_m
+            && v_along > 0.0
+    }
+}
+
+/// How far along the first leg [`Departure`] is taken: beyond a hovering vehicle's wobble,
+/// at most half the leg.
+const DEPARTURE_M: f64 = 1.5;
+
+/// The [`Departure`] of the modelled flight `pred` (model time, leg, distance along it) whose
+/// time 0 is plan time `model_t0`.
+fn departure(pred: &[(f64, usize, f64)], raw: &[RawWaypoint], model_t0: f64) -> Option<Departure> {
+    let (a, b) = (raw.first()?.p, raw.get(1)?.p);
+    let l = dist(a, b);
+    if l <= 0.0 {
+        return None;
+    }
+    let distance_m = DEPARTURE_M.min(0.5 * l);
+    let &(t, _, _) = pred
+        .iter()
+        .find(|(_, leg, s)| *leg > 0 || *s >= distance_m)?;
+    Some(Departure {
+        from_m: a,
+        dir: [(b[0] - a[0]) / l, (b[1] - a[1]) / l],
+        distance_m,
+        plan_time_s: model_t0 + t,
+    })
 }
 
 impl MissionPlan {
@@ -302,17 +365,17 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
     let m = &plan.parameters;
     let frame = LocalFrame::from_mission(m);
     let samples = check_samples(plan, opts.start_s)?;
-    let (raw, model_t0, predicted) = match &opts.kinematics {
-        LegKinematics::ConstantSpeed => (simplify(plan, opts)?, 0.0, None),
+    let (raw, model_t0, predicted, clock_delay_s) = match &opts.kinematics {
+        LegKinematics::ConstantSpeed => (simplify(plan, opts)?, 0.0, None, 0.0),
         LegKinematics::Px4(k) => {
             let mut raw = timed::spatial_legs(plan, opts, &samples)?;
-            let (t0, pred) = timed::time_px4_legs(plan, opts, k, &samples, &mut raw);
-            (raw, t0, Some(pred))
+            let (t0, pred, delay) = timed::time_px4_legs(plan, opts, k, &samples, &mut raw);
+            (raw, t0, Some(pred), delay)
         }
         LegKinematics::ArduCopter(k) => {
             let mut raw = timed::spatial_legs(plan, opts, &samples)?;
             let (t0, pred) = timed::time_ac_legs(plan, opts, k, &samples, &mut raw);
-            (raw, t0, Some(pred))
+            (raw, t0, Some(pred), 0.0)
         }
     };
 
@@ -427,12 +490,14 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
     // Independent check of the result: fly the legs (constant speed, or the autopilot's
     // modelled flight) and compare at every sample.
     let mut worst = (0.0, opts.start_s);
+    let mut sum = 0.0;
     for s in &samples {
         let p = match &predicted {
             None => fly_legs(&waypoints, s.t),
             Some(pred) => timed::predicted_position(pred, &raw, s.t - model_t0),
         };
         let d = dist(s.p, p);
+        sum += d;
         if d > worst.0 {
             worst = (d, s.t);
         }
@@ -446,6 +511,12 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         waypoints,
         worst_deviation_m: worst.0,
         worst_deviation_t_s: worst.1,
+        mean_deviation_m: sum / samples.len().max(1) as f64,
+        clock_delay_s,
+        departure: match (&predicted, opts.kinematics, opts.takeoff) {
+            (Some(pred), LegKinematics::Px4(_), true) => departure(pred, &raw, model_t0),
+            _ => None,
+        },
     })
 }
 

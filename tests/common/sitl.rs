@@ -1448,7 +1448,12 @@ impl Daemon {
                 break;
             }
             if let Some(pt) = v["plan_time_s"].as_f64() {
-                let e = t.checked_sub(Duration::from_secs_f64(pt.max(0.0)))?;
+                // Negative before the epoch (a mission's clock delay).
+                let e = if pt >= 0.0 {
+                    t.checked_sub(Duration::from_secs_f64(pt))?
+                } else {
+                    t + Duration::from_secs_f64(-pt)
+                };
                 best = Some(best.map_or(e, |b: Instant| b.min(e)));
             }
         }
@@ -2106,7 +2111,7 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         "SITL-FLIGHT stack={} mode={} start={} track_mean_m={:.2} track_max_m={:.2} \
          flown_bps={:.4e} planned_bps={:.4e} ratio={:.4} covered_slots={}/{} \
          goal_track_m={}/{} goal_ratio={} asserted_track_m={}/{} asserted_ratio={} \
-         replans={} leg_restarts={} judged_track_m={:.2}/{:.2} judged_on={} tlog={} test={test}",
+         replans={} leg_restarts={} judged_track_m={:.2}/{:.2} judged_on={} tlog={} tlog_epoch_s={:.3} test={test}",
         stack.name(),
         mode.arg(),
         start.arg(),
@@ -2131,7 +2136,8 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
             FlyMode::Mission => "vehicle_clock",
             FlyMode::Guided => "wall_clock",
         },
-        sc.tlog.display()
+        sc.tlog.display(),
+        sc.epoch_in_tlog_s
     );
     // ArduCopter restarts the leg at every mission item stored while AUTO flies it: the daemon
     // uploads nothing that would.
@@ -2242,11 +2248,13 @@ pub struct JudgedScore {
     pub covered_slots: usize,
     pub slots: usize,
     pub tlog: PathBuf,
+    /// The plan's epoch, seconds after the tlog's first fix.
+    pub epoch_in_tlog_s: f64,
 }
 
 impl Link {
-    /// Writes what this link received from the vehicle (its HEARTBEATs and
-    /// GLOBAL_POSITION_INT with a fix) as a `.tlog` (8-byte big-endian µs since the Unix
+    /// Writes what this link received from the vehicle (its HEARTBEATs, MISSION_CURRENTs and
+    /// GLOBAL_POSITION_INTs) as a `.tlog` (8-byte big-endian µs since the Unix
     /// epoch + MAVLink 2 frame) at `path`. Each message is stamped with its arrival, or, with
     /// `vehicle_clock: Some(anchor)`, each GLOBAL_POSITION_INT with its time_boot_ms on the
     /// vehicle's clock anchored there ([`Link::vehicle_clock`]). Returns the time of its
@@ -2268,7 +2276,7 @@ impl Link {
         for r in self.log().into_iter().filter(|r| self.is_autopilot(r)) {
             let mut at = r.t;
             match &r.msg {
-                MavMessage::HEARTBEAT(_) => {}
+                MavMessage::HEARTBEAT(_) | MavMessage::MISSION_CURRENT(_) => {}
                 MavMessage::GLOBAL_POSITION_INT(p) => {
                     if let Some(f) = &on_vehicle {
                         at = f(p.time_boot_ms).unwrap_or(r.t);
@@ -2327,6 +2335,7 @@ impl Flight {
             covered_slots: s.score.covered_slots,
             slots: s.score.slots,
             tlog: path,
+            epoch_in_tlog_s: after,
         })
     }
 }

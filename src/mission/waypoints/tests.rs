@@ -235,3 +235,51 @@ fn static_hover_is_one_waypoint_with_the_whole_hold() {
     assert_eq!(mp.waypoints[0].hold_s, 200.0);
     assert_eq!(mp.worst_deviation_m, 0.0);
 }
+
+#[test]
+fn a_departure_is_reached_along_the_first_leg_moving_forward() {
+    let d = Departure {
+        from_m: [0.0, 0.0],
+        dir: [1.0, 0.0],
+        distance_m: 1.5,
+        plan_time_s: 1.05,
+    };
+    assert!(d.reached([1.6, 0.3], [1.0, 0.0], 5.0));
+    // Not yet 1.5 m out; beside the leg; moving back towards the start; far past it.
+    assert!(!d.reached([1.2, 0.0], [1.0, 0.0], 5.0));
+    assert!(!d.reached([2.0, 6.0], [1.0, 0.0], 5.0));
+    assert!(!d.reached([2.0, 0.0], [-1.0, 0.0], 5.0));
+    assert!(!d.reached([9.0, 0.0], [1.0, 0.0], 5.0));
+}
+
+#[test]
+fn a_px4_mission_that_takes_off_gets_a_clock_delay_that_cuts_the_models_error() {
+    // A straight 40 s flight from rest at A_max = 2 m/s² to 7.5 m/s (as daemon-short-px4).
+    let m = mission("[vehicle]\nv_max_mps = 7.5\na_max_mps2 = 2.0\n[mission]\nautopilot = \"px4\"");
+    let acc = transfer_accelerations(300.0, 7.5, 2.0, 1.0, 40, 0);
+    let plan = plan_from_accelerations(&m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc);
+    let px4 = |delay: bool| {
+        let mut k = crate::mission::legs::Px4Kinematics::default();
+        k.drag_per_s = 1.0;
+        let opts = MissionOptions {
+            kinematics: LegKinematics::Px4(k),
+            takeoff: delay,
+            ..MissionOptions::from_mission(&m, &plan)
+        };
+        build_mission(&plan, &opts).unwrap()
+    };
+    let with = px4(true);
+    assert!(
+        with.clock_delay_s > 0.2 && with.clock_delay_s < 3.0,
+        "{}",
+        with.clock_delay_s
+    );
+    let dep = with.departure.expect("departure");
+    assert_eq!(dep.dir, [1.0, 0.0]);
+    assert!((dep.distance_m - 1.5).abs() < 1e-12);
+    // Without a takeoff (the vehicle already at the start): no delay, no departure point.
+    let without = px4(false);
+    assert_eq!(without.clock_delay_s, 0.0);
+    assert!(without.departure.is_none());
+    assert!(with.mean_deviation_m < 2.0, "{}", with.mean_deviation_m);
+}

@@ -126,20 +126,20 @@ fn model_legs(raw: &[RawWaypoint]) -> Vec<Leg> {
 
 /// Sets the commanded speeds of `raw` with PX4's kinematics ([`legs::time_legs`]): each leg
 /// timed so that the modelled vehicle passes its end waypoint (within NAV_ACC_RAD) when the
-/// plan passes that point. Returns the plan time of the model's time 0 and the modelled
-/// flight.
+/// plan passes that point. Returns the plan time of the model's time 0, the modelled flight
+/// and the clock delay ([`clock_delay`]).
 pub(super) fn time_px4_legs(
     plan: &Plan,
     opts: &MissionOptions,
     k: &Px4Kinematics,
     samples: &[Sample],
     raw: &mut [RawWaypoint],
-) -> (f64, Vec<(f64, usize, f64)>) {
+) -> (f64, Vec<(f64, usize, f64)>, f64) {
     let mut legs = model_legs(raw);
     // The model's clock starts when the vehicle leaves the start waypoint: after the start
     // lag of a mission that takes off, after the start waypoint's hold.
     let lag = if opts.takeoff { k.start_lag_s } else { 0.0 };
-    let t0 = opts.start_s + lag + raw.first().map_or(0.0, |r| r.hold);
+    let base = opts.start_s + lag + raw.first().map_or(0.0, |r| r.hold);
     let v0 = match (raw.first(), raw.get(1)) {
         (Some(a), Some(b)) if !opts.takeoff && a.hold <= 0.0 => {
             let st = plan.sample(opts.start_s);
@@ -153,14 +153,45 @@ pub(super) fn time_px4_legs(
         }
         _ => 0.0,
     };
-    let windows = leg_windows(samples, raw, k.accept_radius_m, t0);
     let start = Px4State::start(0.0, v0, k);
+    let delay = if opts.takeoff {
+        // The first CLOCK_DELAY_LEGS legs' error, timed with one leg more (the model's last
+        // leg brakes to its end).
+        let n = legs.len().min(CLOCK_DELAY_LEGS);
+        let timed = (legs.len()).min(CLOCK_DELAY_LEGS + 1);
+        clock_delay(|d| {
+            let mut first = legs[..timed].to_vec();
+            let windows = leg_windows(samples, raw, k.accept_radius_m, base - d, timed);
+            legs::time_legs(k, &mut first, &windows, start, MIN_COMMAND_MPS);
+            legs::px4_window_cost(k, &first[..n], &windows[..n], start)
+        })
+    } else {
+        0.0
+    };
+    let t0 = base - delay;
+    let windows = leg_windows(samples, raw, k.accept_radius_m, t0, legs.len());
     legs::time_legs(k, &mut legs, &windows, start, MIN_COMMAND_MPS);
     for (r, l) in raw.iter_mut().skip(1).zip(&legs) {
         r.speed = l.speed_mps;
     }
     let until = samples.last().map_or(0.0, |s| s.t) - t0 + 10.0;
-    (t0, legs::px4_predict(k, &legs, start, until))
+    (t0, legs::px4_predict(k, &legs, start, until), delay)
+}
+
+/// Legs whose error chooses the clock delay.
+const CLOCK_DELAY_LEGS: usize = 2;
+/// Longest clock delay, seconds.
+pub(crate) const MAX_CLOCK_DELAY_S: f64 = 3.0;
+
+/// The clock delay of a mission that takes off: how long after the daemon sees the vehicle
+/// start (PX4: MISSION_CURRENT at the start waypoint; ArduPilot: past it) the plan's clock
+/// starts, in [0, [`MAX_CLOCK_DELAY_S`]], minimising `first_legs_cost(delay)` (the modelled
+/// vehicle's squared error over the first legs). The plan sets off from rest at A_max, the
+/// autopilot jerk-limited and a moment later: without a delay the vehicle starts behind the
+/// plan and the first legs cannot make it up (PX4 1.14 SIH, `daemon-short-px4`: 7.5 m behind
+/// 5 s after the start, in the model and on the vehicle).
+fn clock_delay(first_legs_cost: impl FnMut(f64) -> f64) -> f64 {
+    legs::golden_section_min(first_legs_cost, 0.0, MAX_CLOCK_DELAY_S, 24)
 }
 
 /// Plan time at which the plan passes the point `radius` before `b` on the leg a → b (its
@@ -244,7 +275,7 @@ pub(super) fn time_ac_legs(
         }
         _ => (0.0, std::f64::consts::PI),
     };
-    let windows = leg_windows(samples, raw, k.radius_m, t0);
+    let windows = leg_windows(samples, raw, k.radius_m, t0, raw.len());
     // DO_CHANGE_SPEED is not bounded by WPNAV_SPEED: up to the plan's V_max when higher (the
     // vehicle-limit check refuses such a plan unless the limits are ignored).
     let cap = k.speed_mps.max(plan.parameters.vehicle.v_max_mps);
@@ -257,15 +288,16 @@ pub(super) fn time_ac_legs(
     (t0, legs::arducopter::ac_predict(k, &legs, approach, until))
 }
 
-/// Each leg's window: from its departure to when the plan passes its end waypoint (within
+/// The first `count` legs' windows: each from its departure to when the plan passes its end waypoint (within
 /// `radius`), as (model time = plan time − `t0`, the plan's distance along the leg).
 fn leg_windows(
     samples: &[Sample],
     raw: &[RawWaypoint],
     radius: f64,
     t0: f64,
+    count: usize,
 ) -> Vec<Vec<(f64, f64)>> {
-    (1..raw.len())
+    (1..raw.len().min(count + 1))
         .map(|i| {
             let (a, b) = (&raw[i - 1], &raw[i]);
             let to = pass_time(samples, a, b, radius);
