@@ -259,8 +259,10 @@ fn a_px4_mission_that_takes_off_gets_a_clock_delay_that_cuts_the_models_error() 
     let acc = transfer_accelerations(300.0, 7.5, 2.0, 1.0, 40, 0);
     let plan = plan_from_accelerations(&m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc);
     let px4 = |delay: bool| {
-        let mut k = crate::mission::legs::Px4Kinematics::default();
-        k.drag_per_s = 1.0;
+        let k = crate::mission::legs::Px4Kinematics {
+            drag_per_s: 1.0,
+            ..Default::default()
+        };
         let opts = MissionOptions {
             kinematics: LegKinematics::Px4(k),
             takeoff: delay,
