@@ -1746,18 +1746,14 @@ impl Bounds {
                 max_m: 5.0,
                 ratio: mode.ratio_goal(),
             },
-            // PX4 mission with legs timed by PX4's own kinematics (src/mission/legs.rs),
-            // judged on the vehicle's clock: 10 flights 2026-12-22 00:20-01:00 UTC (load 5-8):
-            // 2.34-6.39 / 6.38-13.59 m, ratio 0.961-1.030 (on the wall clock 3.19-8.75 m; CI
-            // at 4c59ffa failed on a wall-clock 7.13 m). The first leg's timing varies by
-            // +-1.4 s from flight to flight (SITL-LAG). The ratio goal is asserted, the mean
-            // (goal 5 m, met in 7 of the 10) and max (goal 15 m, met in all) with margin for a loaded CI
-            // machine; constant-speed legs (15.5 / 27.7 m) fail both.
-            (Stack::Px4, FlyMode::Mission) => Bounds {
-                mean_m: 8.0,
-                max_m: 18.0,
-                ratio: mode.ratio_goal(),
-            },
+            // PX4 mission with legs timed by PX4's own kinematics (src/mission/legs.rs), the
+            // plan's clock from the modelled departure with its clock delay, and the daemon's
+            // pacing (src/daemon/pace.rs), judged on the vehicle's clock: 4 flights 2026-12-22
+            // 04:09-04:58 UTC (load 3-5): 1.12-1.43 / 2.32-2.89 m, ratio 0.991-1.006 (wall
+            // clock 1.11-3.69 / 2.71-6.80 m). Without pacing and the departure start: 10
+            // flights 00:20-01:00 UTC, 2.34-6.39 / 6.38-13.59 m, the mean goal met in 7.
+            // Asserted: the goals (5 / 15 m, 95 %).
+            (Stack::Px4, FlyMode::Mission) => goal,
             // Legs timed with ArduCopter's S-curve kinematics (src/mission/legs/arducopter.rs),
             // the plan's clock from MISSION_CURRENT leaving the start waypoint: 3 runs of both
             // starts 00:55-01:40 UTC 2026-12-22 (load average 4-6), no re-plan, 0 leg restarts:
