@@ -535,11 +535,13 @@ impl Flight {
             crate::mission::legs::LegKinematics::Px4(k) => k.command_cap_mps(),
             _ => f64::INFINITY,
         };
-        let ground = self.measured.map_or(0.0, |m| m.vel[0].hypot(m.vel[1]));
-        let v_max = self.cfg.mission.vehicle.v_max_mps;
-        let cap = super::pace::pace_cap_mps(v_max, autopilot_cap, ground);
+        let limits = super::pace::PaceLimits {
+            v_max_mps: self.cfg.mission.vehicle.v_max_mps,
+            autopilot_cap_mps: autopilot_cap,
+            ground_speed_mps: self.measured.map_or(0.0, |m| m.vel[0].hypot(m.vel[1])),
+        };
         self.pacer
-            .tick(&self.link, tau, leg, plan_pos, vehicle_pos, cap);
+            .tick(&self.link, tau, leg, plan_pos, vehicle_pos, limits);
     }
 
     /// The HEARTBEAT stopped: stop streaming and leave the vehicle to its own failsafe

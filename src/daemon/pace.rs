@@ -41,14 +41,18 @@ pub fn pace_speed(leg_mps: f64, lag_m: f64, cap_mps: f64) -> f64 {
 /// The fastest pace command: [`PACE_OVER_V_MAX`] × the mission's V_max (the vehicle flies
 /// below the commanded speed: a command at V_max leaves it behind a plan at V_max), within
 /// the autopilot's own cap for commanded speeds (PX4: 0.9 × MPC_XY_VEL_MAX, as the leg
-/// timing); V_max itself once the vehicle's ground speed is within 2 % of it, so pacing never
-/// drives it past V_max.
-pub fn pace_cap_mps(v_max_mps: f64, autopilot_cap_mps: f64, ground_speed_mps: f64) -> f64 {
-    if ground_speed_mps >= 0.98 * v_max_mps {
-        v_max_mps.min(autopilot_cap_mps)
-    } else {
-        (PACE_OVER_V_MAX * v_max_mps).min(autopilot_cap_mps)
-    }
+/// timing), and within the command in force + (V_max − the ground speed): a vehicle that
+/// flies at most the commanded speed is never driven past V_max (one that flies faster is
+/// slowed back to it), without a switch between bounds that would make the pace oscillate.
+pub fn pace_cap_mps(
+    v_max_mps: f64,
+    autopilot_cap_mps: f64,
+    in_force_mps: f64,
+    ground_speed_mps: f64,
+) -> f64 {
+    (PACE_OVER_V_MAX * v_max_mps)
+        .min(autopilot_cap_mps)
+        .min(in_force_mps + (v_max_mps - ground_speed_mps))
 }
 
 /// See [`pace_cap_mps`]: PX4 1.14 SIH holds 95–98 % of the commanded speed.
@@ -78,6 +82,14 @@ pub(crate) struct PacedLeg {
     pub arrival_s: f64,
 }
 
+/// What bounds a pace command (see [`pace_cap_mps`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PaceLimits {
+    pub v_max_mps: f64,
+    pub autopilot_cap_mps: f64,
+    pub ground_speed_mps: f64,
+}
+
 /// The pacer's state over a flight.
 #[derive(Default)]
 pub(crate) struct Pacer {
@@ -100,7 +112,7 @@ impl Pacer {
         leg: PacedLeg,
         plan_pos: [f64; 2],
         vehicle_pos: [f64; 2],
-        cap_mps: f64,
+        limits: PaceLimits,
     ) {
         if self.off.is_some() || !self.collect() {
             return;
@@ -112,12 +124,18 @@ impl Pacer {
         }
         // Beyond the leg's end the plan is on the next leg: count only this one.
         let lag = s_plan.min(l) - s_veh;
-        let v = pace_speed(leg.speed_mps, lag, cap_mps);
         let (in_force, since) = match self.last {
             Some((seq, v0, at)) if seq == leg.seq => (v0, at),
             // A new leg: its DO_CHANGE_SPEED item is in force.
             _ => (leg.speed_mps, None),
         };
+        let cap = pace_cap_mps(
+            limits.v_max_mps,
+            limits.autopilot_cap_mps,
+            in_force,
+            limits.ground_speed_mps,
+        );
+        let v = pace_speed(leg.speed_mps, lag, cap);
         self.last = Some((leg.seq, in_force, since));
         if (v - in_force).abs() <= PACE_DEADBAND_MPS
             || since.is_some_and(|t| t.elapsed() < PACE_PERIOD)
@@ -219,10 +237,13 @@ mod tests {
 
     #[test]
     fn the_cap_is_a_quarter_above_v_max_within_the_autopilots() {
-        assert!((pace_cap_mps(7.5, 10.8, 7.0) - 9.375).abs() < 1e-9);
-        assert!((pace_cap_mps(10.0, 10.8, 9.0) - 10.8).abs() < 1e-9);
-        // At V_max already (a tailwind, or an autopilot that holds its speed): V_max.
-        assert!((pace_cap_mps(7.5, 10.8, 7.4) - 7.5).abs() < 1e-9);
+        // Accelerating from rest: 1.25 V_max, within the autopilot's cap.
+        assert!((pace_cap_mps(7.5, 10.8, 8.5, 0.0) - 9.375).abs() < 1e-9);
+        assert!((pace_cap_mps(10.0, 10.8, 8.0, 2.0) - 10.8).abs() < 1e-9);
+        // At V_max under 8.8 m/s in force (a vehicle at 85 %): no higher.
+        assert!((pace_cap_mps(7.5, 10.8, 8.8, 7.5) - 8.8).abs() < 1e-9);
+        // Past V_max (a tailwind, or a vehicle that holds its speed): slowed back.
+        assert!((pace_cap_mps(7.5, 10.8, 8.5, 8.0) - 8.0).abs() < 1e-9);
     }
 
     #[test]
