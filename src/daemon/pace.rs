@@ -164,8 +164,7 @@ impl Pacer {
 
     /// Whether no command is in flight (collecting the last one's result).
     fn collect(&mut self) -> bool {
-        let Some(t) = &self.task else { return true };
-        if !t.is_finished() {
+        if self.task.as_ref().is_some_and(|t| !t.is_finished()) {
             return false;
         }
         let Some(t) = self.task.take() else {

@@ -252,18 +252,17 @@ impl Flight {
         let delay = items.mission.clock_delay_s;
         // The first leg's end waypoint: a vehicle already past it started before the daemon.
         let first_leg_end = wps.get(1).map(|w| w.seq);
-        let ran = match (items.start_seq, self.current_item, &items.mission.departure) {
+        match (items.start_seq, self.current_item, &items.mission.departure) {
             (Some(s), Some(c), _) if departs => {
-                (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s))
+                (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s) - delay)
             }
-            (Some(s), Some(c), Some(dep)) if first_leg_end.is_none_or(|e| c <= e) => (c >= s
-                && dep.reached([pos[0], pos[1]], vel, tol))
-            .then_some(dep.plan_time_s + delay),
-            (Some(s), Some(c), _) => (c > s || (c == s && near)).then_some(0.0),
-            (None, Some(_), _) => near.then_some(0.0),
+            (Some(s), Some(c), Some(dep)) if first_leg_end.is_none_or(|e| c <= e) => {
+                (c >= s && dep.reached([pos[0], pos[1]], vel, tol)).then_some(dep.plan_time_s)
+            }
+            (Some(s), Some(c), _) => (c > s || (c == s && near)).then_some(-delay),
+            (None, Some(_), _) => near.then_some(-delay),
             _ => None,
-        };
-        ran.map(|r| r - delay)
+        }
     }
 
     /// The takeoff altitude relative to home for the plan's height above S.
