@@ -7,7 +7,11 @@
 //! The coarse problem is the paper's (P1)/(P2) with δt' = f·δt: the double integrator is exact
 //! at any slot length, so V_max/A_max carry over; the delay limit L_req slots becomes L_req/f
 //! coarse slots (the same seconds). What it cannot represent is a delay limit shorter than two
-//! coarse slots (data wait at least one slot), so the factor is capped there.
+//! coarse slots (data wait at least one slot), so the factor is capped there. When that cap
+//! binds (the paper default P1: L_req = 5 allows ×2, not ×4), a pre-stage runs first at the
+//! uncapped factor limited to ⌊L_req⌋ (≥ 1 coarse slot of delay): its optimum is only a start,
+//! refined at the capped factor (or at δt when the cap leaves no coarse stage), so the
+//! coarse model's distortion of a delay of 1–2 coarse slots does not reach the plan.
 //!
 //! Long horizons cascade: between the coarse stage and the mission's own slots the survivors are
 //! refined at the intermediate factors f/2, f/4, … ≥ 2 whose problems still have at least
@@ -36,17 +40,44 @@ const SHORT_FACTOR: usize = 4;
 /// +13 % of the work, on those of 800–1550 slots 14–43 %).
 const CASCADE_SLOTS: usize = 400;
 
+/// max(⌊N/200⌋, min(⌊N/50⌋, 4)): the coarse factor before any delay cap.
+fn uncapped_factor(n: usize) -> usize {
+    (n / COARSE_SLOTS).max((n / SHORT_SLOTS).min(SHORT_FACTOR))
+}
+
 /// The coarsening factor for `m`: max(⌊N/200⌋, min(⌊N/50⌋, 4)), capped so that a delay limit
 /// keeps at least two coarse slots; `None` below a factor of 2 (N < 100 is planned directly).
 pub(super) fn factor(m: &Mission) -> Option<usize> {
-    let n = m.slots();
-    let mut f = (n / COARSE_SLOTS).max((n / SHORT_SLOTS).min(SHORT_FACTOR));
+    let mut f = uncapped_factor(m.slots());
     if m.planner.scheme == crate::config::Scheme::DelayLimited {
         if let Some(l) = m.buffer.delay_limit_slots {
             f = f.min((l / 2.0).floor().max(0.0) as usize);
         }
     }
     (f >= 2).then_some(f)
+}
+
+/// The pre-stage's factor when a delay limit caps [`factor`] (see the module doc): the uncapped
+/// factor, limited to ⌊L_req⌋ so that the delay limit keeps at least one coarse slot; `None`
+/// when the cap does not bind or leaves less than ×2.
+pub(super) fn pre_factor(m: &Mission) -> Option<usize> {
+    if m.planner.scheme != crate::config::Scheme::DelayLimited {
+        return None;
+    }
+    let l = m.buffer.delay_limit_slots?;
+    let pre = uncapped_factor(m.slots()).min(l.floor().max(0.0) as usize);
+    (pre >= 2 && pre > factor(m).unwrap_or(1)).then_some(pre)
+}
+
+/// Every level of the coarse stage, coarsest first: the pre-stage (if any), the factor and the
+/// cascade's intermediate factors; empty when the mission is planned directly.
+pub(super) fn levels(m: &Mission) -> Vec<usize> {
+    let mut out: Vec<usize> = pre_factor(m).into_iter().collect();
+    if let Some(f) = factor(m) {
+        out.push(f);
+        out.extend(cascade(m.slots(), f));
+    }
+    out
 }
 
 /// The cascade's intermediate factors after the coarse factor `f` for a mission of `n` slots:
@@ -98,14 +129,17 @@ pub(super) struct CoarseStarts {
     pub(super) reports: Vec<super::StartReport>,
 }
 
-/// Runs the multi-start SCA on the coarse mission, refines its survivors through the cascade's
-/// intermediate levels and resamples the last level's survivors for `p`.
+/// Runs the multi-start SCA on the coarse mission at `levels[0]`, refines its survivors through
+/// the further `levels` (see [`levels`]) and resamples the last level's survivors for `p`.
 pub(super) fn coarse_starts(
     m: &Mission,
     p: &Problem,
-    f: usize,
+    levels: &[usize],
     search: Search,
 ) -> Result<CoarseStarts, PlanError> {
+    let f = *levels
+        .first()
+        .ok_or_else(|| PlanError::Solver("no coarse level".into()))?;
     let cm = coarse_mission(m, f);
     let cp = Problem::new(&cm, cm.planner.scheme)?;
     let (_, _, best) = best_of(&cp, starts(&cp, &cm), search)?;
@@ -115,7 +149,7 @@ pub(super) fn coarse_starts(
         .map(|r| (r.name, r.convergence.len() as u32))
         .collect();
     let (mut finals, mut reports, mut dt_c) = (best.finals, best.all, cp.dt);
-    for g in cascade(m.slots(), f) {
+    for &g in &levels[1..] {
         let gm = coarse_mission(m, g);
         let Ok(gp) = Problem::new(&gm, gm.planner.scheme) else {
             break;
@@ -181,6 +215,23 @@ mod tests {
         assert_eq!(factor(&mission(1000.0, 1.0, Some(6.9))), Some(3));
         assert_eq!(factor(&mission(1000.0, 1.0, Some(3.0))), None);
         assert_eq!(factor(&mission(3200.0, 0.5, None)), Some(32));
+    }
+
+    #[test]
+    fn a_binding_delay_cap_adds_a_pre_stage_with_one_coarse_delay_slot() {
+        // The paper default P1: L_req = 5 caps ×4 at ×2; the pre-stage runs at ×4 (1.25 slots).
+        assert_eq!(levels(&mission(200.0, 1.0, Some(5.0))), vec![4, 2]);
+        // The cap leaves no coarse stage (⌊3.51/2⌋ = 1): the pre-stage alone, at ⌊3.51⌋ = 3.
+        assert_eq!(levels(&mission(869.0, 1.0, Some(3.51))), vec![3]);
+        assert_eq!(
+            levels(&mission(1000.0, 1.0, Some(1.9))),
+            Vec::<usize>::new()
+        );
+        // A cap that does not bind, or no delay limit: as before.
+        assert_eq!(levels(&mission(1000.0, 1.0, Some(10.7))), vec![5, 2]);
+        assert_eq!(levels(&mission(200.0, 1.0, None)), vec![4]);
+        assert_eq!(levels(&mission(99.0, 1.0, Some(5.0))), Vec::<usize>::new());
+        assert_eq!(levels(&mission(3200.0, 1.0, None)), vec![16, 8, 4, 2]);
     }
 
     #[test]

@@ -151,8 +151,9 @@ pub(crate) fn make_plan_search(
             }
         }
         Scheme::DelayLimited | Scheme::DelayTolerant => {
-            let initial = match coarse::factor(mission).filter(|_| search.coarse) {
-                Some(f) => match coarse::coarse_starts(mission, &p, f, search) {
+            let levels = coarse::levels(mission);
+            let initial = match levels.first().filter(|_| search.coarse) {
+                Some(&f) => match coarse::coarse_starts(mission, &p, &levels, search) {
                     Ok(c) => {
                         coarse_factor = c.factor as u32;
                         coarse_its = c.iterations;
