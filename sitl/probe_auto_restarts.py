@@ -4,13 +4,17 @@ With ArduCopter SITL running (e.g. `/work/shared/sitl/start-arducopter 7`, TCP p
 
     sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 window
     sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 speed     (on a fresh SITL)
+    sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 stop      (on a fresh SITL)
 
 `window`: 10 legs of 60 m east at 6 m/s; once it flies item 4, re-uploads variants of the
 flying mission (identical, the 4th / 3rd / 2nd NAV item ahead moved, a DO_CHANGE_SPEED changed,
 the current item moved, appended, truncated) and counts "Auto mission changed" STATUSTEXTs.
 `speed`: 10 legs of 80 m at 8 m/s; the ground speed every 0.25 s for 6 s without a write, after
 one identical item far ahead written with MISSION_WRITE_PARTIAL_LIST, after one changed item
-and after an identical whole mission. Each prints CASE lines; about 2 minutes each.
+and after an identical whole mission. `stop`: 10 legs of 80 m at 8 m/s; once it flies NAV
+item 6, an upload that leaves a DO item at that index and no NAV item after it, then
+MISSION_SET_CURRENT 1, then MAV_CMD_MISSION_START twice (the second while running). Each prints
+CASE lines; about 2 minutes each.
 """
 import sys, time, math
 from pymavlink import mavutil
@@ -103,11 +107,8 @@ def restarts_since(t):
     return [x for (tt, x) in texts if tt >= t and x.startswith("Auto mission changed")]
 
 
-def phase_window():
-    # 10 legs of 60 m east at 6 m/s.
-    base_legs = [(60.0 * k, 0.0, 6.0) for k in range(1, 11)]
-    base = mission(base_legs)
-    # ready: arm in GUIDED until accepted
+def fly(base):
+    """Once arming is accepted (then disarm): upload `base`, arm in GUIDED, AUTO, MISSION_START."""
     while True:
         set_mode(4)
         r = cmd(400, [1, 0, 0, 0, 0, 0, 0])
@@ -123,6 +124,14 @@ def phase_window():
     print("arm", cmd(400, [1, 0, 0, 0, 0, 0, 0]))
     print("auto", set_mode(3))
     print("start", cmd(300, [0, 0, 0, 0, 0, 0, 0]))
+
+
+def phase_window():
+    # 10 legs of 60 m east at 6 m/s.
+    base_legs = [(60.0 * k, 0.0, 6.0) for k in range(1, 11)]
+    base = mission(base_legs)
+    # ready: arm in GUIDED until accepted
+    fly(base)
 
     def wait_current(seq, tmax=60):
         t0 = time.time()
@@ -187,21 +196,7 @@ def phase_window():
 def phase_speed():
     base_legs = [(80.0 * k, 0.0, 8.0) for k in range(1, 11)]
     base = mission(base_legs)
-    while True:
-        set_mode(4)
-        r = cmd(400, [1, 0, 0, 0, 0, 0, 0])
-        if r == 0:
-            break
-        pump(1.0)
-        if time.time() - T0 > 90:
-            sys.exit("never ready")
-    cmd(400, [0, 0, 0, 0, 0, 0, 0])
-    pump(1)
-    print("upload base", upload(base), flush=True)
-    set_mode(4)
-    print("arm", cmd(400, [1, 0, 0, 0, 0, 0, 0]))
-    print("auto", set_mode(3))
-    print("start", cmd(300, [0, 0, 0, 0, 0, 0, 0]))
+    fly(base)
 
     def wait_current(seq, tmax=90):
         t0 = time.time()
@@ -254,7 +249,58 @@ def phase_speed():
     pump(1)
 
 
+def phase_stop():
+    """A write that leaves no NAV command at or after the current NAV index (a DO item stored
+    there, nothing after it): ArduCopter reports "failed to restart command". What does the
+    vehicle do then, after MISSION_SET_CURRENT, and after MAV_CMD_MISSION_START?"""
+    base_legs = [(80.0 * k, 0.0, 8.0) for k in range(1, 11)]
+    base = mission(base_legs)
+    fly(base)
+    t0 = time.time()
+    while time.time() - t0 < 90 and not (cur[0] is not None and cur[0] >= 6):
+        pump(0.2)
+    assert cur[0] is not None and cur[0] >= 6, "never flew to 6"
+
+    def speed():
+        p = pos[0]
+        return math.hypot(p.vx, p.vy) / 100.0 if p else float("nan")
+
+    def profile(secs):
+        out = []
+        t1 = time.time()
+        while time.time() - t1 < secs:
+            pump(0.5)
+            out.append(round(speed(), 1))
+        return out
+
+    j = cur[0]
+    # home, wp 1 .. : NAV items at odd seqs, the last item (seq j) a DO_CHANGE_SPEED
+    short = [base[0]]
+    while len(short) < j:
+        short.append(wp(len(short), 80.0 * (len(short) + 4), 0.0))
+        if len(short) < j:
+            short.append(spd(len(short), 8.0))
+    short.append(spd(len(short), 8.0))
+    t = time.time(); r = upload(short); v = profile(6)
+    print(f"CASE stop: flying NAV {j}, uploaded {len(short)} items (seq {j} a DO, none after):",
+          "ack", r, "texts", restarts_since(t), "speed", v, "current", cur[0], flush=True)
+    m.mav.mission_set_current_send(TS, TC, 1)
+    t = time.time(); v = profile(6)
+    print("CASE stop: after MISSION_SET_CURRENT 1: speed", v, "current", cur[0], flush=True)
+    r = cmd(300, [0, 0, 0, 0, 0, 0, 0])
+    v = profile(8)
+    print("CASE stop: MISSION_START ->", r, "speed", v, "current", cur[0], flush=True)
+    r = cmd(300, [0, 0, 0, 0, 0, 0, 0])
+    t = time.time(); v = profile(4)
+    print("CASE stop: MISSION_START while running ->", r, "restarts", len(restarts_since(t)),
+          "speed", v, "current", cur[0], flush=True)
+    set_mode(6)
+    pump(1)
+
+
 if phase == "window":
     phase_window()
+elif phase == "stop":
+    phase_stop()
 else:
     phase_speed()

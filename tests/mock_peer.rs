@@ -803,25 +803,11 @@ async fn ardupilot_mock_upload_in_auto_restarts_the_current_command() {
     );
 }
 
-/// ArduCopter 4.5.7 SITL, AUTO at 8 m/s mid-leg: re-uploading the very mission it flies (and,
-/// through MISSION_WRITE_PARTIAL_LIST, one identical item far beyond the change detector's
-/// window) restarted the leg: "Auto mission changed, restarted command" per item stored, and
-/// the speed fell to 2.6 m/s within 3 s (WPNAV starts the leg again from zero speed), 3.6 m/s
-/// 5.5 s after. The mock before restarted the command and flew on at 8 m/s.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn ardupilot_mock_identical_upload_in_auto_restarts_the_leg_from_zero_speed() {
-    use mav::MavCmd::*;
-    let mock = Mock::start(&["--duration", "60"]);
-    let g = Gcs::connect(&mock).await;
-    let mut items = short_mission(true, 5.0, &[(0.0, 0.0), (400.0, 0.0)]);
-    items[3] = mission_item(
-        3,
-        MAV_CMD_DO_CHANGE_SPEED,
-        mav::MavFrame::MAV_FRAME_MISSION,
-        [1.0, 8.0, -1.0, 0.0],
-        (0.0, 0.0),
-        0.0,
-    );
+/// `wps` as [`short_mission`] at 8 m/s (its DO_CHANGE_SPEED), uploaded; GUIDED, armed, a
+/// takeoff to 5 m, then AUTO. Returns the items.
+async fn fly_at_8_mps(g: &Gcs, wps: &[(f64, f64)]) -> Vec<MavMessage> {
+    let mut items = short_mission(true, 5.0, wps);
+    items[3] = speed_item(3, 8.0);
     g.upload_ok(&items).await;
     let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
@@ -832,6 +818,32 @@ async fn ardupilot_mock_identical_upload_in_auto_restarts_the_leg_from_zero_spee
         assert!(t.elapsed() < Duration::from_secs(10), "no takeoff");
     }
     assert_eq!(g.set_mode(AP_AUTO, 0.0).await, ok);
+    items
+}
+
+/// DO_CHANGE_SPEED (ground speed) to `mps` as item `seq`, frame MAV_FRAME_MISSION.
+fn speed_item(seq: u16, mps: f32) -> MavMessage {
+    mission_item(
+        seq,
+        mav::MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+        mav::MavFrame::MAV_FRAME_MISSION,
+        [1.0, mps, -1.0, 0.0],
+        (0.0, 0.0),
+        0.0,
+    )
+}
+
+/// ArduCopter 4.5.7 SITL, AUTO at 8 m/s mid-leg: re-uploading the very mission it flies (and,
+/// through MISSION_WRITE_PARTIAL_LIST, one identical item far beyond the change detector's
+/// window) restarted the leg: "Auto mission changed, restarted command" per item stored, and
+/// the speed fell to 2.6 m/s within 3 s (WPNAV starts the leg again from zero speed), 3.6 m/s
+/// 5.5 s after. The mock before restarted the command and flew on at 8 m/s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_identical_upload_in_auto_restarts_the_leg_from_zero_speed() {
+    let mock = Mock::start(&["--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let items = fly_at_8_mps(&g, &[(0.0, 0.0), (400.0, 0.0)]).await;
+    let t = std::time::Instant::now();
     while g.position().await.1[0] < 7.8 {
         assert!(t.elapsed() < Duration::from_secs(30), "never at 8 m/s");
     }
@@ -866,6 +878,97 @@ async fn ardupilot_mock_identical_upload_in_auto_restarts_the_leg_from_zero_spee
         "not back on the leg 10 s after the restart: velocity N {:.1} E {:.1}",
         v[0],
         v[1]
+    );
+}
+
+/// ArduCopter 4.5.7 SITL (`sitl/probe_auto_restarts.py PORT stop`, 2026-12-22): flying NAV
+/// item 6 at 8 m/s, an upload of 7 items that leaves a DO_CHANGE_SPEED at seq 6 and no NAV item
+/// after it ends with "Auto mission changed but failed to restart command": the vehicle stops
+/// (7.8 → 0.2 m/s within 3 s) and holds; MISSION_SET_CURRENT 1 leaves it holding; then
+/// MAV_CMD_MISSION_START is ACCEPTED and it flies item 1 (7.2 m/s 5 s later); a second one while
+/// running is ACCEPTED and restarts nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_a_failed_restart_ends_the_mission_until_mission_start() {
+    use mav::MavCmd::*;
+    let mock = Mock::start(&["--duration", "90"]);
+    let g = Gcs::connect(&mock).await;
+    let wps: Vec<(f64, f64)> = (1..=6).map(|k| (60.0 * k as f64, 0.0)).collect();
+    let items = fly_at_8_mps(&g, &wps).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    let t = std::time::Instant::now();
+    while g.mission_current().await.seq < 5 || g.position().await.1[0] < 7.0 {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "never on item 5 at 7 m/s"
+        );
+    }
+    // 0 home, 1 takeoff, 2 waypoint, 3 DO, 4..: the short mission is home, waypoints at 1 and
+    // 3, and DO items at 2 and 4: item 5's index holds no NAV item and none follows.
+    let rel = mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+    let speed = |seq| speed_item(seq, 8.0);
+    let short = vec![
+        items[0].clone(),
+        mission_item(1, MAV_CMD_NAV_WAYPOINT, rel, [0.0; 4], (400.0, 0.0), 5.0),
+        speed(2),
+        mission_item(3, MAV_CMD_NAV_WAYPOINT, rel, [0.0; 4], (460.0, 0.0), 5.0),
+        speed(4),
+        speed(5),
+    ];
+    let (_, ack) = g.upload(&short).await;
+    assert_eq!(
+        ack.map(|a| a.mavtype),
+        Some(mav::MavMissionResult::MAV_MISSION_ACCEPTED)
+    );
+    let t = std::time::Instant::now();
+    let mut slowest = f64::INFINITY;
+    while t.elapsed() < Duration::from_secs(5) {
+        let v = g.position().await.1;
+        slowest = slowest.min(v[0].hypot(v[1]));
+    }
+    assert!(
+        slowest < 0.5,
+        "still {slowest:.1} m/s: the mission did not end"
+    );
+    g.send(MavMessage::MISSION_SET_CURRENT(
+        mav::MISSION_SET_CURRENT_DATA {
+            seq: 1,
+            target_system: 1,
+            target_component: 1,
+        },
+    ))
+    .await;
+    let t = std::time::Instant::now();
+    let mut fastest: f64 = 0.0;
+    while t.elapsed() < Duration::from_secs(3) {
+        let v = g.position().await.1;
+        fastest = fastest.max(v[0].hypot(v[1]));
+    }
+    assert!(
+        fastest < 0.5,
+        "{fastest:.1} m/s after a set-current: it resumed"
+    );
+    assert_eq!(g.command(MAV_CMD_MISSION_START, [0.0; 7]).await, ok);
+    let t = std::time::Instant::now();
+    let mut v = [0.0, 0.0];
+    while t.elapsed() < Duration::from_secs(10) && v[0] < 4.0 {
+        v = g.position().await.1;
+    }
+    assert!(v[0] >= 4.0, "not flying item 1 after MISSION_START: {v:?}");
+    let before = mock.state().expect("state")["restarts_total"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(g.command(MAV_CMD_MISSION_START, [0.0; 7]).await, ok);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = mock.state().expect("state")["restarts_total"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(
+        after, before,
+        "MISSION_START while running restarted something"
+    );
+    assert!(
+        g.position().await.1[0] > 4.0,
+        "slowed by a MISSION_START while running"
     );
 }
 

@@ -62,6 +62,10 @@ fn sitl_arducopter_mission() {
                 )
             }),
         ),
+        (
+            "arducopter_mission_fog_replan",
+            Box::new(|| arducopter_mission_fog_replan("arducopter_mission_fog_replan")),
+        ),
     ]);
 }
 
@@ -655,6 +659,110 @@ fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
     );
     assert_eq!(code, Some(0), "{test}\n{}", fl.explain());
 }
+
+/// ArduCopter mission `--arm`; FSO_VIS 0.2 as UDP JSON at plan time 8 s: the re-plan is
+/// uploaded while AUTO flies a leg. ArduCopter 4.5.7 restarts the leg at every item stored
+/// (firmware: README "Flights on the real autopilots"), braking to its stopping point and
+/// setting off from rest, so the re-plan starts there, at rest, when the vehicle leaves it;
+/// a mission the upload stopped ("failed to restart command") is resumed. Judged from the
+/// test's link against the re-plan itself (flight.json `plans[1]`) over its span until the
+/// next plan: before, the vehicle flew 61 m mean / 96 m max behind (it turned back to the
+/// re-plan's first waypoint, which it had passed, and never made the time up).
+fn arducopter_mission_fog_replan(test: &str) {
+    let port = common::free_udp_port();
+    let est = format!("udp:127.0.0.1:{port}");
+    let Some(mut fl) = Flight::start(
+        Stack::ArduCopter,
+        FlyMode::Mission,
+        Start::Arm,
+        &["--estimates", &est],
+        test,
+    ) else {
+        return;
+    };
+    assert!(
+        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
+        "{test}: never flying\n{}",
+        fl.explain()
+    );
+    let sent_s = fl.daemon.plan_time().unwrap();
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.send_to(b"{\"FSO_VIS\": 0.2}\n", ("127.0.0.1", port))
+        .unwrap();
+    let (code, summary) = fl.finish();
+    let fog = replans_with(&summary, "visibility");
+    assert!(
+        !fog.is_empty(),
+        "{test}: no visibility re-plan: {summary}\n{}",
+        fl.explain()
+    );
+    let at = fog[0]["at_s"].as_f64().unwrap();
+    let items = fog[0]["items_uploaded"].as_u64().unwrap_or(0) as usize;
+    let path = summary["flight_record"].as_str().expect("flight_record");
+    let record: Value = serde_json::from_str(&std::fs::read_to_string(path).expect("flight.json"))
+        .expect("flight.json parses");
+    let mission = load_mission(&fl.mission_file);
+    let frame = skyrelay::mission::geo::LocalFrame::from_mission(&mission);
+    let replan = PlannedPath::from_record(&record, 1, &frame, mission.site.altitude_m)
+        .unwrap_or_else(|| panic!("{test}: no re-plan in {path}"));
+    let from_s = replan.rows[0][0];
+    let to_s = record["plans"][2]["t0_s"]
+        .as_f64()
+        .unwrap_or(f64::INFINITY)
+        .min(replan.end_s());
+    let epoch = fl.daemon.plan_epoch().expect("plan epoch");
+    let tr = tracking(&replan, epoch, &fl.link.positions(), from_s, to_s)
+        .unwrap_or_else(|| panic!("{test}: no positions over the re-plan\n{}", fl.explain()));
+    let restarts = fl.link.leg_restarts();
+    let stopped = restarts.iter().filter(|r| r.1.contains("failed")).count();
+    let sc = fl
+        .judged_score()
+        .unwrap_or_else(|e| panic!("{test}: flown score: {e}\n{}", fl.explain()));
+    println!(
+        "SITL-FOG stack=arducopter mode=mission sent_s={sent_s:.2} replan_at_s={at:.2} \
+         plan_start_s={from_s:.2} judged_s={from_s:.1}..{to_s:.1} track_mean_m={:.2} track_max_m={:.2} \
+         samples={} leg_restarts={} failed_restarts={stopped} items_uploaded={items} flown_bps={:.4e} \
+         planned_bps={:.4e} ratio={:.4} exit={code:?} outcome={} test={test}",
+        tr.mean_m,
+        tr.max_m,
+        tr.samples,
+        restarts.len(),
+        sc.flown_bps,
+        sc.planned_bps,
+        sc.ratio,
+        summary["outcome"]
+    );
+    assert_eq!(code, Some(0), "{test}\n{}", fl.explain());
+    assert_eq!(summary["outcome"], "horizon_end", "{test}: {summary}");
+    assert!(
+        at - sent_s < 5.0,
+        "{test}: re-plan at {at:.1} s for an estimate sent at {sent_s:.1} s"
+    );
+    assert!(
+        tr.samples >= 30 && tr.samples as f64 >= 5.0 * (tr.to_s - tr.from_s),
+        "{test}: only {} positions over the re-plan ({from_s:.0}..{to_s:.0} s)",
+        tr.samples
+    );
+    // One restart per item stored at most (the firmware's), plus the set-current.
+    assert!(
+        restarts.len() <= items + 1,
+        "{test}: {} leg restarts for {items} items uploaded",
+        restarts.len()
+    );
+    let (bm, bx) = AC_FOG_TRACK_M;
+    assert!(
+        tr.mean_m <= bm && tr.max_m <= bx,
+        "{test}: after the re-plan the vehicle tracked it at {:.1} m mean / {:.1} m max \
+         (asserted {bm} / {bx} m)\n{}",
+        tr.mean_m,
+        tr.max_m,
+        fl.explain()
+    );
+}
+
+/// Tracking bound (mean, max; m) of the ArduCopter mission-mode re-plan flight: mission
+/// mode's goal (issue 9: 5 / 15 m).
+const AC_FOG_TRACK_M: (f64, f64) = (5.0, 15.0);
 
 fn fog_replan_udp_json(test: &str) {
     let port = common::free_udp_port();

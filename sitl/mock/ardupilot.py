@@ -62,12 +62,21 @@ class ArduPilotPersonality:
                 self.mission_state == "started":
             # ArduCopter 4.5.7: every write while running restarts the current NAV command
             # from what is now stored at its index, whatever the item's content or seq
-            # (an identical item too); mid-leg, WPNAV starts the leg again from zero speed
-            self.statustext(6, "Auto mission changed, restarted command", addr)
-            if self.nav is not None:
-                self.current = self.nav["seq"]
-                if self.nav["cmd"] == CMD_NAV_WAYPOINT and self.nav["reached_t"] is None:
-                    self.leg_restarted_t = now()
+            # (an identical item too); mid-leg, WPNAV brakes to its stopping point and
+            # starts the leg again from there at zero speed. With no NAV command at or after
+            # that index (a DO item stored there, the old tail truncated) the restart fails
+            # and the mission ends: the vehicle holds (SITL, 2026-12-22)
+            seq = self.nav["seq"] if self.nav is not None else self.current
+            if not any(self.mission[i]["command"] < 100 for i in range(seq, len(self.mission))):
+                self.statustext(2, "Auto mission changed but failed to restart command", addr)
+                self.mission_state = "complete"
+                self.hold = self.stopping_point()
+            else:
+                self.statustext(2, "Auto mission changed, restarted command", addr)
+                if self.nav is not None:
+                    self.current = self.nav["seq"]
+                    if self.nav["cmd"] == CMD_NAV_WAYPOINT and self.nav["reached_t"] is None:
+                        self.leg_restart_sp = self.wpnav_stopping_point()
             self.restarts_total += 1
             self.nav = None
         up["t_recv"] = now()
@@ -110,6 +119,8 @@ class ArduPilotPersonality:
     def set_mode_ap(self, custom):
         if custom not in AP_MODES:
             return MAV_RESULT_FAILED
+        if custom == self.mode:
+            return MAV_RESULT_ACCEPTED  # Copter::set_mode: already in it, nothing re-entered
         b = AP_MODES[custom]
         if b == AUTO:
             n = len(self.mission)

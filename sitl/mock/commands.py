@@ -56,6 +56,13 @@ class Commands:
             r = self.cmd_set_mode_internal_auto()
             if r == MAV_RESULT_ACCEPTED and self.armed:
                 self.auto_armed = True  # ArduCopter: MISSION_START lets AUTO take off
+                if self.ap and self.mission_state in ("stopped", "complete"):
+                    # ArduCopter: a mission not running resumes (stopped: at its current
+                    # item; complete: from the first); a running one is left alone
+                    if self.mission_state == "complete":
+                        self.current = 1
+                    self.mission_state = "started"
+                    self.nav = None
         elif cmd == CMD_NAV_LAND:
             r = self.set_mode_ap(LAND) if self.ap else self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LAND)
         elif cmd == CMD_NAV_RTL:

@@ -61,10 +61,7 @@ WPNAV_SPEED_MPS = 5.0  # ArduCopter WPNAV_SPEED default (500 cm/s)
 # ArduCopter 4.5.7's S-curve limits in AUTO: WPNAV_JERK (m/s^3), WPNAV_ACCEL (250 cm/s^2)
 SCURVE_JERK_MPS3 = 1.0
 SCURVE_ACCEL_MPS2 = 2.5
-# ArduCopter 4.5.7 SITL, a leg restarted by a mission write at 8 m/s: WPNAV re-plans its
-# S-curve from the stopping point at zero speed (2.6 m/s 3 s later, 3.6 m/s 5.5 s later); the
-# mock restarts the leg's commanded speed from 0 at this rate
-RESTART_RAMP_MPS2 = 0.65
+
 SPEED_UP_MPS = 2.5  # WPNAV_SPEED_UP
 SPEED_DN_MPS = 1.5  # WPNAV_SPEED_DN
 POS_P = 1.0  # PSC_POSXY_P

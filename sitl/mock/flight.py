@@ -9,7 +9,7 @@ from .consts import (
     CMD_NAV_LOITER_UNLIM, CMD_NAV_RTL, CMD_NAV_SPLINE_WAYPOINT, CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT, DISARM_DELAY_S, GUIDED, GUID_TIMEOUT_S, LAND, POS_P, PX4_DISARM_PRFLT_S,
     PX4_MAIN_AUTO, PX4_OFFBOARD_LOSS_S, PX4_REACHED_COPIES, PX4_SUB_LOITER, PX4_SUB_RTL,
-    PX4_SUB_TAKEOFF, RESTART_RAMP_MPS2, RTL, RTL_ALT_M, SCURVE_ACCEL_MPS2, SCURVE_JERK_MPS3,
+    PX4_SUB_TAKEOFF, RTL, RTL_ALT_M, SCURVE_ACCEL_MPS2, SCURVE_JERK_MPS3,
     SPEED_DN_MPS, SPEED_UP_MPS, WPNAV_RADIUS_M,
     WPNAV_SPEED_MPS, now,
 )
@@ -23,6 +23,17 @@ class FlightModel:
             if self.mission[i]["command"] < 100 or self.mission[i]["command"] in (CMD_NAV_DELAY,):
                 return i
         return None
+
+    def wpnav_stopping_point(self):
+        """ArduPilot's AC_PosControl stopping point, where a restarted leg starts again:
+        AP_Math stopping_distance with PSC_POSXY_P = 1 /s and WPNAV_ACCEL 2.5 m/s^2 (from
+        9.8 m/s: 20.5 m ahead; the vehicle stopped 0.3 m from it on ArduCopter 4.5.7 SITL)."""
+        v = vnorm(self.vel[:2])
+        a, p = SCURVE_ACCEL_MPS2, 1.0
+        if v <= 0:
+            return list(self.pos)
+        d = v / p if v < a / p else 0.5 * a / (p * p) + v * v / (2 * a)
+        return [self.pos[0] + self.vel[0] / v * d, self.pos[1] + self.vel[1] / v * d, self.pos[2]]
 
     def stopping_point(self):
         v = vnorm(self.vel[:2])
@@ -148,10 +159,10 @@ class FlightModel:
                 radius = WPNAV_RADIUS_M
                 if not self.ap and cmd == CMD_NAV_WAYPOINT and it["param2"] > 0:
                     radius = it["param2"]
-                restarted, self.leg_restarted_t = self.leg_restarted_t, None
+                restart_sp, self.leg_restart_sp = self.leg_restart_sp, None
                 self.nav = dict(seq=self.current, cmd=cmd, tgt=tgt, hold=max(0.0, hold),
                                 radius=radius, reached_t=None, phase="go",
-                                restarted_t=restarted if cmd == CMD_NAV_WAYPOINT else None)
+                                restart_sp=restart_sp if cmd == CMD_NAV_WAYPOINT else None)
                 self.send_mission_current()
                 return
             self.current += 1  # unmodelled command: skipped
@@ -175,7 +186,7 @@ class FlightModel:
         return False
 
     def auto_guidance(self, t):
-        if self.mission_state == "complete":
+        if self.mission_state in ("complete", "stopped"):
             return self.approach(self.hold, self.wp_speed)
         if self.ap and not self.auto_armed:
             if self.landed:
@@ -216,6 +227,15 @@ class FlightModel:
                 # reached inside WPNAV_RADIUS (ArduPilot tests its moving target, which leads
                 # the vehicle; the mock tests the vehicle itself, a little earlier for a
                 # waypoint it stops at)
+                sp = nav.get("restart_sp")
+                if sp is not None:
+                    # A restarted leg: WPNAV brakes to its stopping point, then sets off
+                    # from rest along a new S-curve
+                    if vnorm([sp[i] - self.pos[i] for i in range(2)]) > 0.5 and \
+                            vnorm(self.vel[:2]) > 0.5:
+                        return self.approach(sp, self.wp_speed)
+                    nav["restart_sp"] = None
+                    self.sc_v, self.sc_a = 0.0, 0.0
                 if d <= nav["radius"]:
                     nav["reached_t"] = t
                     self.item_reached(nav["seq"])
@@ -232,14 +252,12 @@ class FlightModel:
         return self.approach(tgt, self.wp_speed)
 
     def leg_speed(self, nav, t):
-        """The leg's commanded speed: WPNAV's, from zero again after a restart mid-leg; on
-        ArduPilot changed along an S-curve (scurve_speed)."""
+        """The leg's commanded speed: WPNAV's; on ArduPilot changed along an S-curve
+        (scurve_speed), from rest again after a restart mid-leg."""
         want = self.wp_speed
         if not self.ap:
             # PX4 1.14 SIH holds 95-98 % of a mission's commanded speed (--speed-efficiency).
             want *= self.a.speed_efficiency
-        if nav.get("restarted_t") is not None:
-            want = min(want, RESTART_RAMP_MPS2 * (t - nav["restarted_t"]))
         return self.scurve_speed(want, t) if self.ap else want
 
     def scurve_speed(self, want, t):

@@ -133,7 +133,10 @@ class MissionProtocol:
                 self.current = 0
             if self.behaviour == AUTO:
                 self.nav = None
-        if self.mission_state == "complete":
+        if self.mission_state == "complete" and not (self.ap and self.behaviour == AUTO
+                                                     and not self.landed):
+            # (ArduPilot flying AUTO: a mission that ended stays ended until a set-current
+            # and MISSION_START, or AUTO entered again)
             self.mission_state = "not_started"
         self.send_mission_current()
 
@@ -215,6 +218,12 @@ class MissionProtocol:
         if self.ap and seq == 0:
             seq = 1  # ArduPilot never makes home current
         self.current = seq
+        if self.ap and self.mission_state in ("complete", "stopped") and self.behaviour == AUTO \
+                and not self.landed:
+            # ArduPilot's set_current_cmd on a mission that is not running moves the index
+            # and leaves it stopped there: the vehicle holds until MISSION_START resumes it
+            self.mission_state = "stopped"
+            return True
         if self.mission_state == "complete":
             self.mission_state = "not_started"
         if self.behaviour == AUTO:

@@ -88,7 +88,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.current = 1 if self.ap else 0
         self.mission_state = "not_started"
         self.nav = None  # active navigation command state in AUTO
-        self.leg_restarted_t = None  # ArduPilot: a mission write restarted the leg flown then
+        self.leg_restart_sp = None  # ArduPilot: a mission write restarted the leg: its stopping point
         self.restarts_total = 0  # ArduPilot: NAV commands restarted by mission writes
         self.last_nav_tgt = None
         self.wp_speed = min(WPNAV_SPEED_MPS, a.v_max)

@@ -11,6 +11,7 @@ use super::RunMode;
 use crate::autopilot::Autopilot;
 use crate::config::PlanarState;
 use crate::mavlink::mission::{MissionError, PreviousMission};
+use crate::mission::legs::LegKinematics;
 use crate::trajectory::Plan;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
@@ -30,6 +31,11 @@ pub(super) enum ReplanError {
     Upload(MissionError),
     #[error("set current {seq}: {source}")]
     SetCurrent { seq: u16, source: MissionError },
+    #[error("mission start after set current {seq}: {source}")]
+    Resume {
+        seq: u16,
+        source: crate::mavlink::guided::CommandError,
+    },
 }
 
 impl ReplanError {
@@ -37,7 +43,7 @@ impl ReplanError {
     fn is_upload(&self) -> bool {
         matches!(
             self,
-            ReplanError::Upload(_) | ReplanError::SetCurrent { .. }
+            ReplanError::Upload(_) | ReplanError::SetCurrent { .. } | ReplanError::Resume { .. }
         )
     }
     /// What the vehicle holds after this failure.
@@ -45,7 +51,9 @@ impl ReplanError {
         match self {
             ReplanError::Upload(e) => e.previous().unwrap_or(PreviousMission::MaybeChanged),
             // The upload completed: the vehicle holds the new mission, current item unknown.
-            ReplanError::SetCurrent { .. } => PreviousMission::Replaced,
+            ReplanError::SetCurrent { .. } | ReplanError::Resume { .. } => {
+                PreviousMission::Replaced
+            }
             _ => PreviousMission::Intact,
         }
     }
@@ -120,6 +128,33 @@ fn refinement_wins(new_bps: f64, flying_bps: f64, gain: f64) -> bool {
     new_bps.is_finite() && flying_bps.is_finite() && new_bps > flying_bps * (1.0 + gain)
 }
 
+/// Where and how much later a plan flown after an upload that restarts the leg (vehicle in
+/// `state` at the restart) sets off: ArduCopter brakes to its stopping point, settles, and its
+/// S-curve from rest trails a plan that sets off at `a_max` (toward up to `v_max`): the plan
+/// starts there at rest, that many seconds later. Other kinematics keep `state`, no wait.
+fn restart_start(
+    state: PlanarState,
+    k: LegKinematics,
+    a_max: f64,
+    v_max: f64,
+) -> (PlanarState, f64) {
+    match k {
+        LegKinematics::ArduCopter(ac) => {
+            let (pos, vel) = ([state.x_m, state.y_m], [state.vx_mps, state.vy_mps]);
+            let p = ac.stopping_point(pos, vel);
+            let wait = ac.restart_settle_s(vel[0].hypot(vel[1])) + ac.start_lag_s(v_max, a_max);
+            let rest = PlanarState {
+                x_m: p[0],
+                y_m: p[1],
+                vx_mps: 0.0,
+                vy_mps: 0.0,
+            };
+            (rest, wait)
+        }
+        _ => (state, 0.0),
+    }
+}
+
 impl Flight {
     /// The state a re-plan starts from at mission time `tau_s` = now + `lead`.
     fn replan_state(&self, reasons: Reasons, lead: f64) -> Option<PlanarState> {
@@ -165,9 +200,14 @@ impl Flight {
         }
         let speed = self.measured.map_or(f64::NAN, |m| m.vel[0].hypot(m.vel[1]));
         let mission_mode = self.cfg.mode == RunMode::Mission;
-        if !reasons.worth_a_restart() && upload_restarts_leg(self.fw, mission_mode, speed) {
-            // ArduCopter restarts the leg at every item stored while AUTO flies it; a drift
-            // (its own pace along the legs) or a refinement is not worth that.
+        // ArduCopter restarts the current NAV command at every item stored in AUTO.
+        let ap_mission = self.fw == Autopilot::Ardupilot && mission_mode;
+        let restarts = upload_restarts_leg(self.fw, mission_mode, speed);
+        if !reasons.worth_a_restart() && (restarts || (ap_mission && reasons.refine_only())) {
+            // Mid-leg that costs the vehicle its speed; a drift (its own pace along the legs)
+            // or a refinement is not worth that. A refinement is not uploaded at rest either:
+            // it follows a re-plan the vehicle is about to set off on (measured on SITL: a
+            // refinement stored then held the vehicle 4 s at the re-plan's start).
             tracing::info!(reason = %reasons, tau, speed_mps = speed,
                 "re-plan not uploaded: every mission item stored while ArduPilot's AUTO flies a leg restarts that leg; the vehicle flies on with its mission");
             self.policy.deferred(reasons);
@@ -178,8 +218,22 @@ impl Flight {
         } else {
             self.lead_s
         };
-        let tau_s = tau + lead;
-        let state = self.replan_state(reasons, lead)?;
+        let mut tau_s = tau + lead;
+        let mut state = self.replan_state(reasons, lead)?;
+        if ap_mission {
+            // The upload will restart the leg (about when the solve ends): ArduPilot brakes to
+            // its stopping point and sets off from rest on an S-curve, so the new plan starts
+            // there, at rest, when the vehicle will be off the mark (a vehicle at rest: where
+            // it is, after the S-curve's start lag).
+            let a_max = self.cfg.mission.vehicle.a_max_mps2;
+            let v_max = self.cfg.mission.vehicle.v_max_mps;
+            let (rest, wait_s) =
+                restart_start(state, self.checks.kinematics(self.fw), a_max, v_max);
+            tracing::info!(reason = %reasons, x_m = rest.x_m, y_m = rest.y_m, wait_s,
+                "the upload restarts ArduPilot's leg: the re-plan starts at its stopping point, at rest");
+            state = rest;
+            tau_s += wait_s;
+        }
         let (vis, snr) = self.policy.latest();
         let start = ReplanStart {
             tau_s,
@@ -287,6 +341,16 @@ impl Flight {
                 wiring::set_current(&link, seq)
                     .await
                     .map_err(|source| ReplanError::SetCurrent { seq, source })?;
+                if fw == Autopilot::Ardupilot {
+                    // An item stored while AUTO flies can put a DO item at the NAV index being
+                    // flown; ArduCopter 4.5.7 then reports "Auto mission changed but failed to
+                    // restart command", ends the mission and holds where it is, and a set-current
+                    // leaves it stopped at the new item (SITL, 2026-12-22). MISSION_START resumes
+                    // a stopped mission there and leaves a running one alone.
+                    wiring::resume_mission(&link)
+                        .await
+                        .map_err(|source| ReplanError::Resume { seq, source })?;
+                }
                 Ok(ReplanOutcome::Planned(Box::new(Planned {
                     ap,
                     items: Some(items),
@@ -455,7 +519,29 @@ impl Flight {
 
 #[cfg(test)]
 mod tests {
-    use super::refinement_wins;
+    use super::{refinement_wins, restart_start};
+    use crate::config::PlanarState;
+    use crate::mission::legs::{AcKinematics, LegKinematics, Px4Kinematics};
+
+    #[test]
+    fn a_restarted_arducopter_leg_starts_at_its_stopping_point_at_rest() {
+        let s = PlanarState {
+            x_m: 100.0,
+            y_m: 0.0,
+            vx_mps: 8.0,
+            vy_mps: 0.0,
+        };
+        let ac = AcKinematics::default();
+        let (r, wait) = restart_start(s, LegKinematics::ArduCopter(ac), 2.0, 10.0);
+        // PSC_POSXY_P 1, WPNAV_ACCEL 2.5 m/s²: ½·2.5 + 64/5 = 14.05 m ahead.
+        assert!((r.x_m - 114.05).abs() < 1e-9 && r.y_m == 0.0, "{r:?}");
+        assert_eq!((r.vx_mps, r.vy_mps), (0.0, 0.0));
+        let expect = ac.restart_settle_s(8.0) + ac.start_lag_s(10.0, 2.0);
+        assert!((wait - expect).abs() < 1e-12 && wait > 3.0, "{wait}");
+        // PX4 keeps flying its leg: the state is kept.
+        let px4 = LegKinematics::Px4(Px4Kinematics::default());
+        assert_eq!(restart_start(s, px4, 2.0, 10.0), (s, 0.0));
+    }
 
     #[test]
     fn a_refinement_must_win_by_the_gain() {

@@ -25,14 +25,8 @@ use super::{DaemonError, RunMode};
 use crate::autopilot::Autopilot;
 use crate::mavlink::guided::{self, FlightMode};
 use crate::mavlink::transport::LinkError;
-use mavlink::dialects::common::MavCmd;
 use std::time::Duration;
 use tokio::time::Instant;
-
-/// MAV_CMD_MISSION_START from the first item to the last.
-fn mission_start_params() -> (MavCmd, [f32; 7]) {
-    (MavCmd::MAV_CMD_MISSION_START, [0.0; 7])
-}
 
 impl Flight {
     /// Runs `fut` (a command sequence step) unless a signal comes first.
@@ -117,11 +111,7 @@ impl Flight {
                         self.authority.took(FlightMode::Mission);
                         step!(guided::set_mode(&link, fw, FlightMode::Mission));
                         tracing::info!("mode AUTO");
-                        step!(guided::command_accepted(
-                            &link,
-                            "mission start",
-                            mission_start_params()
-                        ));
+                        step!(super::wiring::resume_mission(&link));
                         tracing::info!("MAV_CMD_MISSION_START accepted");
                     }
                 }

@@ -184,6 +184,18 @@ pub async fn set_current(link: &Link, seq: u16) -> Result<(), mission::MissionEr
     mission::set_current(link, seq, &upload_config(false)).await
 }
 
+/// MAV_CMD_MISSION_START (all items): ArduCopter armed in AUTO on the ground takes off with
+/// it; in flight it resumes a stopped mission at its current item and leaves a running one
+/// alone.
+pub async fn resume_mission(link: &Link) -> Result<(), crate::mavlink::guided::CommandError> {
+    crate::mavlink::guided::command_accepted(
+        link,
+        "mission start",
+        (MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+    )
+    .await
+}
+
 /// The geography check of `skyrelay upload`, for the daemon: `Ok(distance_m)` when the
 /// mission's S is within `site.max_home_distance_m` of the vehicle's `home` (`from`: the
 /// message that gave it), else the refusal naming both positions and the distance.

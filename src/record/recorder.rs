@@ -16,7 +16,7 @@ pub(crate) const FORMAT: &str = "skyrelay-flight-record";
 pub(crate) const VERSION: u32 = 1;
 
 /// A plan adopted during the flight.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlanRef {
     /// 0 = the first plan, then one per adopted re-plan.
@@ -25,6 +25,10 @@ pub struct PlanRef {
     pub(crate) t0_s: f64,
     /// The plan's own exact average throughput over its slots, bit/s.
     pub avg_throughput_bps: f64,
+    /// The plan's slots as `[t_s, x_m, y_m, vx_mps, vy_mps]` (mission time, local frame):
+    /// what the vehicle was asked to fly while this plan was in force.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub slots: Vec<[f64; 5]>,
 }
 
 /// `flight.json`: the mission scored under, the first plan, the plans adopted, the score and
@@ -155,6 +159,11 @@ impl FlightRecorder {
             id,
             t0_s,
             avg_throughput_bps: plan.summary.avg_throughput_bps,
+            slots: plan
+                .slots
+                .iter()
+                .map(|k| [t0_s + k.t_s, k.x_m, k.y_m, k.vx_mps, k.vy_mps])
+                .collect(),
         });
         if self.first.is_none() {
             self.first = Some(plan.clone());

@@ -1505,6 +1505,55 @@ impl PlannedPath {
         PlannedPath { rows, dir }
     }
 
+    /// Plan `id` of a flight record (`flight.json`'s `plans[id].slots`: mission time, local
+    /// x, y, vx, vy) at 10 Hz, NED at `height_m` above S: each slot interval a cubic through
+    /// both ends' positions and velocities (exact for the paper's constant acceleration per
+    /// slot). None when the record has no such plan.
+    pub fn from_record(
+        record: &Value,
+        id: usize,
+        frame: &LocalFrame,
+        height_m: f64,
+    ) -> Option<Self> {
+        let slots: Vec<[f64; 5]> = record["plans"][id]["slots"]
+            .as_array()?
+            .iter()
+            .filter_map(|r| {
+                let v: Vec<f64> = r.as_array()?.iter().filter_map(Value::as_f64).collect();
+                (v.len() == 5).then(|| [v[0], v[1], v[2], v[3], v[4]])
+            })
+            .collect();
+        let mut rows = Vec::new();
+        for w in slots.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let h = b[0] - a[0];
+            if h.is_nan() || h <= 0.0 {
+                continue;
+            }
+            let steps = (h / 0.1).round().max(1.0) as usize;
+            for i in 0..steps {
+                let u = i as f64 / steps as f64;
+                let (h00, h10, h01, h11) = (
+                    2.0 * u.powi(3) - 3.0 * u * u + 1.0,
+                    u.powi(3) - 2.0 * u * u + u,
+                    -2.0 * u.powi(3) + 3.0 * u * u,
+                    u.powi(3) - u * u,
+                );
+                let x = h00 * a[1] + h10 * h * a[3] + h01 * b[1] + h11 * h * b[3];
+                let y = h00 * a[2] + h10 * h * a[4] + h01 * b[2] + h11 * h * b[4];
+                let n = frame.local_to_ned([x, y, height_m]);
+                rows.push([a[0] + u * h, n[0], n[1], n[2]]);
+            }
+        }
+        let last = slots.last()?;
+        let n = frame.local_to_ned([last[1], last[2], height_m]);
+        rows.push([last[0], n[0], n[1], n[2]]);
+        (rows.len() > 10).then(|| PlannedPath {
+            rows,
+            dir: tempfile::tempdir().expect("tmp"),
+        })
+    }
+
     pub fn end_s(&self) -> f64 {
         self.rows.last().unwrap()[0]
     }

@@ -49,6 +49,8 @@ pub struct AcKinematics {
     /// Seconds the vehicle follows its position target behind: measured on ArduCopter 4.5.7
     /// SITL at 4–10 m/s (PSC_POSXY_P = 1), 0.25 s.
     pub lag_s: f64,
+    /// PSC_POSXY_P, 1/s: the position controller's gain, which sets its stopping point.
+    pub pos_p: f64,
 }
 
 impl Default for AcKinematics {
@@ -69,6 +71,7 @@ pub const ARDUCOPTER_PARAMS: &[&str] = &[
     "ATC_RATE_P_MAX",
     "ATC_ACCEL_R_MAX",
     "ATC_ACCEL_P_MAX",
+    "PSC_POSXY_P",
 ];
 
 impl AcKinematics {
@@ -109,7 +112,45 @@ impl AcKinematics {
             snap_mps4: 0.5 * snap,
             radius_m: 0.01 * get("WPNAV_RADIUS", 200.0),
             lag_s: 0.25,
+            pos_p: get("PSC_POSXY_P", 1.0),
         }
+    }
+
+    /// Where AC_PosControl `get_stopping_point_xy_cm` puts the vehicle's stopping point from
+    /// position `pos` and velocity `vel` (m, m/s) with WPNAV_ACCEL as its acceleration: the
+    /// point a leg restarted in flight starts from, at zero speed (AC_WPNav
+    /// `wp_and_spline_init`, run when a mission item is stored while AUTO flies a leg).
+    pub fn stopping_point(&self, pos: [f64; 2], vel: [f64; 2]) -> [f64; 2] {
+        let v = vel[0].hypot(vel[1]);
+        if v.is_nan() || v <= 0.0 {
+            return pos;
+        }
+        let d = stopping_distance(v, self.pos_p, self.accel_mps2);
+        [pos[0] + vel[0] / v * d, pos[1] + vel[1] / v * d]
+    }
+
+    /// Seconds from a leg restarted in flight at `speed` until the vehicle sits at its stopping
+    /// point: the sqrt controller brakes at WPNAV_ACCEL down to accel/p, then one time
+    /// constant 1/p of its linear part. ArduCopter 4.5.7 SITL from 9.8 m/s: within
+    /// WPNAV_RADIUS after 3.1 s, below 1 m/s after 3.7 s; this model 3.9 s.
+    pub fn restart_settle_s(&self, speed: f64) -> f64 {
+        let (a, p) = (self.accel_mps2, self.pos_p);
+        if [speed, a, p].iter().any(|x| x.is_nan() || *x <= 0.0) {
+            return 0.0;
+        }
+        (speed - a / p).max(0.0) / a + 1.0 / p
+    }
+
+    /// Seconds by which a leg from rest to `speed` trails a plan that sets off from rest at
+    /// `a_max`: half the S-curve's ramp (point-symmetric: it covers half the distance of the
+    /// same time at `speed`) plus the follow lag, less the plan's own v/2a. Never negative.
+    pub fn start_lag_s(&self, speed: f64, a_max: f64) -> f64 {
+        let v = speed.min(self.speed_mps);
+        if [v, a_max].iter().any(|x| x.is_nan() || *x <= 0.0) {
+            return 0.0;
+        }
+        let ramp = super::scurve::Ramp::new(0.0, v, &self.limits());
+        (0.5 * ramp.duration() + self.lag_s - v / (2.0 * a_max)).max(0.0)
     }
 
     fn limits(&self) -> JerkLimits {
@@ -118,6 +159,18 @@ impl AcKinematics {
             snap: self.snap_mps4,
             accel: self.accel_mps2,
         }
+    }
+}
+
+/// AP_Math `stopping_distance`: how far the position controller's sqrt controller (gain `p`,
+/// 1/s; acceleration `accel`, m/s²) takes to stop from `speed`, m.
+pub fn stopping_distance(speed: f64, p: f64, accel: f64) -> f64 {
+    match (p > 0.0, accel > 0.0) {
+        (false, true) => speed * speed / (2.0 * accel),
+        (true, false) => speed / p,
+        (false, false) => 0.0,
+        (true, true) if speed < accel / p => speed / p,
+        (true, true) => 0.5 * accel / (p * p) + speed * speed / (2.0 * accel),
     }
 }
 

@@ -30,6 +30,45 @@ fn defaults_are_arducopter_4_5_7s() {
     assert!((k.snap_mps4 - 0.5 * PI / 0.3).abs() < 1e-9);
 }
 
+/// AP_Math `stopping_distance` by hand (PSC_POSXY_P 1/s, WPNAV_ACCEL 2.5 m/s²): below
+/// accel/p = 2.5 m/s the linear part v/p, above it ½·a/p² + v²/2a.
+#[test]
+fn the_stopping_point_is_ardupilots() {
+    assert!((stopping_distance(2.0, 1.0, 2.5) - 2.0).abs() < 1e-12);
+    assert!((stopping_distance(8.0, 1.0, 2.5) - (1.25 + 64.0 / 5.0)).abs() < 1e-12);
+    assert!((stopping_distance(4.0, 0.0, 2.0) - 4.0).abs() < 1e-12);
+    assert!((stopping_distance(4.0, 2.0, 0.0) - 2.0).abs() < 1e-12);
+    assert_eq!(stopping_distance(4.0, 0.0, 0.0), 0.0);
+    let k = AcKinematics::default();
+    assert_eq!(k.pos_p, 1.0);
+    // 8 m/s along (0.6, 0.8): 14.05 m along the velocity.
+    let sp = k.stopping_point([10.0, -5.0], [4.8, 6.4]);
+    assert!((sp[0] - (10.0 + 0.6 * 14.05)).abs() < 1e-9, "{sp:?}");
+    assert!((sp[1] - (-5.0 + 0.8 * 14.05)).abs() < 1e-9, "{sp:?}");
+    assert_eq!(k.stopping_point([3.0, 4.0], [0.0, 0.0]), [3.0, 4.0]);
+}
+
+/// The restart's settling time and the S-curve start's lag behind an A_max start, by hand
+/// (4.5.7's defaults: WPNAV_ACCEL 2.5 m/s², PSC_POSXY_P 1/s, jerk 1 m/s³).
+#[test]
+fn a_restart_settles_and_a_start_from_rest_lags() {
+    let k = AcKinematics::default();
+    assert!((k.restart_settle_s(9.8) - (7.3 / 2.5 + 1.0)).abs() < 1e-12);
+    assert!((k.restart_settle_s(2.0) - 1.0).abs() < 1e-12);
+    assert_eq!(k.restart_settle_s(0.0), 0.0);
+    let ramp = Ramp::new(0.0, 10.0, &sitl_limits());
+    let lag = k.start_lag_s(10.0, 2.0);
+    assert!(
+        (lag - (0.5 * ramp.duration() + 0.25 - 2.5)).abs() < 1e-12,
+        "{lag}"
+    );
+    // A 6.5-7 s ramp to 10 m/s: about a second behind a plan at 2 m/s².
+    assert!(lag > 0.6 && lag < 1.6, "{lag}");
+    // Capped at WPNAV_SPEED; never negative (a plan slower off the mark than the autopilot).
+    assert_eq!(k.start_lag_s(20.0, 2.0), lag);
+    assert_eq!(k.start_lag_s(1.0, 0.01), 0.0);
+}
+
 #[test]
 fn params_in_arducopters_units() {
     let p: BTreeMap<String, f64> = [
@@ -40,6 +79,7 @@ fn params_in_arducopters_units() {
         ("ATC_RATE_R_MAX", 10.0), // deg/s: 10·π/180·g = 1.71 m/s³ < WPNAV_JERK
         ("ATC_RATE_P_MAX", 0.0),  // 0: no limit
         ("ATC_INPUT_TC", 0.05),   // below the 0.1 s floor
+        ("PSC_POSXY_P", 1.5),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
@@ -48,6 +88,7 @@ fn params_in_arducopters_units() {
     assert_eq!(k.speed_mps, 6.0);
     assert_eq!(k.accel_mps2, 1.0);
     assert_eq!(k.radius_m, 5.0);
+    assert_eq!(k.pos_p, 1.5);
     let j = 10f64.to_radians() * 9.80665;
     assert!((k.jerk_mps3 - j).abs() < 1e-9, "{}", k.jerk_mps3);
     assert!((k.snap_mps4 - 0.5 * j * PI / 0.2).abs() < 1e-9);
