@@ -25,7 +25,8 @@
 //! - Uploads (`skyrelay upload`, both stacks): a 101-item WPL file and the planned mission,
 //!   verified, and the vehicle's MISSION_COUNT on the test's link matches (from sitl_upload.rs).
 //! - Re-plans on PX4: drift (MPC_XY_VEL_MAX lowered mid-flight: SIH 1.14 has no wind) and fog
-//!   (FSO_VIS as a UDP JSON line and as a NAMED_VALUE_FLOAT).
+//!   (FSO_VIS as a UDP JSON line and as a NAMED_VALUE_FLOAT); on ArduCopter in mission mode,
+//!   fog (UDP JSON), the upload restarting the leg, judged against the re-plan itself.
 
 mod common;
 
@@ -34,12 +35,12 @@ use mavlink::dialects::common::{MavMessage, NAMED_VALUE_FLOAT_DATA};
 use serde_json::Value;
 use std::time::{Duration, Instant};
 
-/// ArduCopter mission mode, to the horizon's end, both starts. ArduCopter 4.5.7 restarts the
-/// leg it flies at every mission item stored while AUTO runs (whatever the item), so the daemon
-/// uploads no drift re-plan in flight: no "Auto mission changed" on the judge link, and the
-/// vehicle flies its legs through the deferred re-plans (flown/planned 0.68; 0.37 when each
-/// re-plan upload restarted the leg). Its tracking (53 / 65 m) is the autopilot's pace along
-/// legs timed at constant speed, short of issue 9's 5 / 15 m. See README "Flights on the real
+/// ArduCopter mission mode, to the horizon's end, both starts, and a fog re-plan. ArduCopter
+/// 4.5.7 restarts the leg it flies at every mission item stored while AUTO runs (whatever the
+/// item), so the daemon uploads no drift re-plan in flight: no "Auto mission changed" on the
+/// judge link in the matrix flights (flown/planned 0.37 when each drift upload restarted the
+/// leg). Legs are timed with ArduCopter's S-curves (issue 9's 5 / 15 m met). A link-estimate
+/// re-plan is uploaded and planned for the restart. See README "Flights on the real
 /// autopilots".
 #[test]
 fn sitl_arducopter_mission() {
