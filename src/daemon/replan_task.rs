@@ -128,6 +128,19 @@ fn refinement_wins(new_bps: f64, flying_bps: f64, gain: f64) -> bool {
     new_bps.is_finite() && flying_bps.is_finite() && new_bps > flying_bps * (1.0 + gain)
 }
 
+impl Flight {
+    /// Whether a re-plan for `reasons` solves cold (the multi-start set) instead of warm from
+    /// the flying plan: a refinement, and every re-plan uploaded in ArduPilot's AUTO. There a
+    /// refinement is never uploaded (it would restart the leg again), so the one upload must
+    /// carry the best plan: a warm fog re-plan reached 95.4 % of the cold plan's throughput in
+    /// the replan bench (2026-12-22), and the ~5 s the restart costs dwarf a cold solve's
+    /// extra tenths of a second (the state is propagated over the cold lead).
+    fn solves_cold(&self, reasons: Reasons) -> bool {
+        reasons.refine_only()
+            || (self.fw == Autopilot::Ardupilot && self.cfg.mode == RunMode::Mission)
+    }
+}
+
 /// Where and how much later a plan flown after an upload that restarts the leg (vehicle in
 /// `state` at the restart) sets off: ArduCopter brakes to its stopping point, settles, and its
 /// S-curve from rest trails a plan that sets off at `a_max` (toward up to `v_max`): the plan
@@ -213,7 +226,7 @@ impl Flight {
             self.policy.deferred(reasons);
             return None;
         }
-        let lead = if reasons.refine_only() {
+        let lead = if self.solves_cold(reasons) {
             self.lead_s.max(self.cold_lead_s)
         } else {
             self.lead_s
@@ -289,6 +302,7 @@ impl Flight {
         // A refinement solves cold (the multi-start set) and must beat what the flying plan
         // delivers over the same slots.
         let refine = reasons.refine_only();
+        let cold = self.solves_cold(reasons);
         let flying_bps = self.active.planned_throughput_after(start.tau_s);
         let gain = self.cfg.mission.replan.refine_gain;
         let phase = Arc::new(AtomicU8::new(PHASE_SOLVING));
@@ -297,7 +311,7 @@ impl Flight {
             let result = async {
                 let t = std::time::Instant::now();
                 let plan: Plan = tokio::task::spawn_blocking(move || {
-                    planner(&mission, (!refine).then_some((&prev, t_prev_s)))
+                    planner(&mission, (!cold).then_some((&prev, t_prev_s)))
                 })
                 .await
                 .map_err(|e| ReplanError::Solve(format!("planner task: {e}")))?
@@ -480,8 +494,8 @@ impl Flight {
             self.items = items;
             self.pacer.reset();
         }
-        // Keep the lead a bit above what (warm) re-plans take.
-        if d.reasons.refine_only() {
+        // Keep the lead a bit above what (warm / cold) re-plans take.
+        if self.solves_cold(d.reasons) {
             self.cold_lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
         } else {
             self.lead_s = (1.5 * latency).clamp(MIN_LEAD_S, MAX_LEAD_S);
