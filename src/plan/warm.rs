@@ -46,8 +46,17 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
     if guard {
         set.push(("hover", vec![(p.links.balance_point_m(), 0.0); p.n + 2]));
     }
+    // The warm run (and its hover guard) take plain SCA steps: from a start already near a
+    // fixed point the extrapolation's rejected trial steps are wasted solves. Measured with the
+    // replan bench (one machine, 20 re-plans): with extrapolation the solve took 693 ms median,
+    // plain 377 ms, at the same values (fog re-plans 95.40-95.42 % of the cold plan, drift
+    // re-plans 97.95 %, both ways). The cold fallback below keeps the production search.
     let search = Search::production(mission);
-    let (traj, score, best) = match best_of(&p, set, search) {
+    let warm_search = Search {
+        extrapolate: false,
+        ..search
+    };
+    let (traj, score, best) = match best_of(&p, set, warm_search) {
         Ok((t, s, b)) if b.name == "hover" && hover_beats_warm(&s, &b) => {
             // The previous plan is no longer a good start: the rest of the cold set, against
             // the hover run already in hand.

@@ -205,6 +205,10 @@ pub struct AcState {
     hold_left: Option<f64>,
     /// Whether this leg ends at a stop (a hold, a turn too sharp to blend, the last leg).
     stops: bool,
+    /// The next leg's S-curve at `speed`, once asked for on this leg (it depends on nothing
+    /// that changes before the switch; rebuilding it every step cost most of a re-plan's
+    /// item build).
+    next_prof: Option<LegProfile>,
     pub done: bool,
 }
 
@@ -244,6 +248,7 @@ impl AcState {
                 speed: v,
                 hold_left: None,
                 stops: false,
+                next_prof: None,
                 done: legs.is_empty(),
             };
             x.stops = stops_at_end(k, legs, &x);
@@ -270,6 +275,7 @@ impl AcState {
             speed: v,
             hold_left: None,
             stops: false,
+            next_prof: None,
             done: false,
         };
         x.stops = stops_at_end(k, &with, &x);
@@ -280,6 +286,7 @@ impl AcState {
         }
         x.t = 0.0;
         x.leg = x.leg.saturating_sub(1);
+        x.next_prof = None;
         x
     }
 }
@@ -355,6 +362,7 @@ pub fn ac_step(k: &AcKinematics, legs: &[Leg], x: &mut AcState) {
         };
         x.leg += 1;
         x.hold_left = None;
+        x.next_prof = None;
         x.stops = stops_at_end(k, legs, x);
         return;
     }
@@ -363,7 +371,9 @@ pub fn ac_step(k: &AcKinematics, legs: &[Leg], x: &mut AcState) {
         return;
     };
     if x.next.is_none() && x.this.tau >= x.this.prof.decel_start() {
-        let np = LegProfile::new(next_leg.length_m, x.speed, x.speed, &lim);
+        let np = *x
+            .next_prof
+            .get_or_insert_with(|| LegProfile::new(next_leg.length_m, x.speed, x.speed, &lim));
         if x.this.prof.end() - x.this.tau <= np.accel_end() + 1e-9 {
             x.next = Some(Running { prof: np, tau: 0.0 });
         }
@@ -380,6 +390,7 @@ pub fn ac_step(k: &AcKinematics, legs: &[Leg], x: &mut AcState) {
                 tau: n.tau,
             };
             x.next = None;
+            x.next_prof = None;
             x.speed = v;
             x.leg += 1;
             x.stops = stops_at_end(k, legs, x);
