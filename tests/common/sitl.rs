@@ -975,7 +975,9 @@ impl Link {
 
     /// The pilot's takeoff to `height_m` above home: ArduCopter GUIDED + arm + NAV_TAKEOFF;
     /// PX4 arm + NAV_TAKEOFF (AUTO.TAKEOFF to an AMSL altitude). Waits (bounded) until the
-    /// vehicle is within 1 m of the height.
+    /// vehicle is within 1 m of the height (ArduCopter), or has left AUTO.TAKEOFF within 2 m of
+    /// it (PX4: the takeoff ends once within NAV_MC_ALT_RAD = 0.8 m and AUTO.LOITER then holds
+    /// where it ended; seen holding at 18.93 m after a takeoff to 20 m in CI on 2026-12-22).
     pub fn takeoff(&self, height_m: f64) -> Result<(), String> {
         if self.stack == Stack::ArduCopter {
             self.set_mode(Mode::Guided)?;
@@ -1002,10 +1004,16 @@ impl Link {
                 tail_vec(&self.statustexts(), 5)
             ));
         }
-        wait_for(Duration::from_secs(40), || {
-            self.height().filter(|h| *h > height_m - 1.0).map(|_| ())
-        })
-        .ok_or_else(|| {
+        let climbed = || match self.stack {
+            Stack::ArduCopter => self.height().is_some_and(|h| h > height_m - 1.0),
+            Stack::Px4 => {
+                self.height().is_some_and(|h| h > height_m - 2.0)
+                    && self
+                        .custom_mode()
+                        .is_some_and(|c| c != self.stack.custom_mode(Mode::Takeoff))
+            }
+        };
+        wait_for(Duration::from_secs(40), || climbed().then_some(())).ok_or_else(|| {
             format!(
                 "takeoff to {height_m} m not reached: height {:?}, armed {}, texts {:?}",
                 self.height(),
