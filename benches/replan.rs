@@ -179,12 +179,19 @@ fn main() {
             n_items.push(items.len() as f64);
             // For comparison (not part of the latency): the cold multi-start solve.
             let tc = Instant::now();
-            let cold_bps = match skyrelay::plan::make_plan(&m) {
+            let winner = |p: &skyrelay::trajectory::Plan| {
+                p.summary
+                    .starts
+                    .iter()
+                    .find(|s| s.best)
+                    .map_or("-".to_string(), |s| s.name.clone())
+            };
+            let (cold_bps, cold_best) = match skyrelay::plan::make_plan(&m) {
                 Ok(c) => {
                     cold.push(tc.elapsed().as_secs_f64() * 1e3);
-                    c.summary.avg_throughput_bps
+                    (c.summary.avg_throughput_bps, winner(&c))
                 }
-                Err(_) => f64::NAN,
+                Err(_) => (f64::NAN, "-".to_string()),
             };
             per_trigger.push((
                 drift,
@@ -193,13 +200,15 @@ fn main() {
             ));
             println!(
                 "re-plan {k:>2} {:<5} tau {tau:>5.1} s: solve {:>6.1} ms, {:>2} SCA its, \
-                 {:.5e} bit/s ({:.2} % of cold), total {:>6.1} ms",
+                 {:.5e} bit/s ({:.2} % of cold), total {:>6.1} ms, kept {} (cold: {})",
                 if drift { "drift" } else { "fog" },
                 ms(t0, t1),
                 ap.plan.summary.iterations,
                 ap.plan.summary.avg_throughput_bps,
                 100.0 * ap.plan.summary.avg_throughput_bps / cold_bps,
-                ms(t0, t4)
+                ms(t0, t4),
+                winner(&ap.plan),
+                cold_best
             );
         }
         if total.is_empty() {
