@@ -1815,14 +1815,13 @@ impl Bounds {
             // the plan's clock from MISSION_CURRENT leaving the start waypoint: 3 runs of both
             // starts 00:55-01:40 UTC 2026-12-22 (load average 4-6), no re-plan, 0 leg restarts:
             // --arm 1.87-1.94 / 3.31-3.36 m, ratio 0.985-0.986; pilot 3.00-3.74 / 4.31-4.98 m,
-            // 0.973-0.978. Asserted: the max and ratio goals, the mean with 1 m over the goal
-            // for a loaded CI machine. Constant-speed legs (52.8-53.3 / 64.8-65.6 m, 0.68) fail
-            // all three; a crawl (every re-plan upload restarting the leg) scored 0.37.
-            (Stack::ArduCopter, FlyMode::Mission) => Bounds {
-                mean_m: gm + 1.0,
-                max_m: gx,
-                ratio: mode.ratio_goal(),
-            },
+            // 0.973-0.978. Since the restart-aware start (session 8), in CI 2026-12-22 at
+            // fc3bf15 and a9dc498 (load 2-3), judged on the vehicle's clock: --arm 1.79-1.88 /
+            // 3.18-3.84 m, pilot 2.24-2.26 / 3.60-3.77 m, ratio 0.983-0.986. Asserted: the
+            // goals (5 / 15 m, 95 %; the mean had 1 m over the goal until then). Constant-speed
+            // legs (52.8-53.3 / 64.8-65.6 m, 0.68) fail all three; a crawl (every re-plan upload
+            // restarting the leg) scored 0.37.
+            (Stack::ArduCopter, FlyMode::Mission) => goal,
         }
     }
 }
