@@ -1975,6 +1975,26 @@ impl Flight {
         (code, summary)
     }
 
+    /// Mission mode, after the daemon has ended: waits (bounded by `timeout`) until the judge
+    /// link's vehicle clock has passed the first plan's end. The daemon ends at the horizon on
+    /// its own clock and commands nothing there in mission mode; the vehicle flies the rest of
+    /// its mission on its own clock, which on PX4 SIH lags the wall when the machine is loaded
+    /// (0.924 / 0.951 in CI at 0b8af37 with a concurrent build: the judge's record then ended
+    /// 2 slots early on the vehicle's clock, covered 38 of 40 slots and scored 0.89-0.90).
+    /// Returns whether it got there.
+    pub fn await_vehicle_clock_end(&self, timeout: Duration) -> bool {
+        let Some(epoch) = self.daemon.plan_epoch() else {
+            return false;
+        };
+        let end = epoch + Duration::from_secs_f64(self.plan.end_s());
+        wait_for(timeout, || {
+            let clock = self.link.vehicle_clock(epoch)?;
+            let (_, last) = *self.link.boot_stamps().last()?;
+            (clock(last)? >= end).then_some(())
+        })
+        .is_some()
+    }
+
     /// Tracking from the test's telemetry over the first plan (to `to_s` or its end).
     pub fn tracking(&self, to_s: f64) -> Option<Tracking> {
         let epoch = self.daemon.plan_epoch()?;
@@ -2132,6 +2152,9 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         fl.pilot_start();
     }
     let (code, summary) = fl.finish();
+    if mode == FlyMode::Mission && !fl.await_vehicle_clock_end(Duration::from_secs(15)) {
+        println!("{test}: the vehicle's clock did not reach the plan's end within 15 s");
+    }
     // Judged against the first plan only: up to the first re-plan taking over, if any.
     let to_s = first_replan_s(&summary).unwrap_or(f64::INFINITY);
     let tr = fl.tracking(to_s);
