@@ -189,7 +189,12 @@ fn run_without_a_vehicle_logs_notifies_and_exits_2() {
     let mut got = Vec::new();
     while let Ok(n) = sd.recv(&mut buf) {
         got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
-        if got.iter().any(|s| s == "WATCHDOG=1") && got.iter().any(|s| s == "READY=1") {
+        // All three, in whatever order they come (CI at a459a83 saw READY and WATCHDOG
+        // before the first STATUS on a loaded machine). Bounded by the socket's read timeout.
+        if got.iter().any(|s| s == "WATCHDOG=1")
+            && got.iter().any(|s| s == "READY=1")
+            && got.iter().any(|s| s.starts_with("STATUS="))
+        {
             break;
         }
     }
