@@ -1976,17 +1976,17 @@ impl Flight {
     }
 
     /// Mission mode, after the daemon has ended: waits (bounded by `timeout`) until the judge
-    /// link's vehicle clock has passed the first plan's end. The daemon ends at the horizon on
+    /// link's vehicle clock has passed the horizon (`horizon_s` after the plan's epoch). The daemon ends at the horizon on
     /// its own clock and commands nothing there in mission mode; the vehicle flies the rest of
     /// its mission on its own clock, which on PX4 SIH lags the wall when the machine is loaded
     /// (0.924 / 0.951 in CI at 0b8af37 with a concurrent build: the judge's record then ended
     /// 2 slots early on the vehicle's clock, covered 38 of 40 slots and scored 0.89-0.90).
     /// Returns whether it got there.
-    pub fn await_vehicle_clock_end(&self, timeout: Duration) -> bool {
+    pub fn await_vehicle_clock_end(&self, horizon_s: f64, timeout: Duration) -> bool {
         let Some(epoch) = self.daemon.plan_epoch() else {
             return false;
         };
-        let end = epoch + Duration::from_secs_f64(self.plan.end_s());
+        let end = epoch + Duration::from_secs_f64(horizon_s);
         wait_for(timeout, || {
             let clock = self.link.vehicle_clock(epoch)?;
             let (_, last) = *self.link.boot_stamps().last()?;
@@ -2152,11 +2152,18 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         fl.pilot_start();
     }
     let (code, summary) = fl.finish();
-    if mode == FlyMode::Mission && !fl.await_vehicle_clock_end(Duration::from_secs(15)) {
-        println!("{test}: the vehicle's clock did not reach the plan's end within 15 s");
+    // Mission mode: the record runs on to the horizon on the vehicle's clock, and tracking
+    // ends there (the plan's rows past the horizon are its terminal slots, which the
+    // mission's last waypoint does not fly: a459a83 tracked them, 5.3-5.8 m max).
+    let horizon_s = load_mission(&fl.mission_file).horizon.duration_s;
+    if mode == FlyMode::Mission && !fl.await_vehicle_clock_end(horizon_s, Duration::from_secs(15)) {
+        println!("{test}: the vehicle's clock did not reach the horizon within 15 s");
     }
     // Judged against the first plan only: up to the first re-plan taking over, if any.
-    let to_s = first_replan_s(&summary).unwrap_or(f64::INFINITY);
+    let mut to_s = first_replan_s(&summary).unwrap_or(f64::INFINITY);
+    if mode == FlyMode::Mission {
+        to_s = to_s.min(horizon_s);
+    }
     let tr = fl.tracking(to_s);
     fl.print_tracking(&tr, &summary);
     assert_eq!(code, Some(0), "{test}: exit code\n{}", fl.explain());
