@@ -107,6 +107,22 @@ def restarts_since(t):
     return [x for (tt, x) in texts if tt >= t and x.startswith("Auto mission changed")]
 
 
+def speed():
+    """Horizontal ground speed from the last GLOBAL_POSITION_INT, m/s."""
+    p = pos[0]
+    return math.hypot(p.vx, p.vy) / 100.0 if p else float("nan")
+
+
+def profile(secs, every=0.25):
+    """Speeds sampled every `every` seconds for `secs` seconds, m/s."""
+    out = []
+    t0 = time.time()
+    while time.time() - t0 < secs:
+        pump(every)
+        out.append(round(speed(), 1))
+    return out
+
+
 def fly(base):
     """Once arming is accepted (then disarm): upload `base`, arm in GUIDED, AUTO, MISSION_START."""
     while True:
@@ -206,18 +222,6 @@ def phase_speed():
                 return True
         return False
 
-    def speed():
-        p = pos[0]
-        return math.hypot(p.vx, p.vy) / 100.0 if p else float("nan")
-
-    def profile(secs):
-        out = []
-        t0 = time.time()
-        while time.time() - t0 < secs:
-            pump(0.25)
-            out.append(round(speed(), 1))
-        return out
-
     def partial(items, k):
         m.mav.mission_write_partial_list_send(TS, TC, k, k, 0)
         t0 = time.time()
@@ -261,18 +265,6 @@ def phase_stop():
         pump(0.2)
     assert cur[0] is not None and cur[0] >= 6, "never flew to 6"
 
-    def speed():
-        p = pos[0]
-        return math.hypot(p.vx, p.vy) / 100.0 if p else float("nan")
-
-    def profile(secs):
-        out = []
-        t1 = time.time()
-        while time.time() - t1 < secs:
-            pump(0.5)
-            out.append(round(speed(), 1))
-        return out
-
     j = cur[0]
     # home, wp 1 .. : NAV items at odd seqs, the last item (seq j) a DO_CHANGE_SPEED
     short = [base[0]]
@@ -281,17 +273,17 @@ def phase_stop():
         if len(short) < j:
             short.append(spd(len(short), 8.0))
     short.append(spd(len(short), 8.0))
-    t = time.time(); r = upload(short); v = profile(6)
+    t = time.time(); r = upload(short); v = profile(6, 0.5)
     print(f"CASE stop: flying NAV {j}, uploaded {len(short)} items (seq {j} a DO, none after):",
           "ack", r, "texts", restarts_since(t), "speed", v, "current", cur[0], flush=True)
     m.mav.mission_set_current_send(TS, TC, 1)
-    t = time.time(); v = profile(6)
+    t = time.time(); v = profile(6, 0.5)
     print("CASE stop: after MISSION_SET_CURRENT 1: speed", v, "current", cur[0], flush=True)
     r = cmd(300, [0, 0, 0, 0, 0, 0, 0])
-    v = profile(8)
+    v = profile(8, 0.5)
     print("CASE stop: MISSION_START ->", r, "speed", v, "current", cur[0], flush=True)
     r = cmd(300, [0, 0, 0, 0, 0, 0, 0])
-    t = time.time(); v = profile(4)
+    t = time.time(); v = profile(4, 0.5)
     print("CASE stop: MISSION_START while running ->", r, "restarts", len(restarts_since(t)),
           "speed", v, "current", cur[0], flush=True)
     set_mode(6)

@@ -329,6 +329,18 @@ impl Gcs {
         self.conn.send(&gcs_header(), &m).await.unwrap();
     }
 
+    /// MISSION_SET_CURRENT `seq` (the message, not the command).
+    async fn set_current(&self, seq: u16) {
+        self.send(MavMessage::MISSION_SET_CURRENT(
+            mav::MISSION_SET_CURRENT_DATA {
+                seq,
+                target_system: self.target.0,
+                target_component: self.target.1,
+            },
+        ))
+        .await;
+    }
+
     async fn until<T>(
         &self,
         timeout: Duration,
@@ -542,14 +554,7 @@ async fn px4_mock_boots_in_hold_and_refuses_what_px4_1_14_refuses() {
         Some(MAV_RESULT_UNSUPPORTED),
         "1.14 has only MISSION_SET_CURRENT"
     );
-    g.send(MavMessage::MISSION_SET_CURRENT(
-        mav::MISSION_SET_CURRENT_DATA {
-            seq: 1,
-            target_system: 1,
-            target_component: 1,
-        },
-    ))
-    .await;
+    g.set_current(1).await;
     let seq = g
         .until(Duration::from_secs(3), |m| match m {
             MavMessage::MISSION_CURRENT(c) if c.seq != 0 => Some(c.seq),
@@ -723,14 +728,7 @@ async fn ardupilot_mock_reports_the_nav_command_as_current() {
         c.seq, 4,
         "MISSION_CURRENT names the NAV item after the DO item"
     );
-    g.send(MavMessage::MISSION_SET_CURRENT(
-        mav::MISSION_SET_CURRENT_DATA {
-            seq: 3,
-            target_system: 1,
-            target_component: 1,
-        },
-    ))
-    .await;
+    g.set_current(3).await;
     let echo = g.mission_current().await;
     assert_eq!(echo.seq, 3, "the message is echoed");
     let next = g.mission_current().await;
@@ -929,14 +927,7 @@ async fn ardupilot_mock_a_failed_restart_ends_the_mission_until_mission_start() 
         slowest < 0.5,
         "still {slowest:.1} m/s: the mission did not end"
     );
-    g.send(MavMessage::MISSION_SET_CURRENT(
-        mav::MISSION_SET_CURRENT_DATA {
-            seq: 1,
-            target_system: 1,
-            target_component: 1,
-        },
-    ))
-    .await;
+    g.set_current(1).await;
     let t = std::time::Instant::now();
     let mut fastest: f64 = 0.0;
     while t.elapsed() < Duration::from_secs(3) {

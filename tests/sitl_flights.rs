@@ -181,11 +181,7 @@ fn takeover(stack: Stack, test: &str) {
     let Some(mut fl) = Flight::start(stack, FlyMode::Guided, Start::Arm, &[], test) else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(8.0);
     let t_switch = Instant::now();
     fl.link
         .set_mode(Mode::Brake)
@@ -284,11 +280,7 @@ fn sigterm_mid_flight(stack: Stack, mode: FlyMode, test: &str) {
     let Some(mut fl) = Flight::start(stack, mode, Start::Arm, &[], test) else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(10.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(10.0);
     sigterm_now(&mut fl, "flight");
 }
 
@@ -304,11 +296,7 @@ fn arducopter_wind_drift_then_sigterm(test: &str) {
     else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(2.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(2.0);
     let wind_s = fl.daemon.plan_time().unwrap_or(2.0);
     assert!(
         fl.link.set_param("SIM_WIND_DIR", 90.0) && fl.link.set_param("SIM_WIND_SPD", 10.0),
@@ -512,6 +500,20 @@ fn px4_sigterm_before_flight(test: &str) {
 const DRIFT_M: f64 = 25.0;
 const DRIFT_HOLD_S: f64 = 3.0;
 
+/// The first re-plan whose reason names `what`; panics naming the test when there is none.
+fn first_replan_with(fl: &Flight, summary: &Value, what: &str) -> Value {
+    replans_with(summary, what)
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| {
+            panic!(
+                "{}: no {what} re-plan: {summary}\n{}",
+                fl.test,
+                fl.explain()
+            )
+        })
+}
+
 fn replans_with(summary: &Value, what: &str) -> Vec<Value> {
     summary["replans"]
         .as_array()
@@ -531,11 +533,7 @@ fn px4_drift_replan(test: &str) {
     let Some(mut fl) = Flight::start(Stack::Px4, FlyMode::Guided, Start::Arm, &[], test) else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(5.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(5.0);
     assert!(
         fl.link.set_param("MPC_XY_VEL_MAX", 4.0),
         "{test}: PARAM_SET MPC_XY_VEL_MAX not echoed"
@@ -611,23 +609,14 @@ fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
     ) else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(8.0);
     let t_sent = Instant::now();
     let sent_s = fl.daemon.plan_time().unwrap();
     inject(&fl);
     let (code, _) = fl.finish();
     let summary = fl.daemon.summary().unwrap_or_default();
-    let fog = replans_with(&summary, "visibility");
-    assert!(
-        !fog.is_empty(),
-        "{test}: no visibility re-plan: {summary}\n{}",
-        fl.explain()
-    );
-    let at = fog[0]["at_s"].as_f64().unwrap();
+    let fog = first_replan_with(&fl, &summary, "visibility");
+    let at = fog["at_s"].as_f64().unwrap();
     let epoch = fl.daemon.plan_epoch().expect("plan epoch");
     let (mut dv, mut dp, mut n) = (0.0, 0.0, 0);
     for (t, p) in fl.link.positions() {
@@ -681,24 +670,15 @@ fn arducopter_mission_fog_replan(test: &str) {
     ) else {
         return;
     };
-    assert!(
-        fl.daemon.wait_plan_time(8.0, Duration::from_secs(150)),
-        "{test}: never flying\n{}",
-        fl.explain()
-    );
+    fl.wait_flying(8.0);
     let sent_s = fl.daemon.plan_time().unwrap();
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     sock.send_to(b"{\"FSO_VIS\": 0.2}\n", ("127.0.0.1", port))
         .unwrap();
     let (code, summary) = fl.finish();
-    let fog = replans_with(&summary, "visibility");
-    assert!(
-        !fog.is_empty(),
-        "{test}: no visibility re-plan: {summary}\n{}",
-        fl.explain()
-    );
-    let at = fog[0]["at_s"].as_f64().unwrap();
-    let items = fog[0]["items_uploaded"].as_u64().unwrap_or(0) as usize;
+    let fog = first_replan_with(&fl, &summary, "visibility");
+    let at = fog["at_s"].as_f64().unwrap();
+    let items = fog["items_uploaded"].as_u64().unwrap_or(0) as usize;
     let path = summary["flight_record"].as_str().expect("flight_record");
     let record: Value = serde_json::from_str(&std::fs::read_to_string(path).expect("flight.json"))
         .expect("flight.json parses");

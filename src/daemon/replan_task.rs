@@ -136,8 +136,13 @@ impl Flight {
     /// the replan bench (2026-12-22), and the ~5 s the restart costs dwarf a cold solve's
     /// extra tenths of a second (the state is propagated over the cold lead).
     fn solves_cold(&self, reasons: Reasons) -> bool {
-        reasons.refine_only()
-            || (self.fw == Autopilot::Ardupilot && self.cfg.mode == RunMode::Mission)
+        reasons.refine_only() || self.ardupilot_auto()
+    }
+
+    /// Mission mode on ArduPilot: every item stored while AUTO flies restarts the current NAV
+    /// command.
+    fn ardupilot_auto(&self) -> bool {
+        self.fw == Autopilot::Ardupilot && self.cfg.mode == RunMode::Mission
     }
 }
 
@@ -213,8 +218,7 @@ impl Flight {
         }
         let speed = self.measured.map_or(f64::NAN, |m| m.vel[0].hypot(m.vel[1]));
         let mission_mode = self.cfg.mode == RunMode::Mission;
-        // ArduCopter restarts the current NAV command at every item stored in AUTO.
-        let ap_mission = self.fw == Autopilot::Ardupilot && mission_mode;
+        let ap_mission = self.ardupilot_auto();
         let restarts = upload_restarts_leg(self.fw, mission_mode, speed);
         if !reasons.worth_a_restart() && (restarts || (ap_mission && reasons.refine_only())) {
             // Mid-leg that costs the vehicle its speed; a drift (its own pace along the legs)

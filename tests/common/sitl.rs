@@ -1962,6 +1962,17 @@ impl Flight {
         }
     }
 
+    /// Waits (bounded, 150 s) until the daemon's plan clock reads `t_s`; panics naming the
+    /// test when it never does.
+    pub fn wait_flying(&self, t_s: f64) {
+        assert!(
+            self.daemon.wait_plan_time(t_s, Duration::from_secs(150)),
+            "{}: never flying\n{}",
+            self.test,
+            self.explain()
+        );
+    }
+
     /// Waits for the daemon to end (bounded), returns (code, summary).
     pub fn finish(&mut self) -> (Option<i32>, Value) {
         let (code, timed_out) = self.daemon.wait(Duration::from_secs(200));
@@ -1976,12 +1987,12 @@ impl Flight {
     }
 
     /// Mission mode, after the daemon has ended: waits (bounded by `timeout`) until the judge
-    /// link's vehicle clock has passed the horizon (`horizon_s` after the plan's epoch). The daemon ends at the horizon on
-    /// its own clock and commands nothing there in mission mode; the vehicle flies the rest of
-    /// its mission on its own clock, which on PX4 SIH lags the wall when the machine is loaded
-    /// (0.924 / 0.951 in CI at 0b8af37 with a concurrent build: the judge's record then ended
-    /// 2 slots early on the vehicle's clock, covered 38 of 40 slots and scored 0.89-0.90).
-    /// Returns whether it got there.
+    /// link's vehicle clock has passed the horizon (`horizon_s` after the plan's epoch). The
+    /// daemon ends at the horizon on its own clock and commands nothing there in mission mode;
+    /// the vehicle flies the rest of its mission on its own clock, which on PX4 SIH lags the
+    /// wall when the machine is loaded (0.924 / 0.951 in CI at 0b8af37 with a concurrent build:
+    /// the judge's record then ended 2 slots early on the vehicle's clock, covered 38 of 40
+    /// slots and scored 0.89-0.90). Returns whether it got there.
     pub fn await_vehicle_clock_end(&self, horizon_s: f64, timeout: Duration) -> bool {
         let Some(epoch) = self.daemon.plan_epoch() else {
             return false;
@@ -2152,16 +2163,16 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         fl.pilot_start();
     }
     let (code, summary) = fl.finish();
-    // Mission mode: the record runs on to the horizon on the vehicle's clock, and tracking
-    // ends there (the plan's rows past the horizon are its terminal slots, which the
-    // mission's last waypoint does not fly: a459a83 tracked them, 5.3-5.8 m max).
-    let horizon_s = load_mission(&fl.mission_file).horizon.duration_s;
-    if mode == FlyMode::Mission && !fl.await_vehicle_clock_end(horizon_s, Duration::from_secs(15)) {
-        println!("{test}: the vehicle's clock did not reach the horizon within 15 s");
-    }
     // Judged against the first plan only: up to the first re-plan taking over, if any.
     let mut to_s = first_replan_s(&summary).unwrap_or(f64::INFINITY);
     if mode == FlyMode::Mission {
+        // The record runs on to the horizon on the vehicle's clock, and tracking ends there
+        // (the plan's rows past the horizon are its terminal slots, which the mission's last
+        // waypoint does not fly: with a459a83 the judge tracked them, 5.3-5.8 m max).
+        let horizon_s = load_mission(&fl.mission_file).horizon.duration_s;
+        if !fl.await_vehicle_clock_end(horizon_s, Duration::from_secs(15)) {
+            println!("{test}: the vehicle's clock did not reach the horizon within 15 s");
+        }
         to_s = to_s.min(horizon_s);
     }
     let tr = fl.tracking(to_s);
