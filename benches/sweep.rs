@@ -110,14 +110,8 @@ fn main() {
                     let c_sca: usize = rep.coarse.iter().map(|s| s.convergence.len()).sum();
                     // Interior-point work in N = 200 equivalents (an IPM iteration's cost is
                     // linear in N): load-independent, comparable across the coarse levels.
-                    let work: f64 = rep
-                        .coarse
-                        .iter()
-                        .chain(&rep.starts)
-                        .map(|s| {
-                            s.ipm_iterations.iter().sum::<u32>() as f64 * s.slots as f64 / 200.0
-                        })
-                        .sum();
+                    let work: f64 = rep.coarse.iter().chain(&rep.starts).map(work_of).sum();
+                    let (chain, winner) = chains(&rep);
                     let coarse = if rep.coarse.is_empty() {
                         String::new()
                     } else {
@@ -127,7 +121,7 @@ fn main() {
                         )
                     };
                     println!(
-                        "{head} {:>11.4e} {:>9.0} ms conv {} SCA its {sca} IPM its {ipm}{coarse} work {work:.0} | {}",
+                        "{head} {:>11.4e} {:>9.0} ms conv {} SCA its {sca} IPM its {ipm}{coarse} work {work:.0} chain {chain:.0} winner's chain {winner:.0} | {}",
                         p.summary.avg_throughput_bps,
                         t.elapsed().as_secs_f64() * 1e3,
                         p.summary.converged,
@@ -214,4 +208,30 @@ fn main() {
             seeds.len()
         );
     }
+}
+
+/// Interior-point work (N = 200 equivalents) of one start's record.
+fn work_of(s: &skyrelay::plan::StartReport) -> f64 {
+    s.ipm_iterations.iter().sum::<u32>() as f64 * s.slots as f64 / 200.0
+}
+
+/// Lower bounds on the wall time that pruning and parallelism alone could reach, in work
+/// units: summed over the levels (coarse levels and the mission's own slots, told apart by
+/// their slot counts), the longest start's work (no core count or pruning rule removes it: the
+/// start that creeps longest has to run its iterations one after the other), and the eventual
+/// winner's own work (an oracle that ran only the winner).
+fn chains(rep: &skyrelay::plan::PlanReport) -> (f64, f64) {
+    let all: Vec<&skyrelay::plan::StartReport> = rep.coarse.iter().chain(&rep.starts).collect();
+    let mut levels: Vec<usize> = all.iter().map(|s| s.slots).collect();
+    levels.dedup();
+    let (mut chain, mut winner) = (0.0, 0.0);
+    for n in levels {
+        let level = all.iter().filter(|s| s.slots == n);
+        chain += level.clone().map(|s| work_of(s)).fold(0.0, f64::max);
+        winner += level
+            .filter(|s| Some(s.name) == rep.best)
+            .map(|s| work_of(s))
+            .sum::<f64>();
+    }
+    (chain, winner)
 }

@@ -15,7 +15,7 @@ pub(crate) mod subproblem;
 pub mod sweep;
 mod warm;
 
-pub(crate) use multistart::StartReport;
+pub use multistart::StartReport;
 pub use warm::{
     make_plan_warm, GUARD_MARGIN, GUARD_SNR_DB, GUARD_VISIBILITY_REL, WARM_BLEND_SLOTS,
 };
