@@ -1798,6 +1798,13 @@ impl Bounds {
         // 28.3-28.4 m, ratio 0.835.
         match (stack, mode) {
             (Stack::ArduCopter, FlyMode::Guided) => goal,
+            // PX4 guided keeps a 5 m max over the 3 m goal: since the plan's clock starts at
+            // the start point (session 9) CI at fc3bf15, c3c115b and 7d30757 and four flights
+            // 2026-12-22 11:25-11:30 UTC read 1.19-2.54 m, but the whole binary on a slow host
+            // (machine-speed reference 160-197 ms, 11:44-11:50 UTC) read 1.11 / 3.91 m on --arm, with
+            // SIH's lockstep clock lagging the setpoint stream's (its mission flights there:
+            // 2.7 / 9-12 m on the wall clock, 0.8-1.0 / 2.8-3.2 m on the vehicle's). Asserting
+            // the goal (tried in d45bfbb) would fail CI on that simulator artefact.
             (Stack::Px4, FlyMode::Guided) => Bounds {
                 mean_m: gm,
                 max_m: 5.0,
