@@ -30,6 +30,13 @@ const LIMIT_MARGIN: f64 = 1e-4;
 /// was tried: it saves ~5 % of the IPM iterations but its solutions overstate the objective by
 /// up to 3e-5, so the SCA record was no longer monotone. Not worth it.)
 const GAP_TOL: f64 = 1e-6;
+/// Interior-point iterations per subproblem at most. The subproblems take 17–30 (the bundled
+/// missions and the sweep's seeds 1–32 never reach 100), but on sweep seed 118 (P2, unlimited
+/// buffer, N = 903, visibility 0.339 km) the mission's own slots linearised at the coarse
+/// stage's optimum need 229: a cap of 100 stopped the solve AlmostSolved, far from its optimum
+/// (surrogate 2.78e7 against 3.00e7 bit/s), the SCA took that lower objective for its fixed point
+/// and the plan ended at 0.968 of its reference; with 500 it reaches 1.014 of it.
+const MAX_IPM_ITERATIONS: u32 = 500;
 /// Penalty on the elastic slacks, relative to the objective weight of t_D. Any value > 1 makes
 /// the penalty exact: a slot whose bound is negative then carries t = 0.
 const ELASTIC_PENALTY: f64 = 10.0;
@@ -400,7 +407,7 @@ impl<'a> Subproblem<'a> {
             &a,
             &rows.b,
             &rows.cones,
-            settings(100, GAP_TOL, false)?,
+            settings(MAX_IPM_ITERATIONS, GAP_TOL, false)?,
         )
         .map_err(|e| PlanError::Solver(format!("SCA subproblem: {e}")))?;
         Ok(Subproblem {
