@@ -3,7 +3,8 @@
 //! The subproblem's data are assembled ONCE with a fixed sparsity pattern; between iterations
 //! only the linearisation coefficients change, written in place with `update_A` / `update_b`
 //! (presolve is off so updates are always accepted; an unlimited buffer simply has no upper-bound
-//! rows, so no infinity ever enters b). Units: km, km/slot, km/slot², Mbit/s, Mbit.
+//! rows, so no infinity ever enters b). Units: km, km/slot, km/slot², Mbit/s, and the queue in
+//! [`queue_unit_mbit`] (a mission's own unit of at least 1 Mbit).
 //!
 //! Rate bounds (both global under-estimators that are tight at the linearisation point, so the
 //! previous solution stays feasible and the SCA objective cannot decrease):
@@ -30,12 +31,10 @@ const LIMIT_MARGIN: f64 = 1e-4;
 /// was tried: it saves ~5 % of the IPM iterations but its solutions overstate the objective by
 /// up to 3e-5, so the SCA record was no longer monotone. Not worth it.)
 const GAP_TOL: f64 = 1e-6;
-/// Interior-point iterations per subproblem at most. The subproblems take 17–30 (the bundled
-/// missions and the sweep's seeds 1–32 never reach 100), but on sweep seed 118 (P2, unlimited
-/// buffer, N = 903, visibility 0.339 km) the mission's own slots linearised at the coarse
-/// stage's optimum need 229: a cap of 100 stopped the solve AlmostSolved, far from its optimum
-/// (surrogate 2.78e7 against 3.00e7 bit/s), the SCA took that lower objective for its fixed point
-/// and the plan ended at 0.968 of its reference; with 500 it reaches 1.014 of it.
+/// Interior-point iterations per subproblem at most. The subproblems take 17–30; a cap of 100
+/// once stopped a badly scaled one (sweep seed 118 with the queue in Mbit, which needed 229)
+/// AlmostSolved far from its optimum, and the SCA took that lower objective for its fixed point.
+/// The queue's unit ([`queue_unit_mbit`]) removed the cause; the higher cap stays as a margin.
 const MAX_IPM_ITERATIONS: u32 = 500;
 /// Penalty on the elastic slacks, relative to the objective weight of t_D. Any value > 1 makes
 /// the penalty exact: a slot whose bound is negative then carries t = 0.
@@ -138,6 +137,29 @@ pub(crate) struct Subproblem<'a> {
     rf: Vec<RfCone>,
     /// Scale of the rotated cone's second side, Mbit/s (order of the largest RF rate).
     u0: f64,
+    /// The queue's unit in the solver, Mbit ([`queue_unit_mbit`]).
+    #[cfg_attr(not(test), allow(dead_code))]
+    q_unit: f64,
+}
+
+/// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
+/// the delay limit's L_req·δt·R_max, or half the horizon's data N·δt·R_max/2, whichever is
+/// least, with R_max the larger of the FSO rate above S and the RF rate above D — and at least
+/// 1 Mbit. With Q in Mbit a long delay-tolerant horizon put Q at 1e4 and more beside positions of
+/// order 1 km: on sweep seed 118 (P2, N = 903, unlimited buffer) the subproblems then took
+/// 60–250 interior-point iterations and stopped "Solved" with their objective still 20 % from
+/// its optimum, and the plan ended at 0.968 of its reference (0.85 of what it reaches now). A
+/// fixed Gbit unit did as well there but cost sweep seed 25 (Q of a few Mbit) 0.5 %.
+fn queue_unit_mbit(p: &Problem) -> f64 {
+    let r_max = p.links.r_fso(0.0, 0.0).max(p.links.r_rf(p.links.l_m, 0.0)) / 1e6;
+    let mut range = r_max * p.dt * p.n as f64 / 2.0;
+    if let Some(lq) = p.lq {
+        range = range.min(lq);
+    }
+    if let Some(l) = p.lreq {
+        range = range.min(l * p.dt * r_max);
+    }
+    (range / 10.0).max(1.0)
 }
 
 /// FSO tangent in solver units at (x, y) km: (a Mbit/s, b Mbit/s per km).
@@ -213,10 +235,11 @@ impl<'a> Subproblem<'a> {
         // no column and the recursion no row (a tenth of the KKT system). `ts_of(k)` is t_S[k]
         // as (entries, constant).
         let dt = p.dt;
+        let qs = queue_unit_mbit(p);
         let ts_of = |k: usize| -> (Vec<(usize, f64)>, f64) {
-            let mut e = vec![(v.q[k], 1.0 / dt)];
+            let mut e = vec![(v.q[k], qs / dt)];
             if k >= 2 {
-                e.push((v.q[k - 1], -1.0 / dt));
+                e.push((v.q[k - 1], -qs / dt));
                 e.push((v.td[k], 1.0));
             }
             (e, if k == 1 { -p.q0 / dt } else { 0.0 })
@@ -234,7 +257,7 @@ impl<'a> Subproblem<'a> {
             }
             rows.nonneg(&[(v.q[k], -1.0)], 0.0);
             if let Some(lq) = p.lq {
-                rows.nonneg(&[(v.q[k], 1.0)], lq);
+                rows.nonneg(&[(v.q[k], qs)], lq);
             }
         }
         if let Some(lreq) = p.lreq {
@@ -243,7 +266,7 @@ impl<'a> Subproblem<'a> {
             let mut e = Vec::with_capacity(2 * n);
             for k in 1..=n {
                 let c = if k == n { 1.0 - lreq } else { 1.0 };
-                e.push((v.q[k], c));
+                e.push((v.q[k], c * qs));
                 if k >= 2 {
                     e.push((v.td[k], -lreq * dt));
                 }
@@ -419,6 +442,7 @@ impl<'a> Subproblem<'a> {
             fso,
             rf,
             u0,
+            q_unit: qs,
         })
     }
 
