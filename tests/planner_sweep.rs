@@ -105,3 +105,23 @@ fn sweep_long_missions_reach_the_reference() {
         check(seed);
     }
 }
+
+/// Seed 118 (P2, N = 903, unlimited buffer): with the queue carried in Mbit (1e4–1e5 there,
+/// beside positions of order 1 km) its subproblems took 60–250 interior-point iterations and
+/// stopped far from their optimum; in the mission's own unit (`subproblem::queue_unit_mbit`)
+/// they take 17–67 per SCA iteration (a rejected extrapolation and its plain step included).
+#[test]
+fn sweep_seed_118_subproblems_stay_well_conditioned() {
+    let m = random_mission(118);
+    let (_, rep) = skyrelay::plan::make_plan_report(&m).expect("plan");
+    for s in rep.coarse.iter().chain(&rep.starts) {
+        let worst = s.ipm_iterations.iter().copied().max().unwrap_or(0);
+        assert!(
+            worst <= 120,
+            "{} on {} slots: an SCA iteration took {worst} interior-point iterations ({:?})",
+            s.name,
+            s.slots,
+            s.ipm_iterations
+        );
+    }
+}

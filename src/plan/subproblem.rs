@@ -144,12 +144,13 @@ pub(crate) struct Subproblem<'a> {
 
 /// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
 /// the delay limit's L_req·δt·R_max, or half the horizon's data N·δt·R_max/2, whichever is
-/// least, with R_max the larger of the FSO rate above S and the RF rate above D — and at least
-/// 1 Mbit. With Q in Mbit a long delay-tolerant horizon put Q at 1e4 and more beside positions of
-/// order 1 km: on sweep seed 118 (P2, N = 903, unlimited buffer) the subproblems then took
-/// 60–250 interior-point iterations and stopped "Solved" with their objective still 20 % from
-/// its optimum, and the plan ended at 0.968 of its reference (0.85 of what it reaches now). A
-/// fixed Gbit unit did as well there but cost sweep seed 25 (Q of a few Mbit) 0.5 %.
+/// least, with R_max the larger of the FSO rate above S and the RF rate above D — between 1 Mbit
+/// and 1 Gbit. With Q in Mbit a long delay-tolerant horizon put Q at 1e4 and more beside
+/// positions of order 1 km: on sweep seed 118 (P2, N = 903, unlimited buffer) the subproblems
+/// then took 60–250 interior-point iterations and stopped "Solved" with their objective still
+/// 20 % from its optimum, and the plan ended at 0.968 of its reference (0.81 of what it reaches
+/// now). A fixed Gbit unit did as well there but cost sweep seed 25 (Q of a few Mbit) 0.5 %;
+/// without the Gbit ceiling seed 118's unit (7.9 Gbit) left one start at 129–368 iterations.
 fn queue_unit_mbit(p: &Problem) -> f64 {
     let r_max = p.links.r_fso(0.0, 0.0).max(p.links.r_rf(p.links.l_m, 0.0)) / 1e6;
     let mut range = r_max * p.dt * p.n as f64 / 2.0;
@@ -159,7 +160,7 @@ fn queue_unit_mbit(p: &Problem) -> f64 {
     if let Some(l) = p.lreq {
         range = range.min(l * p.dt * r_max);
     }
-    (range / 10.0).max(1.0)
+    (range / 10.0).clamp(1.0, 1e3)
 }
 
 /// FSO tangent in solver units at (x, y) km: (a Mbit/s, b Mbit/s per km).
