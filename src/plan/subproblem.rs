@@ -4,7 +4,7 @@
 //! only the linearisation coefficients change, written in place with `update_A` / `update_b`
 //! (presolve is off so updates are always accepted; an unlimited buffer simply has no upper-bound
 //! rows, so no infinity ever enters b). Units: km, km/slot, km/slot², Mbit/s, and the queue in
-//! [`queue_unit_mbit`] (a mission's own unit of at least 1 Mbit).
+//! [`queue_unit_mbit`] (a mission's own unit, 1 Mbit to 1 Gbit).
 //!
 //! Rate bounds (both global under-estimators that are tight at the linearisation point, so the
 //! previous solution stays feasible and the SCA objective cannot decrease):
@@ -137,9 +137,6 @@ pub(crate) struct Subproblem<'a> {
     rf: Vec<RfCone>,
     /// Scale of the rotated cone's second side, Mbit/s (order of the largest RF rate).
     u0: f64,
-    /// The queue's unit in the solver, Mbit ([`queue_unit_mbit`]).
-    #[cfg_attr(not(test), allow(dead_code))]
-    q_unit: f64,
 }
 
 /// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
@@ -443,7 +440,6 @@ impl<'a> Subproblem<'a> {
             fso,
             rf,
             u0,
-            q_unit: qs,
         })
     }
 

@@ -80,17 +80,14 @@ fn solution_rates_stay_below_exact_rates() {
     s.solve().unwrap();
     let x = s.solver.solution.x.clone();
     let v = &s.vars;
+    let q_unit = super::queue_unit_mbit(&p);
     for k in 1..=p.n {
         let (px, py) = (x[v.x[k]] * 1e3, 0.0);
         // t_S[k] from the queue recursion (it has no column of its own).
-        // Q in the solver's unit (q_unit Mbit), Q[0] in Mbit.
-        let q_prev = if k == 1 {
-            p.q0
-        } else {
-            x[v.q[k - 1]] * s.q_unit
-        };
+        // Q in the solver's unit (`queue_unit_mbit`), Q[0] in Mbit.
+        let q_prev = if k == 1 { p.q0 } else { x[v.q[k - 1]] * q_unit };
         let td = if k >= 2 { x[v.td[k]] } else { 0.0 };
-        let ts = (x[v.q[k]] * s.q_unit - q_prev) / p.dt + td;
+        let ts = (x[v.q[k]] * q_unit - q_prev) / p.dt + td;
         assert!(ts >= -1e-7, "slot {k}: t_S = {ts}");
         assert!(ts <= p.links.r_fso(px, py) / 1e6 * (1.0 + 1e-7) + 1e-9);
         if k >= 2 {
