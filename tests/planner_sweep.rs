@@ -12,8 +12,11 @@ const SHORT: &[u64] = &[32, 33, 44, 6, 53];
 /// N = 142, ×2; seed 28: P1, N = 137, ×2; seed 8: P2, N = 431, ×4; seed 22: P1, N = 416 with
 /// L_req = 2.3 slots, which caps the coarse stage below ×2, so only the pre-stage at ×2 runs;
 /// seed 118: P2, N = 903, unlimited buffer, visibility 0.339 km, whose own-slot subproblems need
-/// 229 interior-point iterations: at a cap of 100 the plan ended at 0.968 of its reference).
-const MEDIUM: &[u64] = &[2, 28, 8, 22, 118];
+/// 229 interior-point iterations: at a cap of 100 the plan ended at 0.968 of its reference;
+/// seed 14: P1, N = 143, ×2, unlimited buffer, whose winning start's scoring LP stalled at a
+/// relative gap of 3e-9 at the tolerance 1e-9 and hit MaxIterations: the start went unscored and
+/// the plan kept the runner-up, 3.4 % lower).
+const MEDIUM: &[u64] = &[2, 28, 8, 22, 118, 14];
 /// Missions of at least 1000 slots: the two of seeds 1–40 whose reference runs cheapest
 /// (22:50 UTC, load average ≈ 5: seed 38 9 s + 91 s, seed 40 40 s + 76 s; seed 24 107 s +
 /// 138 s, seeds 11 and 19 several minutes).
@@ -53,6 +56,13 @@ fn check(seed: u64) -> u32 {
         .fold(0.0, f64::max);
     assert_eq!(best, s.avg_throughput_bps, "seed {seed}");
     assert_eq!(s.starts.iter().filter(|r| r.best).count(), 1, "seed {seed}");
+    // Every start that ran to its end (not pruned) was scored: none is dropped unscored.
+    for r in s.starts.iter().filter(|r| !r.pruned) {
+        assert!(
+            r.exact_bps.is_some(),
+            "seed {seed}: {r:?} has no exact score"
+        );
+    }
     // Long horizons run the coarse stage first and every start's record says how far it got
     // there; short ones are planned directly.
     if m.slots() >= 1000 {

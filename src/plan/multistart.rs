@@ -233,7 +233,14 @@ pub(super) fn best_of(
                         best = Some((run.trajectory, sc, name, conv, converged));
                     }
                 }
-                Err(e) => note(e, &mut first_err),
+                // An unscored start is reported (its record has no exact score), never
+                // silently replaced by the runner-up.
+                Err(e) => {
+                    tracing::warn!(
+                        "SCA start {name}: its final trajectory could not be scored: {e}"
+                    );
+                    note(e, &mut first_err)
+                }
             }
         }
         all.push(rep);

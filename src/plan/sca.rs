@@ -168,13 +168,24 @@ impl<'a> ScaState<'a> {
         match r {
             // The plain step from x_k did not improve on it (the subproblem admits x_k itself,
             // so only the solver's tolerance can make it lower): x_k is the fixed point. Keep
-            // it, so the record stays monotone and the run returns its best iterate.
+            // it, so the record stays monotone and the run returns its best iterate. That holds
+            // only for a solve that met the full tolerances: one that stopped AlmostSolved may
+            // be short of the subproblem's optimum (seed 118 of the sweep, before the queue
+            // unit, stopped 20 % short), so the run stops there unconverged and says so.
             Ok((_, obj, ipm)) if last.is_some_and(|l| obj < l) => {
                 if let Some(rec) = self.iterations.last_mut() {
                     rec.ipm_iterations += ipm + wasted;
                 }
                 self.done = true;
-                self.converged = true;
+                self.converged = self.sub.as_ref().is_some_and(Subproblem::solved_accurately);
+                if !self.converged {
+                    tracing::warn!(
+                        "SCA iteration {} solved only approximately and did not improve; \
+                         stopping unconverged at iteration {}",
+                        self.iterations.len() + 1,
+                        self.iterations.len()
+                    );
+                }
             }
             Ok((traj, obj, ipm)) => {
                 self.iterations.push(IterationRecord {

@@ -135,34 +135,7 @@ pub(crate) fn score_rates(
     }
     let a = rows.matrix(ncols);
     let pmat = CscMatrix::<f64>::zeros((ncols, ncols));
-    let mut solver = DefaultSolver::new(
-        &pmat,
-        &q,
-        &a,
-        &rows.b,
-        &rows.cones,
-        settings(200, 1e-9, true)?,
-    )
-    .map_err(|e| PlanError::Solver(format!("scoring LP: {e}")))?;
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve()))
-        .map_err(|_| PlanError::Solver("the scoring LP solver panicked".into()))?;
-    let sol = &solver.solution;
-    if !usable(sol.status) {
-        let status = format!("{:?}", sol.status);
-        return Err(if infeasible(sol.status) {
-            PlanError::Infeasible {
-                status,
-                what: "the queue constraints of the scoring LP (buffer.initial_bits with \
-                       buffer.size_bits / buffer.delay_limit_slots)"
-                    .into(),
-            }
-        } else {
-            PlanError::Numerical {
-                status,
-                context: "scoring LP".into(),
-            }
-        });
-    }
+    let sol = solve_lp(&pmat, &q, &a, &rows.b, &rows.cones)?;
     let x = &sol.x;
     let mut c_sr = vec![0.0; n + 2];
     let mut c_rd = vec![0.0; n + 2];
@@ -199,5 +172,48 @@ pub(crate) fn score_rates(
             0.0
         },
         ipm_iterations: sol.iterations,
+    })
+}
+
+/// Tolerances of the scoring LP, tightest first: 1e-9, and when that stops without a solution
+/// (not infeasible) the same LP again at 1e-7. On sweep seed 14 (P1, unlimited buffer, N = 143)
+/// the LP of the winning trajectory reached a relative gap of 2.8e-9 after 22 iterations and
+/// then stalled, its complementarity collapsing (μ → 1e-143) until MaxIterations at 200: the
+/// start was dropped unscored and the plan kept the runner-up, 3.4 % lower.
+const LP_TOLERANCES: [f64; 2] = [1e-9, 1e-7];
+
+/// Solves the scoring LP down [`LP_TOLERANCES`]; a proven infeasibility ends it at once.
+fn solve_lp(
+    pmat: &CscMatrix<f64>,
+    q: &[f64],
+    a: &CscMatrix<f64>,
+    b: &[f64],
+    cones: &[clarabel::solver::SupportedConeT<f64>],
+) -> Result<clarabel::solver::DefaultSolution<f64>, PlanError> {
+    let mut last = None;
+    for tol in LP_TOLERANCES {
+        let mut solver = DefaultSolver::new(pmat, q, a, b, cones, settings(200, tol, true)?)
+            .map_err(|e| PlanError::Solver(format!("scoring LP: {e}")))?;
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve()))
+            .map_err(|_| PlanError::Solver("the scoring LP solver panicked".into()))?;
+        let status = solver.solution.status;
+        if usable(status) {
+            return Ok(solver.solution);
+        }
+        let text = format!("{status:?}");
+        if infeasible(status) {
+            return Err(PlanError::Infeasible {
+                status: text,
+                what: "the queue constraints of the scoring LP (buffer.initial_bits with \
+                       buffer.size_bits / buffer.delay_limit_slots)"
+                    .into(),
+            });
+        }
+        tracing::debug!("scoring LP stopped {text} at tolerance {tol:e}");
+        last = Some(text);
+    }
+    Err(PlanError::Numerical {
+        status: last.unwrap_or_default(),
+        context: "scoring LP".into(),
     })
 }

@@ -481,6 +481,12 @@ impl<'a> Subproblem<'a> {
 
     /// Solves the current subproblem; returns the trajectory (SI, integrated exactly from the
     /// solution's accelerations), the objective (bit/s) and the IPM iteration count.
+    /// Whether the last solve met the full tolerances (`Solved`), not only Clarabel's reduced
+    /// ones (`AlmostSolved`, which [`Self::solve`] also returns).
+    pub fn solved_accurately(&self) -> bool {
+        self.solver.solution.status == clarabel::solver::SolverStatus::Solved
+    }
+
     pub fn solve(&mut self) -> Result<(Trajectory, f64, u32), PlanError> {
         self.solver.solve();
         let sol = &self.solver.solution;
