@@ -3,8 +3,9 @@
 //! The subproblem's data are assembled ONCE with a fixed sparsity pattern; between iterations
 //! only the linearisation coefficients change, written in place with `update_A` / `update_b`
 //! (presolve is off so updates are always accepted; an unlimited buffer simply has no upper-bound
-//! rows, so no infinity ever enters b). Units: km, km/slot, km/slot², Mbit/s, and the queue in
-//! [`queue_unit_mbit`] (a mission's own unit, 1 Mbit to 1 Gbit).
+//! rows, so no infinity ever enters b). Units: km, the velocity in [`velocity_unit_km`]
+//! (A_max·δt², km per slot), Mbit/s, and the queue in [`queue_unit_mbit`] (a mission's own unit,
+//! 1 Mbit to 1 Gbit).
 //!
 //! Rate bounds (both global under-estimators that are tight at the linearisation point, so the
 //! previous solution stays feasible and the SCA objective cannot decrease):
@@ -160,6 +161,17 @@ fn queue_unit_mbit(p: &Problem) -> f64 {
     (range / 10.0).clamp(1.0, 1e3)
 }
 
+/// The solver's unit of the velocity variables (v·δt, km per slot): A_max·δt², the velocity
+/// change of one slot at full acceleration, so the acceleration box is |Δw| ≤ 1 and the speed
+/// box |w| ≤ V_max/(A_max·δt) (10 on the paper default). In km per slot the velocities were
+/// 0.05 and their slot-to-slot changes 0.005 beside positions of order 1 km: the paper default
+/// P1's own-slot subproblems took 29–31 interior-point iterations, now 17–22, and its planning
+/// work fell from 1964 to 1210 N = 200-equivalent iterations. Seeds 1–32 of the sweep: −6 %
+/// work, −7 % interior-point iterations per SCA iteration (V_max·δt as the unit: −1 %).
+fn velocity_unit_km(p: &Problem) -> f64 {
+    p.amax.max(1e-12)
+}
+
 /// FSO tangent in solver units at (x, y) km: (a Mbit/s, b Mbit/s per km).
 fn fso_coef(p: &Problem, x_km: f64, y_km: f64) -> (f64, f64) {
     let d = p.links.dist_s(x_km * 1e3, y_km * 1e3);
@@ -188,7 +200,11 @@ impl<'a> Subproblem<'a> {
         let v = Vars::new(n, p.planar, elastic, elastic_delay);
         // Speed and acceleration limits with a 1e-4 relative margin, so that the interior-point
         // solution (feasible to ~1e-8 in these units) is within the true limits.
-        let (vmax, amax) = (p.vmax * (1.0 - LIMIT_MARGIN), p.amax * (1.0 - LIMIT_MARGIN));
+        let vs = velocity_unit_km(p);
+        let (vmax, amax) = (
+            p.vmax * (1.0 - LIMIT_MARGIN) / vs,
+            p.amax * (1.0 - LIMIT_MARGIN) / vs,
+        );
         let km: Vec<(f64, f64)> = pos.iter().map(|&(x, y)| (x / 1e3, y / 1e3)).collect();
         let u0 = (p.links.rf.rate(p.links.altitude_m.powi(2)) / 1e6).max(1e-6);
         let mut rows = Rows::default();
@@ -201,8 +217,8 @@ impl<'a> Subproblem<'a> {
                 &[
                     (v.x[k + 1], 1.0),
                     (v.x[k], -1.0),
-                    (v.vx[k], -0.5),
-                    (v.vx[k + 1], -0.5),
+                    (v.vx[k], -0.5 * vs),
+                    (v.vx[k + 1], -0.5 * vs),
                 ],
                 0.0,
             );
@@ -211,8 +227,8 @@ impl<'a> Subproblem<'a> {
                     &[
                         (v.y[k + 1], 1.0),
                         (v.y[k], -1.0),
-                        (v.vy[k], -0.5),
-                        (v.vy[k + 1], -0.5),
+                        (v.vy[k], -0.5 * vs),
+                        (v.vy[k + 1], -0.5 * vs),
                     ],
                     0.0,
                 );
@@ -221,10 +237,10 @@ impl<'a> Subproblem<'a> {
         for (state, k) in [(p.start, 0), (p.end, n + 1)] {
             if let Some(s) = state {
                 rows.zero(&[(v.x[k], 1.0)], s[0]);
-                rows.zero(&[(v.vx[k], 1.0)], s[2]);
+                rows.zero(&[(v.vx[k], 1.0)], s[2] / vs);
                 if !p.planar {
                     rows.zero(&[(v.y[k], 1.0)], s[1]);
-                    rows.zero(&[(v.vy[k], 1.0)], s[3]);
+                    rows.zero(&[(v.vy[k], 1.0)], s[3] / vs);
                 }
             }
         }
@@ -515,13 +531,14 @@ impl<'a> Subproblem<'a> {
         // instead would drift by centimetres over N slots and move the rates off their optimum.)
         let km = |c: usize| if c == NONE { 0.0 } else { x[c] * 1e3 };
         let to_v = 1e3 / dt;
+        let vs = velocity_unit_km(p);
         let len = n + 2;
         let mut traj = Trajectory::hover(0.0, 0.0, len);
         for k in 0..len {
             traj.x[k] = km(v.x[k]);
             traj.y[k] = km(v.y[k]);
-            traj.vx[k] = km(v.vx[k]) / dt;
-            traj.vy[k] = km(v.vy[k]) / dt;
+            traj.vx[k] = km(v.vx[k]) * vs / dt;
+            traj.vy[k] = km(v.vy[k]) * vs / dt;
         }
         if let Some(s) = p.start {
             traj.x[0] = s[0] * 1e3;

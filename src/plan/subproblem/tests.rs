@@ -95,3 +95,41 @@ fn solution_rates_stay_below_exact_rates() {
         }
     }
 }
+
+/// The velocity in its own unit (`velocity_unit_km`, A_max·δt²): six SCA iterations of the
+/// paper default (N = 200, P1) from hover and from the shuttle take at most 125 interior-point
+/// iterations (116 and 116 measured; with the velocity in km per slot 134 and 158), and the
+/// solution keeps V_max and A_max in SI.
+#[test]
+fn velocity_unit_keeps_subproblems_short_and_limits_exact() {
+    let m = Mission::from_toml_str(include_str!("../../../missions/paper-default.toml"))
+        .expect("bundled mission");
+    let p = Problem::new(&m, Scheme::DelayLimited).expect("valid");
+    assert_eq!(p.n, 200);
+    let l = p.links.l_m;
+    let xb = p.links.balance_point_m();
+    for (name, at) in [
+        ("hover", vec![(xb, 0.0); p.n + 2]),
+        ("shuttle", crate::plan::baselines::shuttle(&p, 0.0, l)),
+    ] {
+        let r = run(&p, &at, 6, 0.0).unwrap();
+        let ipm: Vec<u32> = r.iterations.iter().map(|i| i.ipm_iterations).collect();
+        let total: u32 = ipm.iter().sum();
+        assert!(total <= 125, "{name}: {ipm:?}");
+        let t = r.trajectory;
+        for k in 0..t.len() {
+            let v = t.vx[k].hypot(t.vy[k]);
+            assert!(
+                v <= m.vehicle.v_max_mps * (1.0 + 1e-6),
+                "{name} slot {k}: {v} m/s"
+            );
+            if k + 1 < t.len() {
+                let a = t.ax[k].hypot(t.ay[k]);
+                assert!(
+                    a <= m.vehicle.a_max_mps2 * (1.0 + 1e-6),
+                    "{name} slot {k}: {a} m/s²"
+                );
+            }
+        }
+    }
+}
