@@ -88,6 +88,10 @@ pub struct StartRecord {
     pub converged: bool,
     /// The kept start.
     pub best: bool,
+    /// Why the start produced no plan (its SCA failed, or its trajectory could not be scored);
+    /// absent when it ran and was scored, or was pruned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 /// A complete plan: parameters, summary, convergence record and the slot states.

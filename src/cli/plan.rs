@@ -99,6 +99,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     if r.pruned { "pruned" } else { "-" },
                     if r.converged { "yes" } else { "no" }
                 );
+                if let Some(e) = &r.error {
+                    println!("    {:<18} failed: {e}", "");
+                }
             }
         }
         if let Some(out) = &args.out {

@@ -200,7 +200,7 @@ pub(crate) fn make_plan_search(
             iterations,
             converged,
             coarse_factor,
-            starts: records(&report.starts, report.best, &coarse_its),
+            starts: records(&report.starts, report.best, &coarse_its, &report.coarse),
         },
         solve_ms,
     );
@@ -211,11 +211,12 @@ pub(crate) fn make_plan_search(
 /// The per-start records of a plan's summary.
 ///
 /// `coarse` lists the coarse stage's starts and their iterations: a start pruned there has a
-/// record with 0 fine iterations.
+/// record with 0 fine iterations; one that failed there (`coarse_reports`) carries its error.
 pub(super) fn records(
     all: &[StartReport],
     best: Option<&'static str>,
     coarse: &[(&'static str, u32)],
+    coarse_reports: &[StartReport],
 ) -> Vec<StartRecord> {
     let coarse_of = |name: &str| coarse.iter().find(|c| c.0 == name).map_or(0, |c| c.1);
     let mut out: Vec<StartRecord> = all
@@ -228,20 +229,26 @@ pub(super) fn records(
             pruned: s.pruned,
             converged: s.converged,
             best: Some(s.name) == best,
+            error: s.error.clone(),
         })
         .collect();
     // Starts that ended in the coarse stage (pruned there, or failed) never reached the fine
     // SCA: their records say so.
     for &(name, its) in coarse {
         if !all.iter().any(|s| s.name == name) {
+            let error = coarse_reports
+                .iter()
+                .filter(|r| r.name == name)
+                .find_map(|r| r.error.clone());
             out.push(StartRecord {
                 name: name.to_string(),
                 iterations: 0,
                 coarse_iterations: its,
                 exact_bps: None,
-                pruned: true,
+                pruned: error.is_none(),
                 converged: false,
                 best: false,
+                error,
             });
         }
     }

@@ -25,6 +25,9 @@ pub struct StartReport {
     pub pruned: bool,
     /// Stopped on the tolerance (not on the iteration limit, a failure or a prune).
     pub converged: bool,
+    /// Why the start produced no plan: its SCA failed on its first iteration, or its final
+    /// trajectory could not be scored (`None` when it ran and was scored, or was pruned).
+    pub error: Option<String>,
 }
 
 /// The start that was kept, with the record of every start.
@@ -205,6 +208,18 @@ pub(super) fn best_of(
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("SCA start {name} failed: {e}");
+                all.push(StartReport {
+                    name,
+                    convergence: Vec::new(),
+                    ipm_iterations: Vec::new(),
+                    iteration_ms: Vec::new(),
+                    setup_ms: 0.0,
+                    slots: p.n,
+                    exact_bps: None,
+                    pruned: was_pruned,
+                    converged: false,
+                    error: Some(e.to_string()),
+                });
                 note(e, &mut first_err);
                 continue;
             }
@@ -220,6 +235,7 @@ pub(super) fn best_of(
             exact_bps: None,
             pruned: was_pruned,
             converged,
+            error: None,
         };
         if !was_pruned {
             match score::score(p, &run.trajectory, None) {
@@ -239,6 +255,7 @@ pub(super) fn best_of(
                     tracing::warn!(
                         "SCA start {name}: its final trajectory could not be scored: {e}"
                     );
+                    rep.error = Some(format!("scoring: {e}"));
                     note(e, &mut first_err)
                 }
             }

@@ -170,3 +170,53 @@ fn warm_replan_matches_cold() {
         );
     }
 }
+
+/// A start that produced no plan keeps its record with the reason, on the mission's slots and
+/// in the coarse stage alike (a coarse failure is not reported as pruned).
+#[test]
+fn failed_starts_keep_their_records_and_errors() {
+    let rep = |name: &'static str, its: usize, error: Option<&str>| StartReport {
+        name,
+        convergence: vec![1.0; its],
+        ipm_iterations: vec![20; its],
+        iteration_ms: vec![1.0; its],
+        setup_ms: 0.0,
+        slots: 200,
+        exact_bps: (error.is_none() && its > 0).then_some(2.0e7),
+        pruned: false,
+        converged: error.is_none(),
+        error: error.map(String::from),
+    };
+    let fine = [rep("hover", 4, None), rep("shuttle", 0, Some("infeasible"))];
+    let coarse = [
+        rep("hover", 9, None),
+        rep("shuttle", 7, None),
+        rep("oscillation", 0, Some("numerical failure")),
+        rep("ferry-sweep", 5, None),
+    ];
+    let coarse_its = [
+        ("hover", 9),
+        ("shuttle", 7),
+        ("oscillation", 0),
+        ("ferry-sweep", 5),
+    ];
+    let r = records(&fine, Some("hover"), &coarse_its, &coarse);
+    let by = |n: &str| r.iter().find(|s| s.name == n).expect(n);
+    assert_eq!(r.len(), 4);
+    assert!(by("hover").best && by("hover").error.is_none());
+    assert_eq!(by("shuttle").error.as_deref(), Some("infeasible"));
+    assert!(!by("shuttle").pruned && by("shuttle").exact_bps.is_none());
+    assert_eq!(
+        by("oscillation").error.as_deref(),
+        Some("numerical failure")
+    );
+    assert!(!by("oscillation").pruned);
+    // Stopped in the coarse stage without a failure: pruned there, no error.
+    assert!(by("ferry-sweep").pruned && by("ferry-sweep").error.is_none());
+    // The field is left out of plan.json when there is nothing to say.
+    let json = serde_json::to_string(by("hover")).unwrap();
+    assert!(!json.contains("error"), "{json}");
+    assert!(serde_json::to_string(by("shuttle"))
+        .unwrap()
+        .contains("\"error\":\"infeasible\""));
+}

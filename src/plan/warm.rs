@@ -88,7 +88,7 @@ pub fn make_plan_warm(mission: &Mission, previous: &Plan, t_now_s: f64) -> Resul
             iterations: it,
             converged: best.converged && best.all.iter().all(|r| r.pruned || r.converged),
             coarse_factor: 1,
-            starts: records(&best.all, Some(best.name), &[]),
+            starts: records(&best.all, Some(best.name), &[], &[]),
         },
         solve_ms,
     );
