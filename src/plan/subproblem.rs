@@ -138,6 +138,8 @@ pub(crate) struct Subproblem<'a> {
     rf: Vec<RfCone>,
     /// Scale of the rotated cone's second side, Mbit/s (order of the largest RF rate).
     u0: f64,
+    /// The velocity columns' unit, km per slot ([`velocity_unit_km`]).
+    v_unit: f64,
 }
 
 /// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
@@ -456,6 +458,7 @@ impl<'a> Subproblem<'a> {
             fso,
             rf,
             u0,
+            v_unit: vs,
         })
     }
 
@@ -495,14 +498,14 @@ impl<'a> Subproblem<'a> {
         (i.nnzA, i.nnzL)
     }
 
-    /// Solves the current subproblem; returns the trajectory (SI, integrated exactly from the
-    /// solution's accelerations), the objective (bit/s) and the IPM iteration count.
     /// Whether the last solve met the full tolerances (`Solved`), not only Clarabel's reduced
     /// ones (`AlmostSolved`, which [`Self::solve`] also returns).
     pub fn solved_accurately(&self) -> bool {
         self.solver.solution.status == clarabel::solver::SolverStatus::Solved
     }
 
+    /// Solves the current subproblem; returns the trajectory (SI, integrated exactly from the
+    /// solution's accelerations), the objective (bit/s) and the IPM iteration count.
     pub fn solve(&mut self) -> Result<(Trajectory, f64, u32), PlanError> {
         self.solver.solve();
         let sol = &self.solver.solution;
@@ -531,7 +534,7 @@ impl<'a> Subproblem<'a> {
         // instead would drift by centimetres over N slots and move the rates off their optimum.)
         let km = |c: usize| if c == NONE { 0.0 } else { x[c] * 1e3 };
         let to_v = 1e3 / dt;
-        let vs = velocity_unit_km(p);
+        let vs = self.v_unit;
         let len = n + 2;
         let mut traj = Trajectory::hover(0.0, 0.0, len);
         for k in 0..len {
