@@ -5,6 +5,7 @@ With ArduCopter SITL running (e.g. `/work/shared/sitl/start-arducopter 7`, TCP p
     sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 window
     sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 speed     (on a fresh SITL)
     sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 stop      (on a fresh SITL)
+    sitl/.venv/bin/python sitl/probe_auto_restarts.py 5830 departure [HOLD_S]  (fresh SITL)
 
 `window`: 10 legs of 60 m east at 6 m/s; once it flies item 4, re-uploads variants of the
 flying mission (identical, the 4th / 3rd / 2nd NAV item ahead moved, a DO_CHANGE_SPEED changed,
@@ -13,7 +14,8 @@ the current item moved, appended, truncated) and counts "Auto mission changed" S
 one identical item far ahead written with MISSION_WRITE_PARTIAL_LIST, after one changed item
 and after an identical whole mission. `stop`: 10 legs of 80 m at 8 m/s; once it flies NAV
 item 6, an upload that leaves a DO item at that index and no NAV item after it, then
-MISSION_SET_CURRENT 1, then MAV_CMD_MISSION_START twice (the second while running). Each prints
+MISSION_SET_CURRENT 1, then MAV_CMD_MISSION_START twice (the second while running).
+`departure`: when the start waypoint's end shows on the link (see `phase_departure`). Each prints
 CASE lines; about 2 minutes each.
 """
 import sys, time, math
@@ -290,8 +292,38 @@ def phase_stop():
     pump(1)
 
 
+def phase_departure(hold):
+    """When does a ground station learn that the start waypoint (seq 2) is done? Takeoff,
+    the start waypoint with `hold` seconds, 100 m east at 8 m/s; MISSION_CURRENT at 2 Hz.
+    Prints the arrival of MISSION_ITEM_REACHED, the mission STATUSTEXTs and MISSION_CURRENT
+    changes (ArduCopter 4.5.7 SITL, 2026-12-23: REACHED seq=3, the DO_CHANGE_SPEED after the
+    start waypoint, with "Reached command #2" and "Mission: 4 WP" in the same instant, after
+    the hold; MISSION_CURRENT seq=4 0.1-0.5 s later)."""
+    base = [(0, 0, 16, 0, 0, 0, 0, int(HOME[0] * 1e7), int(HOME[1] * 1e7), HOME[2]),
+            (1, 3, 22, 0, 0, 0, 0, int(HOME[0] * 1e7), int(HOME[1] * 1e7), 20.0),
+            wp(2, 0.0, hold=hold), spd(3, 8.0), wp(4, 100.0)]
+    print("interval MISSION_CURRENT 2 Hz", cmd(511, [42, 5e5, 0, 0, 0, 0, 0]), flush=True)
+    fly(base)
+    last = None
+    t_end = time.time() + 45
+    while time.time() < t_end:
+        msg = m.recv_match(blocking=True, timeout=0.05)
+        if msg is None:
+            continue
+        ty, at = msg.get_type(), time.time() - T0
+        if ty == "MISSION_ITEM_REACHED":
+            print(f"CASE departure hold={hold}: [{at:7.3f}] MISSION_ITEM_REACHED seq={msg.seq}", flush=True)
+        elif ty == "STATUSTEXT" and msg.text.startswith(("Reached", "Mission")):
+            print(f"CASE departure hold={hold}: [{at:7.3f}] TEXT {msg.text}", flush=True)
+        elif ty == "MISSION_CURRENT" and msg.seq != last:
+            last = msg.seq
+            print(f"CASE departure hold={hold}: [{at:7.3f}] MISSION_CURRENT seq={msg.seq}", flush=True)
+
+
 if phase == "window":
     phase_window()
+elif phase == "departure":
+    phase_departure(float(sys.argv[3]) if len(sys.argv) > 3 else 0.0)
 elif phase == "stop":
     phase_stop()
 else:

@@ -685,7 +685,13 @@ fn arducopter_mission_fog_replan(test: &str) {
     let mission = load_mission(&fl.mission_file);
     let frame = skyrelay::mission::geo::LocalFrame::from_mission(&mission);
     let replan = PlannedPath::from_record(&record, 1, &frame, mission.site.altitude_m)
-        .unwrap_or_else(|| panic!("{test}: no re-plan in {path}"));
+        .unwrap_or_else(|| {
+            panic!(
+                "{test}: no re-plan in {path}: plans {}, summary {summary}\n{}",
+                record["plans"],
+                fl.explain()
+            )
+        });
     let from_s = replan.rows[0][0];
     let to_s = record["plans"][2]["t0_s"]
         .as_f64()

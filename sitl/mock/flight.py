@@ -238,10 +238,15 @@ class FlightModel:
                     self.sc_v, self.sc_a = 0.0, 0.0
                 if d <= nav["radius"]:
                     nav["reached_t"] = t
-                    self.item_reached(nav["seq"])
+                    if not self.ap:
+                        self.item_reached(nav["seq"])
                 else:
                     return self.approach(tgt, self.leg_speed(nav, t), brake=brake)
         if t - nav["reached_t"] >= nav["hold"]:
+            if self.ap:
+                # ArduCopter 4.5.7 SITL: MISSION_ITEM_REACHED (and "Reached command #N") when
+                # the item completes, after its hold (3 s hold: 5.3 s after "Mission: 2 WP")
+                self.item_reached(nav["seq"])
             self.last_nav_tgt = list(tgt)
             self.current = nav["seq"] + 1
             self.nav = None

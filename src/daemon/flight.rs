@@ -81,6 +81,9 @@ pub(super) struct Flight {
     /// Last fix as geodetic with its relative altitude.
     pub(crate) last_fix: Option<(Geodetic, f64)>,
     pub(crate) current_item: Option<u16>,
+    /// The last MISSION_ITEM_REACHED seq since the first upload (ArduPilot sends it the moment
+    /// an item completes, MISSION_CURRENT only at its stream rate: the start's signal).
+    pub(crate) reached_item: Option<u16>,
     pub(crate) last_hb: Option<Heartbeat>,
     pub authority: Authority,
     pub state: FlightState,
@@ -172,6 +175,7 @@ impl Flight {
             last_global: None,
             last_fix: None,
             current_item: None,
+            reached_item: None,
             last_hb: None,
             authority: Authority::NotYet,
             state,
@@ -301,6 +305,10 @@ impl Flight {
                     tracing::debug!(seq, "mission current");
                 }
                 self.current_item = Some(seq);
+            }
+            Telemetry::MissionItemReached { seq } => {
+                tracing::debug!(seq, "mission item reached");
+                self.reached_item = Some(seq);
             }
             Telemetry::StatusText { severity, text } => {
                 tracing::info!(severity, text = %text, "vehicle STATUSTEXT");

@@ -401,9 +401,12 @@ impl Flight {
             items = up.items,
             seconds = up.seconds,
             verified = up.verified,
+            clock_delay_s = items.mission.clock_delay_s,
             "mission uploaded"
         );
         self.items = Some(items);
+        // A MISSION_ITEM_REACHED before this mission was on the vehicle is not about it.
+        self.reached_item = None;
         Ok(())
     }
 }

@@ -220,11 +220,14 @@ impl Flight {
     /// MISSION_CURRENT alone came up to 0.7 s late on PX4 1.14 SIH's API link, and the
     /// vehicle leaves a moment after it). PX4 otherwise: at the start waypoint (the vehicle
     /// flies there from home at the autopilot's own speed), when the vehicle reaches it or
-    /// the current NAV item is already past it (0 s). ArduPilot: when MISSION_CURRENT moves past
-    /// the start waypoint, i.e. when the vehicle leaves it for the first leg (its hold, if
-    /// any, already run): on ArduCopter 4.5.7 SITL 2.5 s after MISSION_CURRENT first named it
-    /// near it, while it finished the climb and the approach from home; the legs are timed
-    /// from that moment ([`crate::mission::legs::arducopter`]). A mission without a waypoint
+    /// the current NAV item is already past it (0 s). ArduPilot: when the start waypoint
+    /// completes, i.e. when the vehicle leaves it for the first leg (its hold, if any, already
+    /// run): on ArduCopter 4.5.7 SITL 2.5 s after MISSION_CURRENT first named it near it, while
+    /// it finished the climb and the approach from home. MISSION_ITEM_REACHED says so at once;
+    /// MISSION_CURRENT, streamed at 2 Hz, up to 0.5 s later (5 m at 10 m/s: CI at b852d65
+    /// failed a pilot-started flight on 5.8 m mean when the stream's phase fell the other
+    /// way). The legs are timed from that moment and the plan's clock starts the mission's
+    /// clock delay after it ([`crate::mission::legs::arducopter`]). A mission without a waypoint
     /// after the start one starts as on PX4. MISSION_CURRENT reports the current NAV item on
     /// ArduPilot (never a DO item), so the test is on the start waypoint's own seq, not on its
     /// neighbours.
@@ -242,9 +245,15 @@ impl Flight {
         let delay = items.mission.clock_delay_s;
         // The first leg's end waypoint: a vehicle already past it started before the daemon.
         let first_leg_end = wps.get(1).map(|w| w.seq);
+        // ArduPilot: the start waypoint completed (MISSION_ITEM_REACHED comes at once, with
+        // the seq of the last item completed in that step: on ArduCopter 4.5.7 SITL the
+        // DO_CHANGE_SPEED after it) or MISSION_CURRENT past it (2 Hz: up to 0.5 s late).
+        let left_start = |s: u16| {
+            self.current_item.is_some_and(|c| c > s) || self.reached_item.is_some_and(|r| r >= s)
+        };
         match (items.start_seq, self.current_item, &items.mission.departure) {
-            (Some(s), Some(c), _) if departs => {
-                (c > s).then(|| wps.first().map_or(0.0, |w| w.hold_s) - delay)
+            (Some(s), _, _) if departs => {
+                left_start(s).then(|| wps.first().map_or(0.0, |w| w.hold_s) - delay)
             }
             (Some(s), Some(c), Some(dep)) if first_leg_end.is_none_or(|e| c <= e) => {
                 (c >= s && dep.reached([pos[0], pos[1]], vel, tol)).then_some(dep.plan_time_s)

@@ -160,9 +160,12 @@ pub struct MissionPlan {
     /// Mean distance between plan and leg model over the check samples, metres.
     pub mean_deviation_m: f64,
     /// Seconds after the vehicle is seen to start the mission (PX4: MISSION_CURRENT at the
-    /// start waypoint; ArduPilot: past it) at which the plan's clock reads 0: a head start
-    /// for the autopilot's slower, jerk-limited start from rest (0 for a mission that does
-    /// not take off, and for ArduPilot).
+    /// start waypoint; ArduPilot: the start waypoint completed) at which the plan's clock
+    /// reads 0: a head start for the autopilot's slower, jerk-limited start from rest (0 for a
+    /// mission that does not take off and for constant-speed legs; on ArduPilot less the
+    /// first leg's own head start,
+    /// [`AcKinematics::start_lead_s`](crate::mission::legs::arducopter::AcKinematics::start_lead_s),
+    /// negative when that is the larger: the plan's clock has then already run).
     pub clock_delay_s: f64,
     /// Where the modelled vehicle, setting off from the start waypoint, is a short way along
     /// the first leg, and when (PX4 missions that take off; `None` otherwise).
@@ -374,8 +377,8 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         }
         LegKinematics::ArduCopter(k) => {
             let mut raw = timed::spatial_legs(plan, opts, &samples)?;
-            let (t0, pred) = timed::time_ac_legs(plan, opts, k, &samples, &mut raw);
-            (raw, t0, Some(pred), 0.0)
+            let (t0, pred, delay) = timed::time_ac_legs(plan, opts, k, &samples, &mut raw);
+            (raw, t0, Some(pred), delay)
         }
     };
 

@@ -844,6 +844,19 @@ impl Link {
             .collect()
     }
 
+    /// Arrival of the first MISSION_ITEM_REACHED from the vehicle with a seq at or above
+    /// `seq` (ArduCopter reports the last item completed in a step: the start waypoint's
+    /// DO_CHANGE_SPEED after it).
+    pub fn item_reached_from(&self, seq: u16) -> Option<Instant> {
+        self.log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .find_map(|r| match r.msg {
+                MavMessage::MISSION_ITEM_REACHED(m) if m.seq >= seq => Some(r.t),
+                _ => None,
+            })
+    }
+
     /// ArduCopter's "Auto mission changed, restarted command" (and "... but failed to restart
     /// command"): each a restart of the NAV command being flown after a mission change (its
     /// AP_Mission_ChangeDetector), as the vehicle reports it on this link.
@@ -2013,6 +2026,32 @@ impl Flight {
         .is_some()
     }
 
+    /// ArduCopter mission mode: (seconds from the start waypoint's completion, the vehicle's
+    /// MISSION_ITEM_REACHED on the judge link, to the daemon's plan epoch; the mission's clock
+    /// delay as the daemon logged it at the upload). The two agree when the daemon started
+    /// the clock on that message, not on the 2 Hz MISSION_CURRENT (up to 0.5 s later).
+    pub fn start_timing(&self) -> Option<(f64, f64)> {
+        if self.stack != Stack::ArduCopter || self.mode != FlyMode::Mission {
+            return None;
+        }
+        let epoch = self.daemon.plan_epoch()?;
+        // Seq 2: home, takeoff, the start waypoint.
+        let done = self.link.item_reached_from(2)?;
+        let late = if epoch >= done {
+            (epoch - done).as_secs_f64()
+        } else {
+            -(done - epoch).as_secs_f64()
+        };
+        let err = self.daemon.stderr();
+        let line = err.lines().find(|l| l.contains("mission uploaded"))?;
+        let delay = line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("clock_delay_s="))?
+            .parse()
+            .ok()?;
+        Some((late, delay))
+    }
+
     /// Tracking from the test's telemetry over the first plan (to `to_s` or its end).
     pub fn tracking(&self, to_s: f64) -> Option<Tracking> {
         let epoch = self.daemon.plan_epoch()?;
@@ -2048,6 +2087,15 @@ impl Flight {
                 .iter()
                 .map(|(t, lag, off)| format!("{t:.0}:{lag:.2}s/{off:.1}m"))
                 .collect();
+            if let Some((late, delay)) = self.start_timing() {
+                println!(
+                    "SITL-EPOCH stack={} start={:?} epoch_after_start_wp_done_s={late:.3} \
+                     clock_delay_s={delay:.3} test={}",
+                    self.stack.name(),
+                    self.start,
+                    self.test
+                );
+            }
             println!(
                 "SITL-LAG stack={} mode={} start={:?} plan_t:lag/off={} test={}",
                 self.stack.name(),
@@ -2239,6 +2287,23 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
         sc.tlog.display(),
         sc.epoch_in_tlog_s
     );
+    // ArduCopter: the plan's clock starts the clock delay after the start waypoint completes
+    // (MISSION_ITEM_REACHED, at once); on the 2 Hz MISSION_CURRENT it started 0-0.5 s late,
+    // and CI at b852d65 failed a pilot start at 5.8 m mean when the stream's phase fell early.
+    if stack == Stack::ArduCopter && mode == FlyMode::Mission {
+        let (late, delay) = fl.start_timing().unwrap_or_else(|| {
+            panic!(
+                "{test}: no start waypoint completion or clock delay seen\n{}",
+                fl.explain()
+            )
+        });
+        assert!(
+            (late - delay).abs() < 0.15,
+            "{test}: the plan's clock started {late:.3} s after the start waypoint completed, \
+             its clock delay is {delay:.3} s\n{}",
+            fl.explain()
+        );
+    }
     // ArduCopter restarts the leg at every mission item stored while AUTO flies it: the daemon
     // uploads nothing that would.
     if stack == Stack::ArduCopter && mode == FlyMode::Mission {

@@ -51,6 +51,16 @@ pub struct AcKinematics {
     pub lag_s: f64,
     /// PSC_POSXY_P, 1/s: the position controller's gain, which sets its stopping point.
     pub pos_p: f64,
+    /// Seconds the first leg's S-curve has already run when a start waypoint without a hold,
+    /// reached straight after a takeoff at it, completes: ArduCopter blends the first leg into
+    /// the end of the leg to the start waypoint (what is left of the climb) and reports the
+    /// waypoint done (MISSION_ITEM_REACHED, MISSION_CURRENT moving on) part-way through that
+    /// overlap. Measured on ArduCopter 4.5.7 SITL (`daemon-short`, home at S, 2026-12-23):
+    /// with the plan's clock started at MISSION_ITEM_REACHED plus the clock delay this model
+    /// gave without it (1.17 s), both starts flew 0.50 s ahead of the plan from 10 s on; the
+    /// speed 0.64 s after MISSION_ITEM_REACHED, 0.6 m/s, is a 1 m/s³ ramp begun 0.46 s
+    /// before it.
+    pub start_lead_s: f64,
 }
 
 impl Default for AcKinematics {
@@ -113,6 +123,7 @@ impl AcKinematics {
             radius_m: 0.01 * get("WPNAV_RADIUS", 200.0),
             lag_s: 0.25,
             pos_p: get("PSC_POSXY_P", 1.0),
+            start_lead_s: 0.5,
         }
     }
 
@@ -424,21 +435,7 @@ pub fn ac_time_legs(
                 n.speed_mps = c;
             }
             let mut y = x.unwrap_or_else(|| AcState::depart(k, legs, approach.0, approach.1));
-            let mut sum = 0.0;
-            for &(t, s_plan, j) in &w {
-                while y.t < t - k.lag_s - 0.5 * DT && !y.done {
-                    ac_step(k, legs, &mut y);
-                }
-                // Distance along leg j (the state may still be on leg j − 1, or already on
-                // j + 1).
-                let s = match y.leg.cmp(&j) {
-                    std::cmp::Ordering::Equal => y.s(),
-                    std::cmp::Ordering::Greater => y.s() + legs[j].length_m,
-                    std::cmp::Ordering::Less => y.s() - legs[y.leg].length_m,
-                };
-                sum += (s - s_plan).powi(2);
-            }
-            sum
+            squared_errors(k, legs, &w, &mut y)
         };
         let best = super::golden_section_min(|c| cost(legs, c), min_mps, cap, 30);
         legs[i].speed_mps = best;
@@ -458,6 +455,45 @@ pub fn ac_time_legs(
         }
         x = Some(y);
     }
+}
+
+/// Sum over `windows` (as [`ac_time_legs`] takes them, one per leg of `legs`) of the squared
+/// along-track distance between the modelled vehicle (`lag_s` behind its target), flown
+/// from [`AcState::depart`], and the plan, m².
+pub fn ac_window_cost(
+    k: &AcKinematics,
+    legs: &[Leg],
+    windows: &[Vec<(f64, f64)>],
+    approach: (f64, f64),
+) -> f64 {
+    let w: Vec<(f64, f64, usize)> = windows
+        .iter()
+        .take(legs.len())
+        .enumerate()
+        .flat_map(|(j, w)| w.iter().map(move |&(t, s)| (t, s, j)))
+        .collect();
+    let mut y = AcState::depart(k, legs, approach.0, approach.1);
+    squared_errors(k, legs, &w, &mut y)
+}
+
+/// Flies the model `y` through the window points `w` = (model time, the plan's distance
+/// along leg j, j) in time order, summing the squared along-track distance between the
+/// vehicle (`lag_s` behind the target) and the plan, m².
+fn squared_errors(k: &AcKinematics, legs: &[Leg], w: &[(f64, f64, usize)], y: &mut AcState) -> f64 {
+    let mut sum = 0.0;
+    for &(t, s_plan, j) in w {
+        while y.t < t - k.lag_s - 0.5 * DT && !y.done {
+            ac_step(k, legs, y);
+        }
+        // Distance along leg j (the state may still be on leg j − 1, or already on j + 1).
+        let s = match y.leg.cmp(&j) {
+            std::cmp::Ordering::Equal => y.s(),
+            std::cmp::Ordering::Greater => y.s() + legs[j].length_m,
+            std::cmp::Ordering::Less => y.s() - legs[y.leg].length_m,
+        };
+        sum += (s - s_plan).powi(2);
+    }
+    sum
 }
 
 /// The modelled vehicle's flight of `legs` (`lag_s` behind the target): (model time, leg,

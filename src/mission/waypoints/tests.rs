@@ -285,3 +285,40 @@ fn a_px4_mission_that_takes_off_gets_a_clock_delay_that_cuts_the_models_error() 
     assert!(without.departure.is_none());
     assert!(with.mean_deviation_m < 2.0, "{}", with.mean_deviation_m);
 }
+
+#[test]
+fn an_arducopter_mission_that_takes_off_gets_a_clock_delay_that_cuts_the_models_error() {
+    // A straight 40 s flight from rest at A_max = 2 m/s² to 10 m/s (as daemon-short): the
+    // S-curve from rest (WPNAV_JERK 1 m/s³) cannot keep up with the plan's start at A_max and
+    // the 10 m/s legs cannot make it up.
+    let m = mission(
+        "[vehicle]\nv_max_mps = 10.0\na_max_mps2 = 2.0\n[mission]\nautopilot = \"ardupilot\"",
+    );
+    let acc = transfer_accelerations(300.0, 10.0, 2.0, 1.0, 40, 0);
+    let plan = plan_from_accelerations(&m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc);
+    let ac = |takeoff: bool| {
+        let opts = MissionOptions {
+            kinematics: LegKinematics::ArduCopter(Default::default()),
+            takeoff,
+            ..MissionOptions::from_mission(&m, &plan)
+        };
+        build_mission(&plan, &opts).unwrap()
+    };
+    let with = ac(true);
+    let without = ac(false);
+    // 1.17 s for the model less the first leg's 0.5 s head start (AcKinematics::start_lead_s).
+    assert!(
+        with.clock_delay_s > 0.2 && with.clock_delay_s < 3.0 - 0.5,
+        "{}",
+        with.clock_delay_s
+    );
+    assert_eq!(without.clock_delay_s, 0.0);
+    assert!(without.departure.is_none() && with.departure.is_none());
+    // The delay lets the modelled vehicle fly the plan closer than starting the clock at once.
+    assert!(
+        with.mean_deviation_m < 0.6 * without.mean_deviation_m,
+        "{} vs {}",
+        with.mean_deviation_m,
+        without.mean_deviation_m
+    );
+}

@@ -247,20 +247,24 @@ pub(super) fn predicted_position(
 /// Sets the commanded speeds of `raw` with ArduCopter's kinematics ([`legs::arducopter`]):
 /// each leg timed so that the modelled vehicle passes its end waypoint (within WPNAV_RADIUS)
 /// when the plan passes that point. The model's time 0 is when the vehicle leaves the start
-/// waypoint (MISSION_CURRENT moves on; the daemon starts the plan's clock there): at the
-/// plan's start, after the start waypoint's hold. A mission that takes off approaches the
-/// start waypoint from home at WPNAV_SPEED (the first leg blends in). Returns the plan time
-/// of the model's time 0 and the modelled flight.
+/// waypoint (MISSION_CURRENT moves on; the daemon starts the plan's clock there, the clock
+/// delay later): at the plan's start, after the start waypoint's hold, less the clock delay
+/// of a mission that takes off ([`clock_delay`] over the first legs). A mission that takes off
+/// approaches the start waypoint from home at WPNAV_SPEED (the first leg blends in). Returns
+/// the plan time of the model's time 0 (the first leg's S-curve starts), the modelled flight
+/// and the clock delay from the start waypoint's completion (the model's delay less
+/// [`AcKinematics::start_lead_s`] where that applies; negative: the plan's clock has run that
+/// long when the daemon sees the waypoint complete).
 pub(super) fn time_ac_legs(
     plan: &Plan,
     opts: &MissionOptions,
     k: &AcKinematics,
     samples: &[Sample],
     raw: &mut [RawWaypoint],
-) -> (f64, Vec<(f64, usize, f64)>) {
+) -> (f64, Vec<(f64, usize, f64)>, f64) {
     let mut legs = model_legs(raw);
     let hold0 = raw.first().map_or(0.0, |r| r.hold);
-    let t0 = opts.start_s + hold0;
+    let base = opts.start_s + hold0;
     let approach = match (raw.first(), raw.get(1)) {
         (Some(a), next) if opts.takeoff && hold0 <= 0.0 => {
             let frame = LocalFrame::from_mission(&plan.parameters);
@@ -275,17 +279,41 @@ pub(super) fn time_ac_legs(
         }
         _ => (0.0, std::f64::consts::PI),
     };
-    let windows = leg_windows(samples, raw, k.radius_m, t0, raw.len());
     // DO_CHANGE_SPEED is not bounded by WPNAV_SPEED: up to the plan's V_max when higher (the
     // vehicle-limit check refuses such a plan unless the limits are ignored).
     let cap = k.speed_mps.max(plan.parameters.vehicle.v_max_mps);
     let range = (MIN_COMMAND_MPS, cap);
+    // A mission that takes off leaves the start waypoint from rest on a jerk-limited S-curve
+    // (WPNAV_JERK 1 m/s³: a 6.5 s ramp to 10 m/s) while the plan sets off at A_max: the
+    // plan's clock starts the clock delay later, as on PX4.
+    let delay = if opts.takeoff {
+        let n = legs.len().min(CLOCK_DELAY_LEGS);
+        let timed = legs.len().min(CLOCK_DELAY_LEGS + 1);
+        clock_delay(|d| {
+            let mut first = legs[..timed].to_vec();
+            let windows = leg_windows(samples, raw, k.radius_m, base - d, timed);
+            legs::arducopter::ac_time_legs(k, &mut first, &windows, approach, range);
+            legs::arducopter::ac_window_cost(k, &first[..n], &windows[..n], approach)
+        })
+    } else {
+        0.0
+    };
+    let t0 = base - delay;
+    let windows = leg_windows(samples, raw, k.radius_m, t0, raw.len());
     legs::arducopter::ac_time_legs(k, &mut legs, &windows, approach, range);
     for (r, l) in raw.iter_mut().skip(1).zip(&legs) {
         r.speed = l.speed_mps;
     }
     let until = samples.last().map_or(0.0, |s| s.t) - t0 + 10.0;
-    (t0, legs::arducopter::ac_predict(k, &legs, approach, until))
+    // The daemon sees the start waypoint complete; after a takeoff at it (no hold, no
+    // approach) the first leg's S-curve began `start_lead_s` before that.
+    let lead = if opts.takeoff && hold0 <= 0.0 && approach.0 < 0.01 {
+        k.start_lead_s
+    } else {
+        0.0
+    };
+    let pred = legs::arducopter::ac_predict(k, &legs, approach, until);
+    (t0, pred, delay - lead)
 }
 
 /// The first `count` legs' windows: each from its departure to when the plan passes its end waypoint (within
