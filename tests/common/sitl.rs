@@ -1328,10 +1328,19 @@ pub struct Daemon {
 
 impl Daemon {
     pub fn spawn(args: &[&str], dir: &Path) -> Daemon {
-        let stderr_path = dir.join(format!("daemon-{}.stderr", super::free_udp_port()));
+        let n = super::free_udp_port();
+        let stderr_path = dir.join(format!("daemon-{n}.stderr"));
         let err = File::create(&stderr_path).expect("stderr file");
+        // A flight record of its own in `dir` (not the default `out/` of the test's working
+        // directory, which every concurrent flight shares: the fog re-plan flight read the
+        // record of another flight that finished after it, and failed on "no re-plan").
+        let mut args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        if args.iter().any(|a| a == "run") && !args.iter().any(|a| a == "--out") {
+            args.push("--out".into());
+            args.push(dir.join(format!("out-{n}")).display().to_string());
+        }
         let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
-            .args(args)
+            .args(&args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::from(err))
