@@ -113,8 +113,8 @@ fn plan_json_verbose_lists_every_start() {
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(s["converged"], true);
     // N = 200 with L_req = 5: the coarse stage at 2 s slots (the delay limit keeps 2.5 of them),
-    // after a pre-stage at 4 s slots (1.25 of them); coarse_factor is the coarsest level.
-    assert_eq!(s["coarse_factor"], 4);
+    // after a pre-stage at 3 s slots (1.67 of them); coarse_factor is the coarsest level.
+    assert_eq!(s["coarse_factor"], 3);
     let starts = s["starts"].as_array().expect("starts");
     assert!(starts.len() >= 4, "{starts:?}");
     let mut names = Vec::new();

@@ -9,14 +9,15 @@ use skyrelay::plan::sweep::{random_mission, run_case};
 /// Short missions (N < 200) from the sweep's seeds, both schemes.
 const SHORT: &[u64] = &[32, 33, 44, 6, 53];
 /// Missions of 100–1000 slots, which start from the coarse stage at slot ×2–4 (seed 2: P2,
-/// N = 142, ×2; seed 28: P1, N = 137, ×2; seed 8: P2, N = 431, ×4; seed 22: P1, N = 416 with
-/// L_req = 2.3 slots, which caps the coarse stage below ×2, so only the pre-stage at ×2 runs;
+/// N = 142, ×2; seed 28: P1, N = 137, ×2; seed 8: P2, N = 431, ×4; seed 25: P1, N = 869 with
+/// L_req = 3.51 slots, which caps the coarse stage below ×2, so only the pre-stage at ×2 runs
+/// (1.75 coarse delay slots; at ×3, 1.17 slots, the plan ended at 0.99494 of its reference);
 /// seed 118: P2, N = 903, unlimited buffer, visibility 0.339 km, whose own-slot subproblems need
 /// 229 interior-point iterations: at a cap of 100 the plan ended at 0.968 of its reference;
 /// seed 14: P1, N = 143, ×2, unlimited buffer, whose winning start's scoring LP stalled at a
 /// relative gap of 3e-9 at the tolerance 1e-9 and hit MaxIterations: the start went unscored and
 /// the plan kept the runner-up, 3.4 % lower).
-const MEDIUM: &[u64] = &[2, 28, 8, 22, 118, 14];
+const MEDIUM: &[u64] = &[2, 28, 8, 25, 118, 14];
 /// Missions of at least 1000 slots: the two of seeds 1–40 whose reference runs cheapest
 /// (22:50 UTC, load average ≈ 5: seed 38 9 s + 91 s, seed 40 40 s + 76 s; seed 24 107 s +
 /// 138 s, seeds 11 and 19 several minutes).

@@ -9,7 +9,8 @@
 //! coarse slots (the same seconds). What it cannot represent is a delay limit shorter than two
 //! coarse slots (data wait at least one slot), so the factor is capped there. When that cap
 //! binds (the paper default P1: L_req = 5 allows ×2, not ×4), a pre-stage runs first at the
-//! uncapped factor limited to ⌊L_req⌋ (≥ 1 coarse slot of delay): its optimum is only a start,
+//! uncapped factor limited to ⌊L_req / 1.5⌋ (≥ 1.5 coarse slots of delay, [`PRE_DELAY_SLOTS`]):
+//! its optimum is only a start,
 //! refined at the capped factor (or at δt when the cap leaves no coarse stage), so the
 //! coarse model's distortion of a delay of 1–2 coarse slots does not reach the plan.
 //!
@@ -40,6 +41,15 @@ const SHORT_FACTOR: usize = 4;
 /// +13 % of the work, on those of 800–1550 slots 14–43 %).
 const CASCADE_SLOTS: usize = 400;
 
+/// The pre-stage keeps at least this many coarse slots of delay limit. At 1 (until session 12)
+/// seed 25 of the sweep (L_req 3.51, ×3: 1.17 coarse slots) reached 0.99494 of its reference:
+/// a delay limit barely above one slot makes the pre-stage's optimum forward each slot's data
+/// in that slot, a different basin than the mission's. At 1.5 (×2: 1.75 slots) it reaches
+/// 1.00000; over the 62 sweep missions only seeds 25 and 22 change (22: −0.04 %, 1.00000 of its
+/// reference), the work +2.4 %, the paper default P1's pre-stage ×4 → ×3 (work 1210 → 1258,
+/// the same value).
+const PRE_DELAY_SLOTS: f64 = 1.5;
+
 /// max(⌊N/200⌋, min(⌊N/50⌋, 4)): the coarse factor before any delay cap.
 fn uncapped_factor(n: usize) -> usize {
     (n / COARSE_SLOTS).max((n / SHORT_SLOTS).min(SHORT_FACTOR))
@@ -58,14 +68,14 @@ pub(super) fn factor(m: &Mission) -> Option<usize> {
 }
 
 /// The pre-stage's factor when a delay limit caps [`factor`] (see the module doc): the uncapped
-/// factor, limited to ⌊L_req⌋ so that the delay limit keeps at least one coarse slot; `None`
+/// factor, limited to ⌊L_req / 1.5⌋ so that the delay limit keeps at least 1.5 coarse slots; `None`
 /// when the cap does not bind or leaves less than ×2.
 pub(super) fn pre_factor(m: &Mission) -> Option<usize> {
     if m.planner.scheme != crate::config::Scheme::DelayLimited {
         return None;
     }
     let l = m.buffer.delay_limit_slots?;
-    let pre = uncapped_factor(m.slots()).min(l.floor().max(0.0) as usize);
+    let pre = uncapped_factor(m.slots()).min((l / PRE_DELAY_SLOTS).floor().max(0.0) as usize);
     (pre >= 2 && pre > factor(m).unwrap_or(1)).then_some(pre)
 }
 
@@ -218,11 +228,15 @@ mod tests {
     }
 
     #[test]
-    fn a_binding_delay_cap_adds_a_pre_stage_with_one_coarse_delay_slot() {
-        // The paper default P1: L_req = 5 caps ×4 at ×2; the pre-stage runs at ×4 (1.25 slots).
-        assert_eq!(levels(&mission(200.0, 1.0, Some(5.0))), vec![4, 2]);
-        // The cap leaves no coarse stage (⌊3.51/2⌋ = 1): the pre-stage alone, at ⌊3.51⌋ = 3.
-        assert_eq!(levels(&mission(869.0, 1.0, Some(3.51))), vec![3]);
+    fn a_binding_delay_cap_adds_a_pre_stage_with_one_and_a_half_coarse_delay_slots() {
+        // The paper default P1: L_req = 5 caps ×4 at ×2; the pre-stage runs at ⌊5/1.5⌋ = 3
+        // (1.67 slots).
+        assert_eq!(levels(&mission(200.0, 1.0, Some(5.0))), vec![3, 2]);
+        // The cap leaves no coarse stage (⌊3.51/2⌋ = 1): the pre-stage alone, at
+        // ⌊3.51/1.5⌋ = 2 (1.75 slots; ×3 at 1.17 slots stalled sweep seed 25 at 0.995).
+        assert_eq!(levels(&mission(869.0, 1.0, Some(3.51))), vec![2]);
+        // A pre-stage is no coarser than one with 1.5 delay slots: ⌊4.4/1.5⌋ = 2 = the cap.
+        assert_eq!(levels(&mission(869.0, 1.0, Some(4.4))), vec![2]);
         assert_eq!(
             levels(&mission(1000.0, 1.0, Some(1.9))),
             Vec::<usize>::new()
