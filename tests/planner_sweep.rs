@@ -16,8 +16,10 @@ const SHORT: &[u64] = &[32, 33, 44, 6, 53];
 /// 229 interior-point iterations: at a cap of 100 the plan ended at 0.968 of its reference;
 /// seed 14: P1, N = 143, ×2, unlimited buffer, whose winning start's scoring LP stalled at a
 /// relative gap of 3e-9 at the tolerance 1e-9 and hit MaxIterations: the start went unscored and
-/// the plan kept the runner-up, 3.4 % lower).
-const MEDIUM: &[u64] = &[2, 28, 8, 25, 118, 14];
+/// the plan kept the runner-up, 3.4 % lower; seed 113: P1, N = 543, L_req 8.51 at ×4, 2.13
+/// coarse delay slots, where the coarse stage led every start to a lower optimum, 0.98923 of
+/// its reference, until the level's delay limit kept the mission's delay beyond one slot).
+const MEDIUM: &[u64] = &[2, 28, 8, 25, 118, 14, 113];
 /// Missions of at least 1000 slots: the two of seeds 1–40 whose reference runs cheapest
 /// (22:50 UTC, load average ≈ 5: seed 38 9 s + 91 s, seed 40 40 s + 76 s; seed 24 107 s +
 /// 138 s, seeds 11 and 19 several minutes).

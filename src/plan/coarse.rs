@@ -6,7 +6,8 @@
 //!
 //! The coarse problem is the paper's (P1)/(P2) with δt' = f·δt: the double integrator is exact
 //! at any slot length, so V_max/A_max carry over; the delay limit L_req slots becomes L_req/f
-//! coarse slots (the same seconds). What it cannot represent is a delay limit shorter than two
+//! coarse slots (the same seconds), or, below [`LOOSEN_BELOW_SLOTS`] coarse slots on a mission
+//! without a pre-stage, (L_req − 1)/f + 1 ([`coarse_delay_slots`]). What it cannot represent is a delay limit shorter than two
 //! coarse slots (data wait at least one slot), so the factor is capped there. When that cap
 //! binds (the paper default P1: L_req = 5 allows ×2, not ×4), a pre-stage runs first at the
 //! uncapped factor limited to ⌊L_req / 1.5⌋ (≥ 1.5 coarse slots of delay, [`PRE_DELAY_SLOTS`]):
@@ -49,6 +50,19 @@ const CASCADE_SLOTS: usize = 400;
 /// reference), the work +2.4 %, the paper default P1's pre-stage ×4 → ×3 (work 1210 → 1258,
 /// the same value).
 const PRE_DELAY_SLOTS: f64 = 1.5;
+
+/// A level whose delay limit is fewer coarse slots than this gets the looser limit of
+/// [`coarse_delay_slots`] (when its mission has no pre-stage). A coarse level holds every rate
+/// for f slots, so it cannot shape the queue within a few seconds the way the mission's slots
+/// can, and with a delay limit of only a few coarse slots that restriction binds hardest: sweep
+/// seed 113 (P1, N = 543, L_req 8.51, ×4: 2.13 coarse slots) led every start to optima
+/// 1.1–2.6 % below the shuttle run on the mission's own slots and planned at 0.98923 of its
+/// reference. Keeping the mission's delay beyond one slot, (8.51 − 1)/4 + 1 = 2.88 coarse slots,
+/// it plans at 1.00041 (session 13). Loosening at every level instead moved seed 105 (L_req 44.5,
+/// 11.1 coarse slots) to 0.97003; below 3 or 4 slots all 62 sweep missions stay ≥ 0.9994 of
+/// their references (4: work −3.3 %; 6: −0.4 %). A mission with a pre-stage keeps l/f: on the
+/// paper default P1 loosening its ×3 and ×2 levels gave the same value at +49 % work.
+const LOOSEN_BELOW_SLOTS: f64 = 4.0;
 
 /// max(⌊N/200⌋, min(⌊N/50⌋, 4)): the coarse factor before any delay cap.
 fn uncapped_factor(n: usize) -> usize {
@@ -98,14 +112,29 @@ pub(super) fn cascade(n: usize, f: usize) -> Vec<usize> {
         .collect()
 }
 
-/// `m` at slot f·δt over (about) the same horizon, its delay limit in the same seconds.
+/// The delay limit of a level at slot factor `f`, in its coarse slots, for a mission's limit of
+/// `l` slots: the same seconds, l/f; where that is fewer than [`LOOSEN_BELOW_SLOTS`] coarse
+/// slots and `loosen` (the mission has no pre-stage), the mission's delay beyond one slot in
+/// the same seconds, (l − 1)/f + 1 (see [`LOOSEN_BELOW_SLOTS`]).
+fn coarse_delay_slots(l: f64, f: usize, loosen: bool) -> f64 {
+    let f = f as f64;
+    if loosen && l / f < LOOSEN_BELOW_SLOTS {
+        (l - 1.0) / f + 1.0
+    } else {
+        l / f
+    }
+}
+
+/// `m` at slot f·δt over (about) the same horizon, its delay limit in the same seconds (or a
+/// little looser, [`coarse_delay_slots`]).
 pub(super) fn coarse_mission(m: &Mission, f: usize) -> Mission {
     let mut c = m.clone();
     let fine_n = m.slots() as f64;
     c.horizon.slot_s = m.horizon.slot_s * f as f64;
     c.horizon.duration_s = (fine_n / f as f64).round().max(3.0) * c.horizon.slot_s;
+    let loosen = pre_factor(m).is_none();
     if let Some(l) = c.buffer.delay_limit_slots.as_mut() {
-        *l /= f as f64;
+        *l = coarse_delay_slots(*l, f, loosen);
     }
     c
 }
@@ -246,6 +275,27 @@ mod tests {
         assert_eq!(levels(&mission(200.0, 1.0, None)), vec![4]);
         assert_eq!(levels(&mission(99.0, 1.0, Some(5.0))), Vec::<usize>::new());
         assert_eq!(levels(&mission(3200.0, 1.0, None)), vec![16, 8, 4, 2]);
+    }
+
+    #[test]
+    fn a_short_coarse_delay_limit_keeps_the_missions_delay_beyond_one_slot() {
+        // Sweep seed 113's shape: L_req 8.51 at ×4 is 2.13 coarse slots, loosened to 2.88.
+        assert!((coarse_delay_slots(8.51, 4, true) - 2.8775).abs() < 1e-12);
+        // Four coarse slots or more, or a mission with a pre-stage: the same seconds.
+        assert!((coarse_delay_slots(44.5, 4, true) - 11.125).abs() < 1e-12);
+        assert!((coarse_delay_slots(8.0, 2, true) - 4.0).abs() < 1e-12);
+        assert!((coarse_delay_slots(5.0, 2, false) - 2.5).abs() < 1e-12);
+        // Through coarse_mission: the paper default P1 (pre-stage ×3, then ×2) keeps l/f...
+        let paper = mission(200.0, 1.0, Some(5.0));
+        for f in [3, 2] {
+            let c = coarse_mission(&paper, f);
+            assert!((c.buffer.delay_limit_slots.unwrap() - 5.0 / f as f64).abs() < 1e-12);
+        }
+        // ...a 543-slot mission with L_req 8.51 (×4, no pre-stage) is loosened.
+        let m = mission(678.75, 1.25, Some(8.51));
+        assert_eq!(levels(&m), vec![4]);
+        let c = coarse_mission(&m, 4);
+        assert!((c.buffer.delay_limit_slots.unwrap() - 2.8775).abs() < 1e-12);
     }
 
     #[test]
