@@ -458,8 +458,9 @@ pub fn run_skyrelay(args: &[&str], timeout: Duration) -> RunOutput {
 /// Like [`run_skyrelay`] with extra environment variables.
 pub fn run_skyrelay_env(args: &[&str], env: &[(&str, &str)], timeout: Duration) -> RunOutput {
     let start = Instant::now();
+    let (args, _out_dir) = own_out(args);
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_skyrelay"));
-    cmd.args(args)
+    cmd.args(&args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
@@ -484,6 +485,23 @@ pub struct Skyrelay {
     child: Option<Child>,
     out: Option<thread::JoinHandle<String>>,
     err: Option<thread::JoinHandle<String>>,
+    /// The flight record's folder of a `run` (see [`own_out`]), removed with the daemon.
+    _out_dir: Option<tempfile::TempDir>,
+}
+
+/// `args` with `--out <a temporary folder>` added to a `run` that names no `--out`, and that
+/// folder: every daemon a test starts writes its flight record there, not into the crate's
+/// `out/` (where the tests running at once overwrote each other's record and a newcomer's dry
+/// run).
+fn own_out(args: &[&str]) -> (Vec<String>, Option<tempfile::TempDir>) {
+    let mut a: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    if !args.contains(&"run") || args.contains(&"--out") {
+        return (a, None);
+    }
+    let dir = tempfile::tempdir().expect("temp dir for the flight record");
+    a.push("--out".into());
+    a.push(dir.path().join("out").display().to_string());
+    (a, Some(dir))
 }
 
 impl Skyrelay {
@@ -493,8 +511,9 @@ impl Skyrelay {
 
     /// As [`Skyrelay::spawn`], with extra environment variables.
     pub fn spawn_env(args: &[&str], env: &[(&str, &str)]) -> Skyrelay {
+        let (args, out_dir) = own_out(args);
         let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
-            .args(args)
+            .args(&args)
             .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -507,6 +526,7 @@ impl Skyrelay {
             child: Some(child),
             out,
             err,
+            _out_dir: out_dir,
         }
     }
 
