@@ -7,8 +7,9 @@
 //! The coarse problem is the paper's (P1)/(P2) with δt' = f·δt: the double integrator is exact
 //! at any slot length, so V_max/A_max carry over; the delay limit L_req slots becomes L_req/f
 //! coarse slots (the same seconds), or, below [`LOOSEN_BELOW_SLOTS`] coarse slots on a mission
-//! without a pre-stage, (L_req − 1)/f + 1 ([`coarse_delay_slots`]). What it cannot represent is a delay limit shorter than two
-//! coarse slots (data wait at least one slot), so the factor is capped there. When that cap
+//! without a pre-stage, (L_req − 1)/f + 1 ([`coarse_delay_slots`]). What it cannot represent
+//! is a delay limit shorter than two coarse slots (data wait at least one slot), so the factor
+//! is capped there. When that cap
 //! binds (the paper default P1: L_req = 5 allows ×2, not ×4), a pre-stage runs first at the
 //! uncapped factor limited to ⌊L_req / 1.5⌋ (≥ 1.5 coarse slots of delay, [`PRE_DELAY_SLOTS`]):
 //! its optimum is only a start,

@@ -494,14 +494,26 @@ pub struct Skyrelay {
 /// `out/` (where the tests running at once overwrote each other's record and a newcomer's dry
 /// run).
 fn own_out(args: &[&str]) -> (Vec<String>, Option<tempfile::TempDir>) {
-    let mut a: Vec<String> = args.iter().map(|s| s.to_string()).collect();
-    if !args.contains(&"run") || args.contains(&"--out") {
-        return (a, None);
+    if !needs_out(args) {
+        return (args.iter().map(|s| s.to_string()).collect(), None);
     }
     let dir = tempfile::tempdir().expect("temp dir for the flight record");
-    a.push("--out".into());
-    a.push(dir.path().join("out").display().to_string());
-    (a, Some(dir))
+    (with_out(args, &dir.path().join("out")), Some(dir))
+}
+
+/// Whether `args` are a `run` that names no `--out` (and so would write the default `out/`).
+pub fn needs_out(args: &[&str]) -> bool {
+    args.contains(&"run") && !args.contains(&"--out")
+}
+
+/// `args` with `--out out` added where [`needs_out`].
+pub fn with_out(args: &[&str], out: &std::path::Path) -> Vec<String> {
+    let mut a: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    if needs_out(args) {
+        a.push("--out".into());
+        a.push(out.display().to_string());
+    }
+    a
 }
 
 impl Skyrelay {

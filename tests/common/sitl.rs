@@ -1334,11 +1334,7 @@ impl Daemon {
         // A flight record of its own in `dir` (not the default `out/` of the test's working
         // directory, which every concurrent flight shares: the fog re-plan flight read the
         // record of another flight that finished after it, and failed on "no re-plan").
-        let mut args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
-        if args.iter().any(|a| a == "run") && !args.iter().any(|a| a == "--out") {
-            args.push("--out".into());
-            args.push(dir.join(format!("out-{n}")).display().to_string());
-        }
+        let args = super::with_out(args, &dir.join(format!("out-{n}")));
         let mut child = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
             .args(&args)
             .stdin(Stdio::null())
