@@ -5,6 +5,8 @@ use super::problem::{Problem, Trajectory};
 use super::score::{self, Score};
 use super::{baselines, sca, subproblem, PlanError, Search};
 use crate::config::Mission;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
 
 /// One SCA start's outcome.
 #[derive(Debug, Clone)]
@@ -123,31 +125,59 @@ pub(super) fn best_of(
     let prune = search.prune;
     let mut pruned = vec![false; states.len()];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // Each start's second solver for the speculative plain step (built from the same start on
+    // first use) and its stop flag.
+    let inits: Vec<Vec<(f64, f64)>> = states.iter().map(|s| s.init().to_vec()).collect();
+    let twins: Vec<Mutex<Option<subproblem::Subproblem>>> =
+        states.iter().map(|_| Mutex::new(None)).collect();
+    let stops: Vec<Arc<AtomicBool>> = states.iter().map(|_| Arc::default()).collect();
     while states.iter().any(|s| !s.done()) {
         // One thread per core (more threads than cores would only time-slice the cores and
         // thrash their caches), each taking the next live start not yet stepped this round: a
         // start's step costs one or two solves (a rejected extrapolation), so a fixed share per
         // thread left one core idle while the other finished its share. Each start steps
         // exactly once per round on its own solver, so the result does not depend on which
-        // thread stepped it.
-        let live_states: Vec<std::sync::Mutex<&mut sca::ScaState>> = states
+        // thread stepped it. A thread left without a start to step runs the plain step of a
+        // start whose extrapolated solve is still running (`Plain`), which that start takes
+        // if its extrapolation is rejected: on the paper default P1 a fifth of the time was
+        // spent in rounds with one live start and one idle core.
+        let live: Vec<(Mutex<&mut sca::ScaState>, Option<Plain>, usize)> = states
             .iter_mut()
-            .filter(|s| !s.done())
-            .map(std::sync::Mutex::new)
+            .enumerate()
+            .filter(|(_, s)| !s.done())
+            .map(|(i, s)| {
+                let plain = (threads > 1 && s.will_extrapolate())
+                    .then(|| s.plain_point())
+                    .flatten()
+                    .map(|at| {
+                        stops[i].store(false, Ordering::Relaxed);
+                        Plain::new(at, stops[i].clone())
+                    });
+                (Mutex::new(s), plain, i)
+            })
             .collect();
-        let next = std::sync::atomic::AtomicUsize::new(0);
+        let next = AtomicUsize::new(0);
+        let spare = live.iter().filter(|l| l.1.is_some()).count();
         std::thread::scope(|sc| {
-            for _ in 0..threads.min(live_states.len()) {
-                sc.spawn(|| loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    match live_states.get(i) {
-                        Some(st) => st.lock().unwrap_or_else(|e| e.into_inner()).step(),
-                        None => break,
+            for _ in 0..threads.min(live.len() + spare) {
+                sc.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some((st, plain, _)) = live.get(i) else {
+                            break;
+                        };
+                        let spec = plain.as_ref().map(|s| s as &dyn sca::Speculation);
+                        st.lock().unwrap_or_else(|e| e.into_inner()).step_with(spec);
+                    }
+                    for (_, plain, i) in &live {
+                        if let Some(pl) = plain {
+                            pl.run(p, &inits[*i], &twins[*i]);
+                        }
                     }
                 });
             }
         });
-        drop(live_states);
+        drop(live);
         // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
         // converging to the same fixed point: the one behind in objective (the later one on a
         // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged
@@ -202,9 +232,23 @@ pub(super) fn best_of(
             *first = Some(e);
         }
     };
-    for ((st, name), was_pruned) in states.into_iter().zip(names).zip(pruned) {
-        let converged = st.converged();
-        let run = match st.finish() {
+    // Every start's run, then the exact scores of those that ran to their end, scored in
+    // parallel (one LP each, as costly as one or two SCA iterations: 5 of them were 5–8 % of a
+    // plan's time when scored one after another) and read back in start order.
+    let runs: Vec<(&'static str, bool, bool, Result<sca::ScaRun, PlanError>)> = states
+        .into_iter()
+        .zip(names)
+        .zip(pruned)
+        .map(|((st, name), was_pruned)| (name, was_pruned, st.converged(), st.finish()))
+        .collect();
+    let to_score: Vec<&Trajectory> = runs
+        .iter()
+        .filter(|r| !r.1)
+        .filter_map(|r| r.3.as_ref().ok().map(|run| &run.trajectory))
+        .collect();
+    let mut scores = parallel_map(&to_score, threads, |t| score::score(p, t, None)).into_iter();
+    for (name, was_pruned, converged, run) in runs {
+        let run = match run {
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("SCA start {name} failed: {e}");
@@ -238,7 +282,11 @@ pub(super) fn best_of(
             error: None,
         };
         if !was_pruned {
-            match score::score(p, &run.trajectory, None) {
+            let scored = scores
+                .next()
+                .flatten()
+                .unwrap_or_else(|| Err(PlanError::Solver("a start's score went missing".into())));
+            match scored {
                 Ok(sc) => {
                     rep.exact_bps = Some(sc.avg_throughput_bps);
                     finals.push((name, run.trajectory.clone()));
@@ -278,6 +326,124 @@ pub(super) fn best_of(
     }
 }
 
+/// A start's speculative plain step for one round (see [`sca::Speculation`]).
+struct Plain {
+    /// x_k, where the plain step is linearised (metres).
+    at: Vec<(f64, f64)>,
+    state: Mutex<PlainState>,
+    ready: Condvar,
+    /// Stops the twin solver's solve when the extrapolation was kept.
+    stop: Arc<AtomicBool>,
+}
+
+enum PlainState {
+    /// Not started; the start may still need it.
+    Idle,
+    Running,
+    Done(Result<sca::Solved, PlanError>),
+    /// Not needed, or taken.
+    Gone,
+}
+
+impl Plain {
+    fn new(at: Vec<(f64, f64)>, stop: Arc<AtomicBool>) -> Plain {
+        Plain {
+            at,
+            state: Mutex::new(PlainState::Idle),
+            ready: Condvar::new(),
+            stop,
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, PlainState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Runs the plain step on `twin` (built from `init`, as the start's own solver was) unless
+    /// it was taken or is no longer needed.
+    fn run<'a>(
+        &self,
+        p: &'a Problem,
+        init: &[(f64, f64)],
+        twin: &Mutex<Option<subproblem::Subproblem<'a>>>,
+    ) {
+        {
+            let mut s = self.lock();
+            if !matches!(*s, PlainState::Idle) {
+                return;
+            }
+            *s = PlainState::Running;
+        }
+        let solve = || -> Result<sca::Solved, PlanError> {
+            let mut guard = twin.lock().unwrap_or_else(|e| e.into_inner());
+            if guard.is_none() {
+                let mut sub = subproblem::Subproblem::new(p, init)?;
+                sub.stop_when(self.stop.clone());
+                *guard = Some(sub);
+            }
+            let sub = guard
+                .as_mut()
+                .ok_or_else(|| PlanError::Solver("no twin subproblem".into()))?;
+            sub.relinearize(&self.at)?;
+            sca::solve(sub)
+        };
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(solve))
+            .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())));
+        *self.lock() = PlainState::Done(r);
+        self.ready.notify_all();
+    }
+}
+
+impl sca::Speculation for Plain {
+    fn cancel(&self) {
+        let mut s = self.lock();
+        match *s {
+            PlainState::Idle => *s = PlainState::Gone,
+            PlainState::Running => self.stop.store(true, Ordering::Relaxed),
+            _ => {}
+        }
+    }
+
+    fn take(&self) -> Option<Result<sca::Solved, PlanError>> {
+        let mut s = self.lock();
+        loop {
+            match std::mem::replace(&mut *s, PlainState::Gone) {
+                PlainState::Idle | PlainState::Gone => return None,
+                PlainState::Done(r) => return Some(r),
+                PlainState::Running => {
+                    *s = PlainState::Running;
+                    s = self.ready.wait(s).unwrap_or_else(|e| e.into_inner());
+                }
+            }
+        }
+    }
+}
+
+/// `f` of every item, on at most `threads` threads, each taking the next item not yet taken;
+/// the results in the items' order (`None` for an item whose call did not return).
+fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<Option<R>> {
+    let slots: Vec<std::sync::Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|sc| {
+        for _ in 0..threads.clamp(1, items.len().max(1)) {
+            sc.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(item) = items.get(i) else { break };
+                let r = f(item);
+                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+        .collect()
+}
+
 /// Names what is infeasible when every start failed as infeasible: the kinematics (an end state
 /// out of reach) or the queue/delay constraints.
 fn explain(p: &Problem, err: Option<PlanError>) -> PlanError {
@@ -310,5 +476,71 @@ fn kinematics_feasible(p: &Problem) -> bool {
     match subproblem::Subproblem::new(&q, &pos) {
         Ok(mut s) => !matches!(s.solve(), Err(PlanError::Infeasible { .. })),
         Err(_) => true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    /// Counts the plain steps a start took from its speculation.
+    struct Counted<'a>(&'a Plain, &'a Cell<u32>);
+
+    impl sca::Speculation for Counted<'_> {
+        fn cancel(&self) {
+            self.0.cancel()
+        }
+        fn take(&self) -> Option<Result<sca::Solved, PlanError>> {
+            let r = self.0.take();
+            if r.is_some() {
+                self.1.set(self.1.get() + 1);
+            }
+            r
+        }
+    }
+
+    /// A start stepped with its plain steps run speculatively on a twin solver (here always,
+    /// and before the extrapolated solve) gives the same record and iterates to the bit as the
+    /// start stepped alone, and the rejected extrapolations did take the twin's result.
+    #[test]
+    fn speculative_plain_steps_give_the_same_run_to_the_bit() {
+        let mut m =
+            Mission::from_toml_str(include_str!("../../missions/paper-default.toml")).unwrap();
+        m.horizon.duration_s = 60.0;
+        let p = Problem::new(&m, m.planner.scheme).unwrap();
+        let (_, init) = starts(&p, &m).swap_remove(0);
+        let mut alone = sca::ScaState::new(&p, init.clone(), 60, 1e-7);
+        let mut paired = sca::ScaState::new(&p, init.clone(), 60, 1e-7);
+        let twin = Mutex::new(None);
+        let stop = Arc::new(AtomicBool::new(false));
+        let taken = Cell::new(0);
+        while !alone.done() || !paired.done() {
+            alone.step();
+            match paired
+                .will_extrapolate()
+                .then(|| paired.plain_point())
+                .flatten()
+            {
+                Some(at) => {
+                    stop.store(false, Ordering::Relaxed);
+                    let plain = Plain::new(at, stop.clone());
+                    plain.run(&p, &init, &twin);
+                    paired.step_with(Some(&Counted(&plain, &taken)));
+                }
+                None => paired.step(),
+            }
+            assert_eq!(alone.iterations.len(), paired.iterations.len());
+            assert_eq!(alone.trajectory(), paired.trajectory());
+        }
+        let record = |s: &sca::ScaState| -> Vec<(u64, u32)> {
+            s.iterations
+                .iter()
+                .map(|r| (r.objective_bps.to_bits(), r.ipm_iterations))
+                .collect()
+        };
+        assert_eq!(record(&alone), record(&paired));
+        assert!(alone.converged() && paired.converged());
+        assert!(taken.get() >= 1, "no extrapolation was rejected");
     }
 }

@@ -119,20 +119,43 @@ impl<'a> ScaState<'a> {
         self.iterations.last().map(|r| r.objective_bps)
     }
 
+    /// Whether the next [`Self::step`] first solves at an extrapolated point (and so may need
+    /// a plain solve at x_k after it: what [`Speculation`] can run beside it).
+    pub(crate) fn will_extrapolate(&self) -> bool {
+        !self.done
+            && self.extrapolate
+            && self.beta > 0.0
+            && self.latest.is_some()
+            && self.prev.is_some()
+            && self.objective().is_some()
+    }
+
+    /// The start's positions (metres), from which its solver was built.
+    pub(crate) fn init(&self) -> &[(f64, f64)] {
+        &self.init
+    }
+
+    /// The positions of the latest iterate x_k (where the plain step is linearised), metres.
+    pub(crate) fn plain_point(&self) -> Option<Vec<(f64, f64)>> {
+        let t = self.latest.as_ref()?;
+        Some(t.x.iter().copied().zip(t.y.iter().copied()).collect())
+    }
+
     /// One SCA iteration: (re-)linearise at the last iterate (or at the extrapolated point),
     /// solve, record, test convergence. A numerical failure after the first iteration keeps
     /// the last good iterate and stops.
     pub fn step(&mut self) {
+        self.step_with(None);
+    }
+
+    /// [`Self::step`], taking the plain step after a rejected extrapolation from `spec` when
+    /// that ran it (on another solver built from the same start, so the result is the same
+    /// to the bit; see [`Speculation`]).
+    pub(crate) fn step_with(&mut self, spec: Option<&dyn Speculation>) {
         if self.done {
             return;
         }
         let t = Instant::now();
-        // A panic inside the solver must not take the caller (the daemon) down: it becomes an
-        // error of this start.
-        let guarded = |st: &mut Self, at: Option<Vec<(f64, f64)>>| {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| st.step_inner(at)))
-                .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())))
-        };
         let last = self.objective();
         let mut wasted = 0;
         let mut r = None;
@@ -147,12 +170,15 @@ impl<'a> ScaState<'a> {
                         )
                     })
                     .collect();
-                match guarded(self, Some(y)) {
-                    Ok((traj, obj, ipm)) if obj > last => {
+                match self.guarded(Some(y)) {
+                    Ok((traj, obj, ipm, acc)) if obj > last => {
                         self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);
-                        r = Some(Ok((traj, obj, ipm)));
+                        r = Some(Ok((traj, obj, ipm, acc)));
+                        if let Some(s) = spec {
+                            s.cancel();
+                        }
                     }
-                    Ok((_, _, ipm)) => {
+                    Ok((_, _, ipm, _)) => {
                         wasted = ipm;
                         self.beta *= 0.5;
                     }
@@ -164,7 +190,13 @@ impl<'a> ScaState<'a> {
                 }
             }
         }
-        let r = r.unwrap_or_else(|| guarded(self, None));
+        let r = match r {
+            Some(r) => r,
+            None => match spec.and_then(|s| s.take()) {
+                Some(r) => r,
+                None => self.guarded(None),
+            },
+        };
         match r {
             // The plain step from x_k did not improve on it (the subproblem admits x_k itself,
             // so only the solver's tolerance can make it lower): x_k is the fixed point. Keep
@@ -172,12 +204,12 @@ impl<'a> ScaState<'a> {
             // only for a solve that met the full tolerances: one that stopped AlmostSolved may
             // be short of the subproblem's optimum (seed 118 of the sweep, before the queue
             // unit, stopped 20 % short), so the run stops there unconverged and says so.
-            Ok((_, obj, ipm)) if last.is_some_and(|l| obj < l) => {
+            Ok((_, obj, ipm, accurate)) if last.is_some_and(|l| obj < l) => {
                 if let Some(rec) = self.iterations.last_mut() {
                     rec.ipm_iterations += ipm + wasted;
                 }
                 self.done = true;
-                self.converged = self.sub.as_ref().is_some_and(Subproblem::solved_accurately);
+                self.converged = accurate;
                 if !self.converged {
                     tracing::warn!(
                         "SCA iteration {} solved only approximately and did not improve; \
@@ -187,7 +219,7 @@ impl<'a> ScaState<'a> {
                     );
                 }
             }
-            Ok((traj, obj, ipm)) => {
+            Ok((traj, obj, ipm, _)) => {
                 self.iterations.push(IterationRecord {
                     objective_bps: obj,
                     ipm_iterations: ipm + wasted,
@@ -220,12 +252,16 @@ impl<'a> ScaState<'a> {
         }
     }
 
+    /// [`Self::step_inner`] with a panic inside the solver turned into an error of this start
+    /// (it must not take the caller, the daemon, down).
+    fn guarded(&mut self, at: Option<Vec<(f64, f64)>>) -> Result<Solved, PlanError> {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step_inner(at)))
+            .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())))
+    }
+
     /// Solves the subproblem linearised at `at` (default: the last iterate; the start on the
     /// first call).
-    fn step_inner(
-        &mut self,
-        at: Option<Vec<(f64, f64)>>,
-    ) -> Result<(Trajectory, f64, u32), PlanError> {
+    fn step_inner(&mut self, at: Option<Vec<(f64, f64)>>) -> Result<Solved, PlanError> {
         match (&mut self.sub, &self.latest) {
             (None, _) => {
                 let t0 = Instant::now();
@@ -241,7 +277,7 @@ impl<'a> ScaState<'a> {
             (Some(_), None) => return Err(PlanError::Solver("no iterate".into())),
         }
         match &mut self.sub {
-            Some(sub) => sub.solve(),
+            Some(sub) => solve(sub),
             None => Err(PlanError::Solver("no subproblem".into())),
         }
     }
@@ -261,6 +297,29 @@ impl<'a> ScaState<'a> {
             kkt_nnz: self.sub.as_ref().map_or((0, 0), Subproblem::kkt_nnz),
         })
     }
+}
+
+/// A subproblem's solution: the trajectory, the SCA objective (bit/s), the interior-point
+/// iterations, and whether the solve met the full tolerances (`Solved`, not `AlmostSolved`).
+pub(crate) type Solved = (Trajectory, f64, u32, bool);
+
+/// Solves `sub` as it stands.
+pub(crate) fn solve(sub: &mut Subproblem) -> Result<Solved, PlanError> {
+    let (t, obj, ipm) = sub.solve()?;
+    Ok((t, obj, ipm, sub.solved_accurately()))
+}
+
+/// The plain step at x_k run beside a step's extrapolated solve, on a second solver of the same
+/// start: when the extrapolation is rejected (about one step in three), its result is ready
+/// sooner than a solve after the rejection would be. Clarabel's solve is a pure function of
+/// the data (no warm start), and a solver built from the same start data has the same
+/// equilibration, so the step's result does not depend on whether the speculation ran.
+pub(crate) trait Speculation {
+    /// The extrapolated step was kept: the plain step is not needed (stop it if it runs).
+    fn cancel(&self);
+    /// The plain step's result when the speculation ran or runs (waiting for it), `None`
+    /// when it never started (it will not start after this).
+    fn take(&self) -> Option<Result<Solved, PlanError>>;
 }
 
 /// Runs plain Algorithm 1 (no extrapolation: a fixed workload, for benchmarks) from the initial

@@ -492,6 +492,13 @@ impl<'a> Subproblem<'a> {
         Ok(())
     }
 
+    /// Makes every later solve stop (status `CallbackTerminated`, an error of [`Self::solve`])
+    /// at its next interior-point iteration once `flag` is set; a clear flag changes nothing.
+    pub(crate) fn stop_when(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
+        self.solver
+            .set_termination_callback(move |_| flag.load(std::sync::atomic::Ordering::Relaxed));
+    }
+
     /// Nonzeros of the KKT matrix and of its LDL factor.
     pub fn kkt_nnz(&self) -> (usize, usize) {
         let i = &self.solver.info.linsolver;

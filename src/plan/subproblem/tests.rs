@@ -17,18 +17,19 @@ fn problem(planar: bool) -> Problem {
     Problem::new(&m, Scheme::DelayLimited).expect("valid")
 }
 
+/// Positions x0 + dx·k, y for every slot k = 0..N+1 (metres).
+fn line(p: &Problem, x0: f64, dx: f64, y: f64) -> Vec<(f64, f64)> {
+    (0..p.n + 2).map(|k| (x0 + dx * k as f64, y)).collect()
+}
+
 /// Updating the linearisation in place gives the same subproblem as assembling it afresh
 /// at the new point (so the fixed sparsity pattern and the nz-index map are right).
 #[test]
 fn in_place_update_equals_fresh_assembly() {
     for planar in [true, false] {
         let p = problem(planar);
-        let a: Vec<(f64, f64)> = (0..p.n + 2)
-            .map(|k| (1568.0 - 5.0 * k as f64, 0.0))
-            .collect();
-        let b: Vec<(f64, f64)> = (0..p.n + 2)
-            .map(|k| (800.0 + 20.0 * k as f64, 30.0))
-            .collect();
+        let a = line(&p, 1568.0, -5.0, 0.0);
+        let b = line(&p, 800.0, 20.0, 30.0);
         let mut updated = Subproblem::new(&p, &a).unwrap();
         updated.solve().unwrap();
         updated.relinearize(&b).unwrap();
@@ -131,5 +132,38 @@ fn velocity_unit_keeps_subproblems_short_and_limits_exact() {
                 );
             }
         }
+    }
+}
+
+/// A solve depends only on the data, not on the solver's earlier solves, and a stop flag that
+/// stays clear changes nothing: the speculative plain step (`multistart::Plain`) runs on a
+/// second solver built from the same start and must give the start's own solver's result to
+/// the bit. A set flag stops the solve.
+#[test]
+fn a_solve_does_not_depend_on_earlier_solves_or_a_clear_stop_flag() {
+    for planar in [true, false] {
+        let p = problem(planar);
+        let init = line(&p, 1568.0, -5.0, 0.0);
+        let b = line(&p, 800.0, 20.0, 30.0);
+        let c = line(&p, 1200.0, 3.0, -10.0);
+        let mut own = Subproblem::new(&p, &init).unwrap();
+        own.solve().unwrap();
+        own.relinearize(&b).unwrap();
+        own.solve().unwrap();
+        own.relinearize(&c).unwrap();
+        let (t1, o1, i1) = own.solve().unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let mut twin = Subproblem::new(&p, &init).unwrap();
+        twin.stop_when(stop.clone());
+        twin.relinearize(&c).unwrap();
+        let (t2, o2, i2) = twin.solve().unwrap();
+        assert_eq!(o1.to_bits(), o2.to_bits(), "{o1} vs {o2}");
+        assert_eq!(i1, i2);
+        assert_eq!(t1, t2);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        twin.relinearize(&b).unwrap();
+        assert!(
+            matches!(twin.solve(), Err(PlanError::Numerical { ref status, .. }) if status == "CallbackTerminated")
+        );
     }
 }
