@@ -141,12 +141,18 @@ pub(super) fn best_of(
         // start whose extrapolated solve is still running (`Plain`), which that start takes
         // if its extrapolation is rejected: on the paper default P1 a fifth of the time was
         // spent in rounds with one live start and one idle core.
+        // Only a round with no more live starts than threads speculates: with more, a core is
+        // spare only at the round's tail, and speculating there too saved no time (3200 slots:
+        // 41.3 / 41.5 s, paper default P1 320 / 325 ms median, seeds 38, 40, 24, 11, 1 within
+        // ±5 % either way) for up to one more solver per start (peak 231–254 MB instead of
+        // 182 MB at 3200 slots).
+        let speculate = threads > 1 && states.iter().filter(|s| !s.done()).count() <= threads;
         let live: Vec<(Mutex<&mut sca::ScaState>, Option<Plain>, usize)> = states
             .iter_mut()
             .enumerate()
             .filter(|(_, s)| !s.done())
             .map(|(i, s)| {
-                let plain = (threads > 1 && s.will_extrapolate())
+                let plain = (speculate && s.will_extrapolate())
                     .then(|| s.plain_point())
                     .flatten()
                     .map(|at| {
@@ -178,6 +184,13 @@ pub(super) fn best_of(
             }
         });
         drop(live);
+        // A finished start's solvers are not needed again (≈ 20 MB each at 3200 slots).
+        for (st, twin) in states.iter_mut().zip(&twins) {
+            if st.done() {
+                st.release_solver();
+                *twin.lock().unwrap_or_else(|e| e.into_inner()) = None;
+            }
+        }
         // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
         // converging to the same fixed point: the one behind in objective (the later one on a
         // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged

@@ -58,6 +58,8 @@ pub(crate) struct ScaState<'a> {
     tol: f64,
     setup_ms: f64,
     converged: bool,
+    /// The KKT sizes of the solver once [`Self::release_solver`] dropped it.
+    kkt_nnz: (usize, usize),
 }
 
 /// First extrapolation factor, its growth per kept step and its cap.
@@ -84,6 +86,7 @@ impl<'a> ScaState<'a> {
             tol,
             setup_ms: 0.0,
             converged: false,
+            kkt_nnz: (0, 0),
         }
     }
 
@@ -107,6 +110,15 @@ impl<'a> ScaState<'a> {
     /// Whether the run has stopped (converged, iteration limit, failure or [`Self::stop`]).
     pub fn done(&self) -> bool {
         self.done
+    }
+
+    /// Drops a finished run's solver (its memory; a run of 3200 slots holds ≈ 20 MB).
+    pub(crate) fn release_solver(&mut self) {
+        if self.done {
+            if let Some(sub) = self.sub.take() {
+                self.kkt_nnz = sub.kkt_nnz();
+            }
+        }
     }
 
     /// Stops the run here (a dominated start); its last iterate is kept.
@@ -294,7 +306,7 @@ impl<'a> ScaState<'a> {
             trajectory,
             iterations: self.iterations,
             setup_ms: self.setup_ms,
-            kkt_nnz: self.sub.as_ref().map_or((0, 0), Subproblem::kkt_nnz),
+            kkt_nnz: self.sub.as_ref().map_or(self.kkt_nnz, Subproblem::kkt_nnz),
         })
     }
 }
