@@ -36,7 +36,7 @@ use std::os::unix::io::AsRawFd;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
@@ -1165,6 +1165,8 @@ struct RelayInner {
     vehicle_addr: Mutex<Option<SocketAddr>>,
     stop: AtomicBool,
     seq: AtomicU8,
+    /// Datagrams on the daemon side that did not come from the daemon (dropped).
+    foreign: AtomicUsize,
 }
 
 /// A UDP relay: binds the vehicle's daemon port, forwards to a daemon listening on
@@ -1191,6 +1193,7 @@ impl Relay {
             vehicle_addr: Mutex::new(None),
             stop: AtomicBool::new(false),
             seq: AtomicU8::new(0),
+            foreign: AtomicUsize::new(0),
         });
         let to_daemon: SocketAddr = format!("127.0.0.1:{daemon_port}").parse().unwrap();
         let mut threads = vec![];
@@ -1228,7 +1231,16 @@ impl Relay {
             threads.push(thread::spawn(move || {
                 let mut buf = vec![0u8; 65536];
                 while !inner.stop.load(Ordering::Relaxed) {
-                    if let Ok((n, _)) = d.recv_from(&mut buf) {
+                    if let Ok((n, from)) = d.recv_from(&mut buf) {
+                        // Only the daemon's own datagrams (it sends from the port it listens
+                        // on). This socket's ephemeral port can be one another test's link used
+                        // a moment ago, and a SITL still streaming to that address once put
+                        // its telemetry (SYS_STATUS, GLOBAL_POSITION_INT, …) into this record
+                        // as if the daemon had sent it (px4_takeover, "later: [SYS_STATUS …]").
+                        if from.port() != daemon_port {
+                            inner.foreign.fetch_add(1, Ordering::Relaxed);
+                            continue;
+                        }
                         let t = Instant::now();
                         let msgs = parse_datagram(&buf[..n]);
                         {
@@ -1309,6 +1321,13 @@ impl Drop for Relay {
         self.inner.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
             let _ = t.join();
+        }
+        let foreign = self.inner.foreign.load(Ordering::Relaxed);
+        if foreign > 0 {
+            eprintln!(
+                "relay: dropped {foreign} datagrams not from the daemon (port {})",
+                self.daemon_port
+            );
         }
     }
 }
