@@ -142,6 +142,24 @@ impl<'a> ScaState<'a> {
             && self.objective().is_some()
     }
 
+    /// x_k + β·(x_k − x_{k−1}) (metres) when [`Self::will_extrapolate`].
+    fn extrapolated_point(&self) -> Option<Vec<(f64, f64)>> {
+        let (Some(x), Some(x0), true) = (&self.latest, &self.prev, self.will_extrapolate()) else {
+            return None;
+        };
+        let b = self.beta;
+        Some(
+            (0..x.len())
+                .map(|k| {
+                    (
+                        x.x[k] + b * (x.x[k] - x0.x[k]),
+                        x.y[k] + b * (x.y[k] - x0.y[k]),
+                    )
+                })
+                .collect(),
+        )
+    }
+
     /// The start's positions (metres), from which its solver was built.
     pub(crate) fn init(&self) -> &[(f64, f64)] {
         &self.init
@@ -171,35 +189,24 @@ impl<'a> ScaState<'a> {
         let last = self.objective();
         let mut wasted = 0;
         let mut r = None;
-        if let (Some(x), Some(x0), Some(last)) = (&self.latest, &self.prev, last) {
-            if self.extrapolate && self.beta > 0.0 {
-                let b = self.beta;
-                let y: Vec<(f64, f64)> = (0..x.len())
-                    .map(|k| {
-                        (
-                            x.x[k] + b * (x.x[k] - x0.x[k]),
-                            x.y[k] + b * (x.y[k] - x0.y[k]),
-                        )
-                    })
-                    .collect();
-                match self.guarded(Some(y)) {
-                    Ok((traj, obj, ipm, acc)) if obj > last => {
-                        self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);
-                        r = Some(Ok((traj, obj, ipm, acc)));
-                        if let Some(s) = spec {
-                            s.cancel();
-                        }
+        if let (Some(y), Some(last)) = (self.extrapolated_point(), last) {
+            match self.guarded(Some(y)) {
+                Ok((traj, obj, ipm, acc)) if obj > last => {
+                    self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);
+                    r = Some(Ok((traj, obj, ipm, acc)));
+                    if let Some(s) = spec {
+                        s.cancel();
                     }
-                    Ok((_, _, ipm, _)) => {
-                        wasted = ipm;
-                        self.beta *= 0.5;
-                    }
-                    // Linearised far out, the rate bounds can leave no reachable position
-                    // where they are non-negative (PrimalInfeasible): a step too long, not a
-                    // reason to stop extrapolating (turning it off for good left seed 21 of
-                    // the sweep creeping at 5e-4 per iteration to max_iterations, 0.8 % short).
-                    Err(_) => self.beta *= 0.5,
                 }
+                Ok((_, _, ipm, _)) => {
+                    wasted = ipm;
+                    self.beta *= 0.5;
+                }
+                // Linearised far out, the rate bounds can leave no reachable position
+                // where they are non-negative (PrimalInfeasible): a step too long, not a
+                // reason to stop extrapolating (turning it off for good left seed 21 of
+                // the sweep creeping at 5e-4 per iteration to max_iterations, 0.8 % short).
+                Err(_) => self.beta *= 0.5,
             }
         }
         let r = match r {
@@ -274,18 +281,14 @@ impl<'a> ScaState<'a> {
     /// Solves the subproblem linearised at `at` (default: the last iterate; the start on the
     /// first call).
     fn step_inner(&mut self, at: Option<Vec<(f64, f64)>>) -> Result<Solved, PlanError> {
-        match (&mut self.sub, &self.latest) {
+        let pos = at.or_else(|| self.plain_point());
+        match (&mut self.sub, pos) {
             (None, _) => {
                 let t0 = Instant::now();
                 self.sub = Some(Subproblem::new(self.p, &self.init)?);
                 self.setup_ms = t0.elapsed().as_secs_f64() * 1e3;
             }
-            (Some(sub), Some(traj)) => {
-                let pos: Vec<(f64, f64)> = at.unwrap_or_else(|| {
-                    traj.x.iter().copied().zip(traj.y.iter().copied()).collect()
-                });
-                sub.relinearize(&pos)?;
-            }
+            (Some(sub), Some(pos)) => sub.relinearize(&pos)?,
             (Some(_), None) => return Err(PlanError::Solver("no iterate".into())),
         }
         match &mut self.sub {
