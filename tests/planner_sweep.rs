@@ -138,3 +138,60 @@ fn sweep_seed_118_subproblems_stay_well_conditioned() {
         );
     }
 }
+
+/// The plan's own rates, scored without an LP: on a delay-tolerant mission with an unlimited
+/// buffer the scoring LP's optimum is greedy — receive at the full FSO rate in every slot and
+/// deliver all the queue and the RF rate allow, C_RD[n] = min(R_RF[n], Q[n−1]/δt + C_SR[n]) (a bit
+/// delivered earlier never stands in the way of a later one).
+fn greedy_bps(m: &skyrelay::config::Mission, plan: &skyrelay::trajectory::Plan) -> f64 {
+    let (n, dt) = (m.slots(), m.horizon.slot_s);
+    let mut q = m.buffer.initial_bits;
+    let mut sum = 0.0;
+    for s in &plan.slots[1..=n] {
+        let inflow = s.r_fso_bps * dt;
+        let out = if s.n >= 2 {
+            s.r_rf_bps.min((q + inflow) / dt)
+        } else {
+            0.0
+        };
+        q += inflow - out * dt;
+        sum += out;
+    }
+    sum / (n as f64 - 1.0)
+}
+
+/// Every scored start's exact score is at least its final SCA objective (a certified lower
+/// bound of it: the rate bounds under-estimate the exact rates, so the subproblem's own transmit
+/// rates are feasible for the scoring LP; 2e-6 is the solvers' tolerance,
+/// `multistart::SCORE_BELOW_SCA`), and on sweep seed 121 (P2, N = 1231, unlimited buffer) the
+/// plan's score is the greedy optimum of its rates. With the queue carried in Mbit in the scoring
+/// LP (tens of Gbit there beside rates of order 10 Mbit/s) the LPs of seed 121's hover and
+/// ferry-sweep starts stopped AlmostSolved after 200 iterations at tolerance 1e-9 and then ended
+/// "Solved" at 1e-7 9 % below their SCA objectives: the plan kept another start, 2.2 % lower.
+/// Seed 20 (P1, N = 528, unlimited buffer): four of its LPs stopped short of `Solved` at 1e-9.
+#[test]
+fn exact_scores_are_never_below_the_certified_sca_objective() {
+    for seed in [121, 20] {
+        let m = random_mission(seed);
+        let (plan, rep) = skyrelay::plan::make_plan_report(&m).expect("plan");
+        for s in rep.coarse.iter().chain(&rep.starts) {
+            if let (Some(exact), Some(&sca)) = (s.exact_bps, s.convergence.last()) {
+                assert!(
+                    exact >= sca * (1.0 - 2e-6),
+                    "seed {seed}: {} on {} slots scored {exact:.6e} bit/s, below its SCA \
+                     objective {sca:.6e}",
+                    s.name,
+                    s.slots
+                );
+            }
+        }
+        if m.buffer.size_bits.is_infinite() && m.buffer.delay_limit_slots.is_none() {
+            let want = greedy_bps(&m, &plan);
+            let got = plan.summary.avg_throughput_bps;
+            assert!(
+                (got - want).abs() <= 1e-7 * want,
+                "seed {seed}: scored {got:.9e} bit/s, greedy {want:.9e}"
+            );
+        }
+    }
+}

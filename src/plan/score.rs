@@ -11,6 +11,7 @@
 //! it will never deliver (it cannot lower the throughput: each delivered bit needs one sent).
 
 use super::problem::{infeasible, settings, usable, Problem, Rows, Trajectory};
+use super::subproblem::queue_unit_mbit;
 use super::PlanError;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSolver, IPSolver};
@@ -94,11 +95,17 @@ pub(crate) fn score_rates(
     }
     let ncols = col;
     let dt = p.dt;
+    // Q in the mission's queue unit, as in the SCA subproblem (`queue_unit_mbit`): with Q in
+    // Mbit a long horizon with a large or unlimited buffer put Q at 1e4–1e5 beside rates of
+    // order 10, and the LP misreported — on sweep seed 121 (P2, N = 1231, unlimited buffer) it
+    // stopped AlmostSolved after 200 iterations at tolerance 1e-9 and then ended "Solved" at
+    // 1e-7 8 % below a trajectory's SCA objective, a certified lower bound of its score.
+    let qs = queue_unit_mbit(p);
     let mut rows = Rows::default();
     for k in 1..=n {
-        let mut e = vec![(qv[k], 1.0), (ts[k], -dt)];
+        let mut e = vec![(qv[k], qs), (ts[k], -dt)];
         if k >= 2 {
-            e.push((qv[k - 1], -1.0));
+            e.push((qv[k - 1], -qs));
             e.push((td[k], dt));
         }
         rows.zero(&e, if k == 1 { p.q0 } else { 0.0 });
@@ -114,13 +121,13 @@ pub(crate) fn score_rates(
         }
         rows.nonneg(&[(qv[k], -1.0)], 0.0);
         if let Some(lq) = p.lq {
-            rows.nonneg(&[(qv[k], 1.0)], lq);
+            rows.nonneg(&[(qv[k], 1.0)], lq / qs);
         }
     }
     if let Some(lreq) = p.lreq {
         let mut e = Vec::with_capacity(2 * n);
         for k in 1..=n {
-            e.push((qv[k], 1.0));
+            e.push((qv[k], qs));
             e.push((ts[k], -lreq * dt));
         }
         rows.nonneg(&e, 0.0);
@@ -154,7 +161,7 @@ pub(crate) fn score_rates(
             c_rd[k] = rd * 1e6;
             sum_rd += rd;
         }
-        let qk = x[qv[k]].clamp(0.0, p.lq.unwrap_or(f64::MAX));
+        let qk = (x[qv[k]] * qs).clamp(0.0, p.lq.unwrap_or(f64::MAX));
         queue[k] = qk * 1e6;
         sum_q += qk;
     }
@@ -175,14 +182,18 @@ pub(crate) fn score_rates(
     })
 }
 
-/// Tolerances of the scoring LP, tightest first: 1e-9, and when that stops without a solution
-/// (not infeasible) the same LP again at 1e-7. On sweep seed 14 (P1, unlimited buffer, N = 143)
+/// Tolerances of the scoring LP, tightest first: 1e-9, and when that does not end `Solved` (and
+/// not infeasible) the same LP again at 1e-7. On sweep seed 14 (P1, unlimited buffer, N = 143)
 /// the LP of the winning trajectory reached a relative gap of 2.8e-9 after 22 iterations and
 /// then stalled, its complementarity collapsing (μ → 1e-143) until MaxIterations at 200: the
 /// start was dropped unscored and the plan kept the runner-up, 3.4 % lower.
 const LP_TOLERANCES: [f64; 2] = [1e-9, 1e-7];
 
-/// Solves the scoring LP down [`LP_TOLERANCES`]; a proven infeasibility ends it at once.
+/// Solves the scoring LP down [`LP_TOLERANCES`], taking the first `Solved`; a proven
+/// infeasibility ends it at once. An `AlmostSolved` stop (Clarabel's reduced tolerances) is
+/// taken only when no tolerance ends `Solved`: with the queue in Mbit, sweep seed 20 planned at
+/// `planner.tolerance` 2e-5 had LPs stop AlmostSolved at 1e-9 2–7 % below their optimum, and
+/// those scores were taken (the plan kept a start 1.1 % lower).
 fn solve_lp(
     pmat: &CscMatrix<f64>,
     q: &[f64],
@@ -191,14 +202,19 @@ fn solve_lp(
     cones: &[clarabel::solver::SupportedConeT<f64>],
 ) -> Result<clarabel::solver::DefaultSolution<f64>, PlanError> {
     let mut last = None;
+    let mut almost = None;
     for tol in LP_TOLERANCES {
         let mut solver = DefaultSolver::new(pmat, q, a, b, cones, settings(200, tol, true)?)
             .map_err(|e| PlanError::Solver(format!("scoring LP: {e}")))?;
         std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| solver.solve()))
             .map_err(|_| PlanError::Solver("the scoring LP solver panicked".into()))?;
         let status = solver.solution.status;
-        if usable(status) {
+        if status == clarabel::solver::SolverStatus::Solved {
             return Ok(solver.solution);
+        }
+        if usable(status) {
+            almost.get_or_insert(solver.solution);
+            continue;
         }
         let text = format!("{status:?}");
         if infeasible(status) {
@@ -212,8 +228,63 @@ fn solve_lp(
         tracing::debug!("scoring LP stopped {text} at tolerance {tol:e}");
         last = Some(text);
     }
+    if let Some(sol) = almost {
+        return Ok(sol);
+    }
     Err(PlanError::Numerical {
         status: last.unwrap_or_default(),
         context: "scoring LP".into(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Scheme;
+    use crate::plan::sweep::random_mission;
+
+    /// The scoring LP's optimum without an LP, for a delay-tolerant mission with an unlimited
+    /// buffer: receive at the full FSO rate in every slot and deliver all the queue and the RF
+    /// rate allow, C_RD[n] = min(R_RF[n], Q[n−1]/δt + C_SR[n]). Greedy is optimal for a queue
+    /// without a cap: a bit delivered earlier never stands in the way of a later one.
+    fn greedy_bps(p: &Problem, s: &Score) -> f64 {
+        let mut q = p.q0 * 1e6;
+        let mut sum = 0.0;
+        for k in 1..=p.n {
+            let inflow = s.r_fso_bps[k] * p.dt;
+            let out = if k >= 2 {
+                s.r_rf_bps[k].min((q + inflow) / p.dt)
+            } else {
+                0.0
+            };
+            q += inflow - out * p.dt;
+            sum += out;
+        }
+        sum / (p.n as f64 - 1.0)
+    }
+
+    /// Sweep seed 121 (P2, N = 1231, unlimited buffer): a trajectory that loads above S for half
+    /// the horizon and unloads above D for the other half holds tens of Gbit, and the LP still
+    /// reaches the greedy optimum. (The planned trajectories of that mission, whose LPs failed
+    /// with Q in Mbit, are checked in `tests/planner_sweep.rs`.)
+    #[test]
+    fn a_long_horizon_with_an_unlimited_buffer_scores_its_greedy_optimum() {
+        let m = random_mission(121);
+        let p = Problem::new(&m, Scheme::DelayTolerant).unwrap();
+        assert!(p.lq.is_none() && p.lreq.is_none() && p.n > 1000);
+        let mut t = Trajectory::hover(0.0, 0.0, p.n + 2);
+        for k in (p.n + 2) / 2..p.n + 2 {
+            t.x[k] = p.links.l_m;
+        }
+        let s = score(&p, &t, None).unwrap();
+        let want = greedy_bps(&p, &s);
+        let peak = s.queue_bits.iter().fold(0.0, |a: f64, &b| a.max(b));
+        assert!(peak > 1e10, "the queue peaks at {peak} bits");
+        let rel = (s.avg_throughput_bps - want).abs() / want;
+        assert!(
+            rel < 1e-7,
+            "LP {} bit/s, greedy {want} bit/s ({rel:e})",
+            s.avg_throughput_bps
+        );
+    }
 }

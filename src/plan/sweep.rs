@@ -134,7 +134,8 @@ pub fn run_case(m: &Mission) -> Result<CaseResult, PlanError> {
 
 /// Checks a plan against its mission independently of the planner: the slot count, V/A
 /// limits, the discrete dynamics, the exact link rates, 0 ≤ C ≤ R, the queue recursion
-/// (eq. (Q[n])), 0 ≤ Q ≤ L_Q, the average delay (C_delay) and the reported throughput.
+/// (eq. (Q[n])) slot by slot and summed from Q[0], 0 ≤ Q ≤ L_Q, the average delay (C_delay) and
+/// the reported throughput.
 pub(crate) fn check_feasible(m: &Mission, p: &Plan) -> Result<(), String> {
     let n = m.slots();
     if p.slots.len() != n + 2 {
@@ -150,6 +151,7 @@ pub(crate) fn check_feasible(m: &Mission, p: &Plan) -> Result<(), String> {
         .fold(1.0, f64::max)
         * dt;
     let mut q_prev = m.buffer.initial_bits;
+    let mut q_implied = m.buffer.initial_bits;
     let (mut sum_q, mut sum_sr, mut sum_rd) = (0.0, 0.0, 0.0);
     for (k, s) in p.slots.iter().enumerate() {
         let fail = |what: &str, v: f64| Err(format!("slot {k}: {what} = {v}"));
@@ -176,6 +178,15 @@ pub(crate) fn check_feasible(m: &Mission, p: &Plan) -> Result<(), String> {
             let want = q_prev + (s.c_sr_bps - s.c_rd_bps) * dt;
             if (s.queue_bits - want).abs() > 1e-5 * scale {
                 return fail("queue recursion residual (bits)", s.queue_bits - want);
+            }
+            // The same recursion summed from Q[0], so that residuals each within the tolerance
+            // above cannot add up over N slots to data delivered before it arrived.
+            q_implied += (s.c_sr_bps - s.c_rd_bps) * dt;
+            if (s.queue_bits - q_implied).abs() > 1e-5 * scale {
+                return fail(
+                    "queue minus Q[0] + Σ (C_SR − C_RD)·δt (bits)",
+                    s.queue_bits - q_implied,
+                );
             }
             q_prev = s.queue_bits;
             sum_q += s.queue_bits;
