@@ -151,6 +151,8 @@ pub(crate) struct Subproblem<'a> {
 /// 20 % from its optimum, and the plan ended at 0.968 of its reference (0.81 of what it reaches
 /// now). A fixed Gbit unit did as well there but cost sweep seed 25 (Q of a few Mbit) 0.5 %;
 /// without the Gbit ceiling seed 118's unit (7.9 Gbit) left one start at 129–368 iterations.
+/// The scoring LP (`score`) carries Q in the same unit (with Q in Mbit it misreported sweep
+/// seed 121's trajectories by up to 9 %).
 pub(super) fn queue_unit_mbit(p: &Problem) -> f64 {
     let r_max = p.links.r_fso(0.0, 0.0).max(p.links.r_rf(p.links.l_m, 0.0)) / 1e6;
     let mut range = r_max * p.dt * p.n as f64 / 2.0;
