@@ -154,7 +154,7 @@ fn main() {
                 if worst.is_none_or(|w| c.ratio < w.0) {
                     worst = Some((c.ratio, seed));
                 }
-                if c.ratio < 0.995 || c.feasible.is_err() {
+                if c.ratio < 0.995 || c.feasible.is_err() || !c.scores_below_sca.is_empty() {
                     bad += 1;
                 }
                 if !c.production.summary.converged {
@@ -187,9 +187,10 @@ fn main() {
                     if c.production.summary.converged { "yes" } else { "NO" },
                     c.production_ms,
                     c.reference_ms,
-                    match &c.feasible {
-                        Ok(()) => "ok".to_string(),
-                        Err(e) => e.clone(),
+                    match (&c.feasible, c.scores_below_sca.is_empty()) {
+                        (Ok(()), true) => "ok".to_string(),
+                        (Ok(()), false) => format!("scored below SCA: {}", c.scores_below_sca.join("; ")),
+                        (Err(e), _) => e.clone(),
                     },
                     starts.join(" "),
                     best_ref.map_or("-".to_string(), |s| format!("{} ({} its)", s.name, s.iterations)),
@@ -203,7 +204,7 @@ fn main() {
     }
     if let Some((r, s)) = worst {
         println!(
-            "\n{} missions: worst ratio {r:.5} (seed {s}); {bad} below 0.995 or infeasible or failed; \
+            "\n{} missions: worst ratio {r:.5} (seed {s}); {bad} below 0.995, infeasible, scored below SCA or failed; \
              {unconverged} production plans unconverged",
             seeds.len()
         );

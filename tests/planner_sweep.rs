@@ -43,6 +43,11 @@ fn check(seed: u64) -> u32 {
         c.ratio
     );
     assert!(c.feasible.is_ok(), "seed {seed}: {:?}", c.feasible);
+    assert!(
+        c.scores_below_sca.is_empty(),
+        "seed {seed}: exact scores below their certified SCA objectives: {:?}",
+        c.scores_below_sca
+    );
     assert!(c.ratio >= 0.995, "seed {seed}: ratio {}", c.ratio);
     assert!(c.production.summary.converged, "seed {seed}: not converged");
     // Every start has its record, and the kept one is the best exact score among them.

@@ -4,7 +4,7 @@
 //! an independent feasibility check of the production plan. Used by `benches/sweep.rs` (the
 //! whole table) and `tests/planner_sweep.rs` (a CI-sized subset).
 
-use super::{make_plan_search, PlanError, Search};
+use super::{make_plan_search, PlanError, PlanReport, Search};
 use crate::config::{Mission, Scheme};
 use crate::link::Links;
 use crate::trajectory::Plan;
@@ -108,15 +108,39 @@ pub struct CaseResult {
     pub reference_iterations: u32,
     /// `Err` names the first constraint the production plan violates.
     pub feasible: Result<(), String>,
+    /// Starts of either plan (every level) whose exact score is below their SCA objective, a
+    /// certified lower bound of it: an inaccurate scoring LP (empty when every score holds).
+    pub scores_below_sca: Vec<String>,
+}
+
+/// The starts of `rep` (every level) scored below their final SCA objective by more than the
+/// solvers' tolerance ([`super::multistart::SCORE_BELOW_SCA`]), each as "name on N slots: exact <
+/// SCA", prefixed with `which` plan.
+fn scores_below_sca(which: &str, rep: &PlanReport) -> Vec<String> {
+    rep.coarse
+        .iter()
+        .chain(&rep.starts)
+        .filter_map(|s| {
+            let (exact, sca) = (s.exact_bps?, *s.convergence.last()?);
+            (exact < sca * (1.0 - super::multistart::SCORE_BELOW_SCA)).then(|| {
+                format!(
+                    "{which} {} on {} slots: {exact:.6e} < {sca:.6e}",
+                    s.name, s.slots
+                )
+            })
+        })
+        .collect()
 }
 
 /// Plans `m` both ways and checks the production plan.
 pub fn run_case(m: &Mission) -> Result<CaseResult, PlanError> {
     let t = Instant::now();
-    let (production, _) = make_plan_search(m, Search::production(m))?;
+    let (production, prod_rep) = make_plan_search(m, Search::production(m))?;
     let production_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
-    let (reference, _) = make_plan_search(m, Search::reference())?;
+    let (reference, ref_rep) = make_plan_search(m, Search::reference())?;
+    let mut below = scores_below_sca("production", &prod_rep);
+    below.extend(scores_below_sca("reference", &ref_rep));
     let reference_ms = t.elapsed().as_secs_f64() * 1e3;
     let total = |p: &Plan| p.summary.starts.iter().map(|s| s.iterations).sum();
     Ok(CaseResult {
@@ -125,6 +149,7 @@ pub fn run_case(m: &Mission) -> Result<CaseResult, PlanError> {
         production_iterations: total(&production),
         reference_iterations: total(&reference),
         feasible: check_feasible(m, &production),
+        scores_below_sca: below,
         production,
         reference,
         production_ms,
