@@ -167,8 +167,8 @@ fn greedy_bps(m: &skyrelay::config::Mission, plan: &skyrelay::trajectory::Plan) 
 
 /// Every scored start's exact score is at least its final SCA objective (a certified lower
 /// bound of it: the rate bounds under-estimate the exact rates, so the subproblem's own transmit
-/// rates are feasible for the scoring LP; 2e-6 is the solvers' tolerance,
-/// `multistart::SCORE_BELOW_SCA`), and on sweep seed 121 (P2, N = 1231, unlimited buffer) the
+/// rates are feasible for the scoring LP; `StartReport::scored_below_sca` allows the solvers'
+/// tolerance, 2e-6), and on sweep seed 121 (P2, N = 1231, unlimited buffer) the
 /// plan's score is the greedy optimum of its rates. With the queue carried in Mbit in the scoring
 /// LP (tens of Gbit there beside rates of order 10 Mbit/s) the LPs of seed 121's hover and
 /// ferry-sweep starts stopped AlmostSolved after 200 iterations at tolerance 1e-9 and then ended
@@ -180,15 +180,14 @@ fn exact_scores_are_never_below_the_certified_sca_objective() {
         let m = random_mission(seed);
         let (plan, rep) = skyrelay::plan::make_plan_report(&m).expect("plan");
         for s in rep.coarse.iter().chain(&rep.starts) {
-            if let (Some(exact), Some(&sca)) = (s.exact_bps, s.convergence.last()) {
-                assert!(
-                    exact >= sca * (1.0 - 2e-6),
-                    "seed {seed}: {} on {} slots scored {exact:.6e} bit/s, below its SCA \
-                     objective {sca:.6e}",
-                    s.name,
-                    s.slots
-                );
-            }
+            assert!(
+                !s.scored_below_sca(),
+                "seed {seed}: {} on {} slots scored {:?} bit/s, below its SCA objective {:?}",
+                s.name,
+                s.slots,
+                s.exact_bps,
+                s.convergence.last()
+            );
         }
         if m.buffer.size_bits.is_infinite() && m.buffer.delay_limit_slots.is_none() {
             let want = greedy_bps(&m, &plan);

@@ -32,6 +32,19 @@ pub struct StartReport {
     pub error: Option<String>,
 }
 
+impl StartReport {
+    /// Whether the start's exact score is below its final SCA objective, a certified lower bound
+    /// of it (the rate bounds under-estimate the exact rates, so the subproblem's own transmit
+    /// rates are feasible for the scoring LP), by more than the solvers' tolerance
+    /// ([`SCORE_BELOW_SCA`]): an inaccurate scoring LP, not the trajectory's worth.
+    pub fn scored_below_sca(&self) -> bool {
+        match (self.exact_bps, self.convergence.last()) {
+            (Some(exact), Some(&sca)) => exact < sca * (1.0 - SCORE_BELOW_SCA),
+            _ => false,
+        }
+    }
+}
+
 /// The start that was kept, with the record of every start.
 pub(super) struct Best {
     pub(super) name: &'static str,
@@ -97,7 +110,7 @@ const COINCIDE_M: f64 = 10.0;
 /// How far (relative) an exact score may fall below its start's SCA objective, a certified lower
 /// bound of it, before the score is reported as inaccurate: the solvers' tolerances (the
 /// subproblem's gap 1e-6, the scoring LP's 1e-9 / 1e-7).
-pub(crate) const SCORE_BELOW_SCA: f64 = 2e-6;
+pub const SCORE_BELOW_SCA: f64 = 2e-6;
 
 /// Largest horizontal distance between two trajectories over their common slots, metres.
 fn max_deviation_m(a: &Trajectory, b: &Trajectory) -> f64 {
@@ -306,21 +319,15 @@ pub(super) fn best_of(
                 .unwrap_or_else(|| Err(PlanError::Solver("a start's score went missing".into())));
             match scored {
                 Ok(sc) => {
-                    // The SCA objective is a certified lower bound of the exact score (the
-                    // rate bounds under-estimate the exact rates, so the subproblem's own
-                    // transmit rates are feasible for the scoring LP): a score below it is an
-                    // inaccurate LP, not the trajectory's worth.
-                    if let Some(&obj) = conv.last() {
-                        if sc.avg_throughput_bps < obj * (1.0 - SCORE_BELOW_SCA) {
-                            tracing::warn!(
-                                "SCA start {name}: exact score {:.6e} bit/s is below its \
-                                 certified SCA objective {obj:.6e} bit/s (the scoring LP \
-                                 was inaccurate)",
-                                sc.avg_throughput_bps
-                            );
-                        }
-                    }
                     rep.exact_bps = Some(sc.avg_throughput_bps);
+                    if rep.scored_below_sca() {
+                        tracing::warn!(
+                            "SCA start {name}: exact score {:.6e} bit/s is below its certified \
+                             SCA objective {:.6e} bit/s (the scoring LP was inaccurate)",
+                            sc.avg_throughput_bps,
+                            conv.last().copied().unwrap_or(f64::NAN)
+                        );
+                    }
                     finals.push((name, run.trajectory.clone()));
                     if best
                         .as_ref()

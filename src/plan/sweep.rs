@@ -113,21 +113,22 @@ pub struct CaseResult {
     pub scores_below_sca: Vec<String>,
 }
 
-/// The starts of `rep` (every level) scored below their final SCA objective by more than the
-/// solvers' tolerance ([`super::multistart::SCORE_BELOW_SCA`]), each as "name on N slots: exact <
-/// SCA", prefixed with `which` plan.
+/// The starts of `rep` (every level) scored below their final SCA objective
+/// ([`super::StartReport::scored_below_sca`]), each as "name on N slots: exact < SCA",
+/// prefixed with `which` plan.
 fn scores_below_sca(which: &str, rep: &PlanReport) -> Vec<String> {
     rep.coarse
         .iter()
         .chain(&rep.starts)
-        .filter_map(|s| {
-            let (exact, sca) = (s.exact_bps?, *s.convergence.last()?);
-            (exact < sca * (1.0 - super::multistart::SCORE_BELOW_SCA)).then(|| {
-                format!(
-                    "{which} {} on {} slots: {exact:.6e} < {sca:.6e}",
-                    s.name, s.slots
-                )
-            })
+        .filter(|s| s.scored_below_sca())
+        .map(|s| {
+            format!(
+                "{which} {} on {} slots: {:.6e} < {:.6e}",
+                s.name,
+                s.slots,
+                s.exact_bps.unwrap_or(f64::NAN),
+                s.convergence.last().copied().unwrap_or(f64::NAN)
+            )
         })
         .collect()
 }
