@@ -4,7 +4,7 @@
 //! and updated in place).
 
 use super::problem::{Problem, Trajectory};
-use super::subproblem::Subproblem;
+use super::subproblem::{BelowThreshold, Subproblem};
 use super::PlanError;
 use std::time::Instant;
 
@@ -37,7 +37,9 @@ pub struct ScaRun {
 /// at x_k + β·(x_k − x_{k−1}) instead of x_k. The bounds are global under-estimators wherever
 /// they are linearised, so the extrapolated solution is feasible for the true problem and its
 /// objective is still a certified lower bound; it is kept only when it beats the last iterate's
-/// objective, otherwise the plain step at x_k is solved (and β halved). A kept step grows β
+/// objective, otherwise the plain step at x_k is solved (and β halved). The extrapolated solve
+/// stops as soon as its dual bound shows that it cannot beat x_k
+/// ([`Subproblem::solve_unless_below`]), so a rejection costs about two thirds of a solve. A kept step grows β
 /// (to at most [`BETA_MAX`]). On long horizons, where plain SCA creeps by ~1e-4 per iteration,
 /// this cuts the iterations to convergence several-fold; the record stays monotone.
 pub(crate) struct ScaState<'a> {
@@ -190,15 +192,21 @@ impl<'a> ScaState<'a> {
         let mut wasted = 0;
         let mut r = None;
         if let (Some(y), Some(last)) = (self.extrapolated_point(), last) {
-            match self.guarded(Some(y)) {
-                Ok((traj, obj, ipm, acc)) if obj > last => {
+            // The extrapolated solve is given up as soon as its dual bound shows it cannot beat
+            // x_k (its result would be rejected anyway; on the paper default P1 that saves about
+            // a third of each rejected solve's interior-point iterations).
+            match self.guarded(Some(y), Some(last)) {
+                Ok(Ok((traj, obj, ipm, acc))) if obj > last => {
                     self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);
                     r = Some(Ok((traj, obj, ipm, acc)));
                     if let Some(s) = spec {
                         s.cancel();
                     }
                 }
-                Ok((_, _, ipm, _)) => {
+                Ok(Ok((_, _, ipm, _)))
+                | Ok(Err(BelowThreshold {
+                    ipm_iterations: ipm,
+                })) => {
                     wasted = ipm;
                     self.beta *= 0.5;
                 }
@@ -213,7 +221,9 @@ impl<'a> ScaState<'a> {
             Some(r) => r,
             None => match spec.and_then(|s| s.take()) {
                 Some(r) => r,
-                None => self.guarded(None),
+                None => self.guarded(None, None).and_then(|r| {
+                    r.map_err(|_| PlanError::Solver("a plain step had a threshold".into()))
+                }),
             },
         };
         match r {
@@ -273,14 +283,25 @@ impl<'a> ScaState<'a> {
 
     /// [`Self::step_inner`] with a panic inside the solver turned into an error of this start
     /// (it must not take the caller, the daemon, down).
-    fn guarded(&mut self, at: Option<Vec<(f64, f64)>>) -> Result<Solved, PlanError> {
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step_inner(at)))
-            .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())))
+    fn guarded(
+        &mut self,
+        at: Option<Vec<(f64, f64)>>,
+        useless_below: Option<f64>,
+    ) -> Result<Result<Solved, BelowThreshold>, PlanError> {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.step_inner(at, useless_below)
+        }))
+        .unwrap_or_else(|_| Err(PlanError::Solver("the solver panicked".into())))
     }
 
     /// Solves the subproblem linearised at `at` (default: the last iterate; the start on the
-    /// first call).
-    fn step_inner(&mut self, at: Option<Vec<(f64, f64)>>) -> Result<Solved, PlanError> {
+    /// first call); with `useless_below`, given up once its optimum is shown to be below that
+    /// objective (bit/s, [`Subproblem::solve_unless_below`]).
+    fn step_inner(
+        &mut self,
+        at: Option<Vec<(f64, f64)>>,
+        useless_below: Option<f64>,
+    ) -> Result<Result<Solved, BelowThreshold>, PlanError> {
         let pos = at.or_else(|| self.plain_point());
         match (&mut self.sub, pos) {
             (None, _) => {
@@ -291,9 +312,14 @@ impl<'a> ScaState<'a> {
             (Some(sub), Some(pos)) => sub.relinearize(&pos)?,
             (Some(_), None) => return Err(PlanError::Solver("no iterate".into())),
         }
-        match &mut self.sub {
-            Some(sub) => solve(sub),
-            None => Err(PlanError::Solver("no subproblem".into())),
+        let Some(sub) = &mut self.sub else {
+            return Err(PlanError::Solver("no subproblem".into()));
+        };
+        match useless_below {
+            None => solve(sub).map(Ok),
+            Some(t) => Ok(sub
+                .solve_unless_below(t)?
+                .map(|(traj, obj, ipm)| (traj, obj, ipm, sub.solved_accurately()))),
         }
     }
 

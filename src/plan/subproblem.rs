@@ -24,7 +24,9 @@
 use super::problem::{infeasible, settings, usable, Problem, Rows, Trajectory};
 use super::PlanError;
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSolver, IPSolver};
+use clarabel::solver::{DefaultInfo, DefaultSolver, IPSolver, SolverStatus};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 
 const NONE: usize = usize::MAX;
 const LIMIT_MARGIN: f64 = 1e-4;
@@ -140,6 +142,36 @@ pub(crate) struct Subproblem<'a> {
     u0: f64,
     /// The velocity columns' unit, km per slot ([`velocity_unit_km`]).
     v_unit: f64,
+    /// The objective (bit/s, as `f64` bits) below which the solve in progress is of no use
+    /// ([`Self::solve_unless_below`]); NaN: none.
+    useless_below: Arc<AtomicU64>,
+}
+
+/// A solve given up early by [`Subproblem::solve_unless_below`]: its dual bound showed that
+/// its optimum is below the threshold, after this many interior-point iterations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct BelowThreshold {
+    pub ipm_iterations: u32,
+}
+
+/// The dual residual (Clarabel's relative `res_dual`) below which the dual cost is taken as an
+/// upper bound of the subproblem's optimum. By weak duality the dual cost of a dual-feasible
+/// point bounds the optimum; an interior-point iterate is dual feasible only to this residual.
+const BOUND_RES_DUAL: f64 = 1e-6;
+
+/// How far (relative) below a threshold the dual bound must lie before a solve is given up,
+/// beyond the solve's own gap tolerance: a solve run to its end reports its objective to
+/// within [`GAP_TOL`], so a bound this far below the threshold means the finished solve would
+/// have reported an objective below it too.
+const BOUND_MARGIN: f64 = 2.0 * GAP_TOL;
+
+/// Whether Clarabel's iterate `info` proves the optimum (bit/s) below `threshold`: an upper
+/// bound of the SCA objective (the negated dual cost of the minimisation, bit/s) below it by
+/// [`BOUND_MARGIN`], at a dual residual of at most [`BOUND_RES_DUAL`].
+fn proves_below(info: &DefaultInfo<f64>, threshold: f64) -> bool {
+    threshold.is_finite()
+        && info.res_dual <= BOUND_RES_DUAL
+        && -info.cost_dual * 1e6 < threshold - BOUND_MARGIN * threshold.abs()
 }
 
 /// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
@@ -451,7 +483,7 @@ impl<'a> Subproblem<'a> {
             settings(MAX_IPM_ITERATIONS, GAP_TOL, false)?,
         )
         .map_err(|e| PlanError::Solver(format!("SCA subproblem: {e}")))?;
-        Ok(Subproblem {
+        let mut sub = Subproblem {
             p,
             solver,
             nz: a.nzval.clone(),
@@ -461,7 +493,20 @@ impl<'a> Subproblem<'a> {
             rf,
             u0,
             v_unit: vs,
-        })
+            useless_below: Arc::new(AtomicU64::new(f64::NAN.to_bits())),
+        };
+        sub.install_callback(None);
+        Ok(sub)
+    }
+
+    /// Clarabel's termination callback: stop once `stop` is set, or once the iterate proves the
+    /// optimum below [`Self::solve_unless_below`]'s threshold.
+    fn install_callback(&mut self, stop: Option<Arc<AtomicBool>>) {
+        let below = self.useless_below.clone();
+        self.solver.set_termination_callback(move |info| {
+            stop.as_ref().is_some_and(|f| f.load(Ordering::Relaxed))
+                || proves_below(info, f64::from_bits(below.load(Ordering::Relaxed)))
+        });
     }
 
     /// Rewrites the linearisation at `pos` (metres, slots 0..N+1) in place.
@@ -496,9 +541,37 @@ impl<'a> Subproblem<'a> {
 
     /// Makes every later solve stop (status `CallbackTerminated`, an error of [`Self::solve`])
     /// at its next interior-point iteration once `flag` is set; a clear flag changes nothing.
-    pub(crate) fn stop_when(&mut self, flag: std::sync::Arc<std::sync::atomic::AtomicBool>) {
-        self.solver
-            .set_termination_callback(move |_| flag.load(std::sync::atomic::Ordering::Relaxed));
+    pub(crate) fn stop_when(&mut self, flag: Arc<AtomicBool>) {
+        self.install_callback(Some(flag));
+    }
+
+    /// [`Self::solve`], given up as soon as the iterate proves the subproblem's optimum below
+    /// `threshold` bit/s (its dual bound, [`proves_below`]): `Ok(Err(_))` then, with the
+    /// interior-point iterations spent. A solve whose optimum is at or above the threshold runs
+    /// to its end as [`Self::solve`] would, to the same result.
+    pub fn solve_unless_below(
+        &mut self,
+        threshold: f64,
+    ) -> Result<Result<(Trajectory, f64, u32), BelowThreshold>, PlanError> {
+        self.useless_below
+            .store(threshold.to_bits(), Ordering::Relaxed);
+        let r = self.solve();
+        self.useless_below
+            .store(f64::NAN.to_bits(), Ordering::Relaxed);
+        let sol = &self.solver.solution;
+        match r {
+            Err(_)
+                if sol.status == SolverStatus::CallbackTerminated && {
+                    let i = &self.solver.info;
+                    proves_below(i, threshold)
+                } =>
+            {
+                Ok(Err(BelowThreshold {
+                    ipm_iterations: sol.iterations,
+                }))
+            }
+            r => r.map(Ok),
+        }
     }
 
     /// Nonzeros of the KKT matrix and of its LDL factor.

@@ -167,3 +167,38 @@ fn a_solve_does_not_depend_on_earlier_solves_or_a_clear_stop_flag() {
         );
     }
 }
+
+/// A solve with a threshold above its optimum is given up on its dual bound, sooner than the
+/// full solve ends; one with a threshold below its optimum runs to the full solve's result to
+/// the bit; and a threshold is used by that solve only.
+#[test]
+fn a_solve_is_given_up_only_when_its_dual_bound_is_below_the_threshold() {
+    for planar in [true, false] {
+        let p = problem(planar);
+        let init = line(&p, 1568.0, -5.0, 0.0);
+        let b = line(&p, 800.0, 20.0, 30.0);
+        let mut full = Subproblem::new(&p, &init).unwrap();
+        full.relinearize(&b).unwrap();
+        let (t1, o1, i1) = full.solve().unwrap();
+        let mut sub = Subproblem::new(&p, &init).unwrap();
+        sub.relinearize(&b).unwrap();
+        match sub.solve_unless_below(o1 * 1.01).unwrap() {
+            Err(BelowThreshold { ipm_iterations }) => {
+                assert!(ipm_iterations < i1, "{ipm_iterations} of {i1}")
+            }
+            Ok((_, o, _)) => panic!("planar={planar}: not given up, solved to {o} < {}", o1),
+        }
+        // Just above the reported optimum is within the margin: the solve runs to its end.
+        let (t2, o2, i2) = sub.solve_unless_below(o1).unwrap().expect("solved");
+        assert_eq!((o1.to_bits(), i1), (o2.to_bits(), i2), "{o1} vs {o2}");
+        assert_eq!(t1, t2);
+        let (_, o3, i3) = sub.solve_unless_below(o1 * 0.99).unwrap().expect("solved");
+        assert_eq!((o1.to_bits(), i1), (o3.to_bits(), i3));
+        // The threshold is gone after its solve, also after a solve that gave up.
+        sub.solve_unless_below(o1 * 1.01)
+            .unwrap()
+            .expect_err("given up");
+        let (_, o4, i4) = sub.solve().unwrap();
+        assert_eq!((o1.to_bits(), i1), (o4.to_bits(), i4));
+    }
+}
