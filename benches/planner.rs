@@ -44,7 +44,7 @@ fn main() {
     println!("skyrelay planner benchmark ({cores} cores available, release build)");
     println!(
         "machine-speed reference: {:.1} ms (6 SCA iterations, paper default P1, one thread; \
-         quiet machine ≈ 64 ms)\n",
+         33–80 ms on the project's 2-core VMs: compare figures taken at similar readings)\n",
         skyrelay::plan::sweep::machine_reference_ms()
     );
     if only.is_none() {

@@ -39,7 +39,8 @@ pub struct ScaRun {
 /// objective is still a certified lower bound; it is kept only when it beats the last iterate's
 /// objective, otherwise the plain step at x_k is solved (and β halved). The extrapolated solve
 /// stops as soon as its dual bound shows that it cannot beat x_k
-/// ([`Subproblem::solve_unless_below`]), so a rejection costs about two thirds of a solve. A kept step grows β
+/// ([`Subproblem::solve_unless_below`]): on the paper default P1 its rejected solves take a fifth
+/// fewer interior-point iterations. A kept step grows β
 /// (to at most [`BETA_MAX`]). On long horizons, where plain SCA creeps by ~1e-4 per iteration,
 /// this cuts the iterations to convergence several-fold; the record stays monotone.
 pub(crate) struct ScaState<'a> {
@@ -193,8 +194,7 @@ impl<'a> ScaState<'a> {
         let mut r = None;
         if let (Some(y), Some(last)) = (self.extrapolated_point(), last) {
             // The extrapolated solve is given up as soon as its dual bound shows it cannot beat
-            // x_k (its result would be rejected anyway; on the paper default P1 that saves about
-            // a third of each rejected solve's interior-point iterations).
+            // x_k (its result would be rejected anyway).
             match self.guarded(Some(y), Some(last)) {
                 Ok(Ok((traj, obj, ipm, acc))) if obj > last => {
                     self.beta = (self.beta * BETA_GROWTH).min(BETA_MAX);

@@ -154,24 +154,40 @@ pub(crate) struct BelowThreshold {
     pub ipm_iterations: u32,
 }
 
-/// The dual residual (Clarabel's relative `res_dual`) below which the dual cost is taken as an
-/// upper bound of the subproblem's optimum. By weak duality the dual cost of a dual-feasible
-/// point bounds the optimum; an interior-point iterate is dual feasible only to this residual.
+/// The dual residual (Clarabel's relative `res_dual`) at or below which the dual cost is taken
+/// as an upper bound of the subproblem's optimum. By weak duality the dual cost of a
+/// dual-feasible point bounds the optimum; an interior-point iterate is dual feasible only to
+/// its residual, so this is a bound only up to that residual, not a proof. A wrong stop would
+/// cost the SCA an extrapolated step (it then solves the plain step), never a wrong plan; it
+/// has not happened: of 10 116 solves stopped in the production and reference runs of all 122
+/// sweep missions, each solved again to its end, none ended at or above its threshold (the
+/// closest 2.1e-6 below it), and one of the 9 195 feasible ones ended above the bound it was
+/// stopped on (by 1.1e-5, at a residual of 2.3e-7; [`BOUND_PER_RES_DUAL`]). Session 8 tried a
+/// looser test (residuals up to 1e-4, with the units of that time) and saw a dual cost 1 %
+/// below where its solve went on to end.
 const BOUND_RES_DUAL: f64 = 1e-6;
 
-/// How far (relative) below a threshold the dual bound must lie before a solve is given up,
-/// beyond the solve's own gap tolerance: a solve run to its end reports its objective to
-/// within [`GAP_TOL`], so a bound this far below the threshold means the finished solve would
-/// have reported an objective below it too.
+/// How far (relative) below a threshold the dual bound must lie before a solve is given up:
+/// the solve's own gap tolerance (a solve run to its end reports its objective to within
+/// [`GAP_TOL`]) plus [`BOUND_PER_RES_DUAL`] times the dual residual, the bound's own error
+/// (weak duality holds up to the residual times the size of the solution).
 const BOUND_MARGIN: f64 = 2.0 * GAP_TOL;
 
-/// Whether Clarabel's iterate `info` proves the optimum (bit/s) below `threshold`: an upper
+/// The bound's error per unit of dual residual allowed for in [`proves_below`]: the one stopped
+/// solve that ended above its bound (see [`BOUND_RES_DUAL`]) did so by 1.1e-5 at a residual of
+/// 2.3e-7, 48 per unit; this allows twice that.
+const BOUND_PER_RES_DUAL: f64 = 100.0;
+
+/// Whether Clarabel's iterate `info` shows the optimum (bit/s) below `threshold`: an upper
 /// bound of the SCA objective (the negated dual cost of the minimisation, bit/s) below it by
-/// [`BOUND_MARGIN`], at a dual residual of at most [`BOUND_RES_DUAL`].
+/// [`BOUND_MARGIN`] plus [`BOUND_PER_RES_DUAL`] times the residual, at a dual residual of at
+/// most [`BOUND_RES_DUAL`]. (An infeasible subproblem's dual cost runs to −∞, so it is given up
+/// too, before Clarabel would report it infeasible; the SCA treats both alike.)
 fn proves_below(info: &DefaultInfo<f64>, threshold: f64) -> bool {
     threshold.is_finite()
         && info.res_dual <= BOUND_RES_DUAL
-        && -info.cost_dual * 1e6 < threshold - BOUND_MARGIN * threshold.abs()
+        && -info.cost_dual * 1e6
+            < threshold - (BOUND_MARGIN + BOUND_PER_RES_DUAL * info.res_dual) * threshold.abs()
 }
 
 /// The solver's unit of the queue Q, Mbit: a tenth of the range Q can take — the buffer L_Q,
@@ -545,10 +561,10 @@ impl<'a> Subproblem<'a> {
         self.install_callback(Some(flag));
     }
 
-    /// [`Self::solve`], given up as soon as the iterate proves the subproblem's optimum below
-    /// `threshold` bit/s (its dual bound, [`proves_below`]): `Ok(Err(_))` then, with the
-    /// interior-point iterations spent. A solve whose optimum is at or above the threshold runs
-    /// to its end as [`Self::solve`] would, to the same result.
+    /// [`Self::solve`], given up as soon as the iterate's dual bound shows the subproblem's
+    /// optimum below `threshold` bit/s ([`proves_below`]): `Ok(Err(_))` then, with the
+    /// interior-point iterations spent. A solve that is not given up runs to its end as
+    /// [`Self::solve`] would, to the same result (the callback only reads the iterate).
     pub fn solve_unless_below(
         &mut self,
         threshold: f64,
