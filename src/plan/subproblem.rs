@@ -167,10 +167,11 @@ pub(crate) struct BelowThreshold {
 /// below where its solve went on to end.
 const BOUND_RES_DUAL: f64 = 1e-6;
 
-/// How far (relative) below a threshold the dual bound must lie before a solve is given up:
-/// the solve's own gap tolerance (a solve run to its end reports its objective to within
-/// [`GAP_TOL`]) plus [`BOUND_PER_RES_DUAL`] times the dual residual, the bound's own error
-/// (weak duality holds up to the residual times the size of the solution).
+/// The fixed part of how far (relative) below a threshold the dual bound must lie before a
+/// solve is given up: the solve's own gap tolerance (a solve run to its end reports its
+/// objective to within [`GAP_TOL`]). [`proves_below`] adds [`BOUND_PER_RES_DUAL`] times the
+/// dual residual, the bound's own error (weak duality holds up to the residual times the size
+/// of the solution).
 const BOUND_MARGIN: f64 = 2.0 * GAP_TOL;
 
 /// The bound's error per unit of dual residual allowed for in [`proves_below`]: the one stopped

@@ -140,9 +140,9 @@ pub fn run_case(m: &Mission) -> Result<CaseResult, PlanError> {
     let production_ms = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
     let (reference, ref_rep) = make_plan_search(m, Search::reference())?;
+    let reference_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut below = scores_below_sca("production", &prod_rep);
     below.extend(scores_below_sca("reference", &ref_rep));
-    let reference_ms = t.elapsed().as_secs_f64() * 1e3;
     let total = |p: &Plan| p.summary.starts.iter().map(|s| s.iterations).sum();
     Ok(CaseResult {
         mission: m.clone(),
