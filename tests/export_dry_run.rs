@@ -103,6 +103,37 @@ fn check_all_files(plan: &Plan, out: &Path, autopilot: Autopilot) {
     assert!(svg.contains("<svg") && svg.contains("queue Q (Mbit)") && svg.contains("R_FSO"));
 }
 
+/// A plan within both autopilots' default speed and acceleration: no parameter is named, and
+/// any note left is the modelled vehicle's own lag, with its distance and time.
+#[test]
+fn dry_run_note_names_no_parameter_for_a_plan_within_the_defaults() {
+    use skyrelay::mission::synthetic::{plan_from_accelerations, transfer_accelerations};
+    let m = common::mission("[vehicle]\nv_max_mps = 8.0\na_max_mps2 = 2.0\n");
+    // 600 m out along S–D and back, rest to rest.
+    let mut acc = transfer_accelerations(600.0, 8.0, 2.0, m.horizon.slot_s, 100, 8);
+    acc.extend(acc.clone().iter().map(|a| [-a[0], -a[1]]));
+    let plan = plan_from_accelerations(&m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc);
+    let dir = tempfile::tempdir().unwrap();
+    for ap in [Autopilot::Ardupilot, Autopilot::Px4] {
+        let r = export::dry_run(&plan, &dir.path().join("out"), Some(ap)).unwrap();
+        let within = r.worst_deviation_m <= r.tolerance_m;
+        match r.mission_mode_note.as_deref() {
+            None => assert!(within, "{ap:?}: no note at {} m", r.worst_deviation_m),
+            Some(note) => {
+                assert!(!within, "{ap:?}: a note within the tolerance: {note}");
+                assert!(
+                    !note.contains("beyond") && note.contains("strays") && note.contains("guided"),
+                    "{ap:?}: {note}"
+                );
+                assert!(
+                    note.contains(&format!("{:.3} m", r.worst_deviation_m)),
+                    "{note}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn dry_run_writes_every_file_loadable_by_third_parties() {
     let m = common::mission("");
@@ -129,11 +160,26 @@ fn dry_run_writes_every_file_loadable_by_third_parties() {
     assert!(
         report.worst_deviation_m.is_finite() && report.worst_deviation_m > m.mission.tolerance_m
     );
+    // The summary says why, naming the parameters the plan exceeds and what `run` does.
+    let note = report.mission_mode_note.as_deref().unwrap_or_default();
+    for s in [
+        "WPNAV_SPEED 10.000 m/s",
+        "WPNAV_ACCEL 2.500 m/s²",
+        "exit 4",
+        "clamp",
+    ] {
+        assert!(note.contains(s), "note lacks {s:?}: {note:?}");
+    }
+    assert!(text.contains(&format!("note         {note}")), "{text}");
 
     // A second run replaces the folder of the first (and leaves no temporary folder behind).
     let out_px4 = dir.path().join("out");
-    export::dry_run(&plan, &out_px4, Some(Autopilot::Px4)).unwrap();
+    let px4 = export::dry_run(&plan, &out_px4, Some(Autopilot::Px4)).unwrap();
     check_all_files(&plan, &out_px4, Autopilot::Px4);
+    let note = px4.mission_mode_note.as_deref().unwrap_or_default();
+    for s in ["MPC_XY_VEL_MAX 12.000 m/s", "MPC_ACC_HOR 3.000 m/s²"] {
+        assert!(note.contains(s), "note lacks {s:?}: {note:?}");
+    }
     let leftovers: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

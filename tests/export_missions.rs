@@ -243,6 +243,9 @@ fn cli_dry_run_on_the_default_mission() {
         "setpoints",
         "max speed",
         "max acceleration",
+        // The bundled 50 m/s missions are beyond ArduCopter's default WPNAV_* parameters.
+        "note         the plan is beyond ArduCopter 4.5.7's default parameters",
+        "WPNAV_ACCEL 2.500 m/s²",
     ] {
         assert!(stdout.contains(s), "summary lacks {s:?}:\n{stdout}");
     }

@@ -70,6 +70,8 @@ pub struct Exports {
     /// Largest speed and acceleration over the setpoint stream.
     pub limits: LimitsUsed,
     pub setpoint_hz: f64,
+    /// How the mission's legs were modelled (the autopilot's defaults in a dry run).
+    pub kinematics: crate::mission::legs::LegKinematics,
 }
 
 /// Checks the plan and builds its mission and setpoint stream (from the plan's start; NED
@@ -108,6 +110,7 @@ pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, Exp
         setpoints: stream,
         limits,
         setpoint_hz: hz,
+        kinematics: opts.kinematics,
     })
 }
 
@@ -129,6 +132,8 @@ pub struct DryRunReport {
     pub(crate) max_leg_speed_mps: f64,
     pub worst_deviation_m: f64,
     pub tolerance_m: f64,
+    /// Why the modelled mission-mode flight strays beyond the tolerance, when it does.
+    pub mission_mode_note: Option<String>,
     pub out_dir: PathBuf,
     pub files: Vec<PathBuf>,
 }
@@ -151,6 +156,9 @@ impl fmt::Display for DryRunReport {
             "waypoints    {} ({} {ap} mission items), legs within {:.3} m of the plan (tolerance {} m), fastest leg {:.3} m/s",
             self.waypoints, self.items, self.worst_deviation_m, self.tolerance_m, self.max_leg_speed_mps
         )?;
+        if let Some(note) = &self.mission_mode_note {
+            writeln!(f, "note         {note}")?;
+        }
         writeln!(
             f,
             "setpoints    {} at {} Hz",
@@ -173,6 +181,52 @@ impl fmt::Display for DryRunReport {
         }
         Ok(())
     }
+}
+
+/// Why the modelled mission-mode flight of `ex` strays beyond `mission.tolerance_m`, for the
+/// dry run's summary: the plan's speed or acceleration beyond the parameters the legs were
+/// modelled with (the autopilot's defaults in a dry run; `run` reads the vehicle's own and
+/// checks the plan against the same parameters), else the modelled vehicle's own lag. `None`
+/// within the tolerance.
+pub fn mission_mode_note(ex: &Exports) -> Option<String> {
+    let mp = &ex.mission;
+    if mp.worst_deviation_m <= mp.tolerance_m {
+        return None;
+    }
+    let ap = match mp.autopilot {
+        Autopilot::Ardupilot => "ArduCopter 4.5.7",
+        Autopilot::Px4 => "PX4 1.14",
+    };
+    let [(speed_name, speed), (accel_name, accel)] = ex.kinematics.horizontal_params()?;
+    let mut beyond = Vec::new();
+    if ex.limits.max_speed_mps > speed * (1.0 + 1e-9) {
+        beyond.push(format!(
+            "speed {:.3} m/s > {speed_name} {speed:.3} m/s",
+            ex.limits.max_speed_mps
+        ));
+    }
+    if ex.limits.max_accel_mps2 > accel * (1.0 + 1e-9) {
+        beyond.push(format!(
+            "acceleration {:.3} m/s² > {accel_name} {accel:.3} m/s²",
+            ex.limits.max_accel_mps2
+        ));
+    }
+    Some(if beyond.is_empty() {
+        format!(
+            "mission mode, modelled with {ap}'s default parameters, strays {:.3} m from the \
+             plan at t = {:.1} s (how the autopilot starts, stops and turns); guided mode's setpoints \
+             follow the plan",
+            mp.worst_deviation_m, mp.worst_deviation_t_s
+        )
+    } else {
+        format!(
+            "the plan is beyond {ap}'s default parameters ({}), so mission mode, modelled with \
+             them, strays {:.3} m from it; `run` reads the vehicle's own and refuses such a \
+             plan in either mode (exit 4), or plans within them with `--vehicle-limits clamp`",
+            beyond.join(", "),
+            mp.worst_deviation_m
+        )
+    })
 }
 
 /// Checks, builds and writes every export of `plan` into `out_dir`.
@@ -200,6 +254,7 @@ pub fn dry_run(
         max_leg_speed_mps: ex.mission.max_speed_mps(),
         worst_deviation_m: ex.mission.worst_deviation_m,
         tolerance_m: ex.mission.tolerance_m,
+        mission_mode_note: mission_mode_note(&ex),
         out_dir: out_dir.to_path_buf(),
         files,
     })

@@ -171,6 +171,22 @@ impl LegKinematics {
             Autopilot::Ardupilot => LegKinematics::ArduCopter(AcKinematics::default()),
         }
     }
+
+    /// The horizontal speed and acceleration parameters this model was built from, as
+    /// (name, value in SI): the same parameters `run` checks a plan against
+    /// ([`crate::mission::limits`]). `None` for constant-speed legs.
+    pub fn horizontal_params(&self) -> Option<[(&'static str, f64); 2]> {
+        match self {
+            LegKinematics::ConstantSpeed => None,
+            LegKinematics::Px4(k) => Some([
+                ("MPC_XY_VEL_MAX", k.vel_max_mps),
+                ("MPC_ACC_HOR", k.acc_mps2),
+            ]),
+            LegKinematics::ArduCopter(k) => {
+                Some([("WPNAV_SPEED", k.speed_mps), ("WPNAV_ACCEL", k.accel_mps2)])
+            }
+        }
+    }
 }
 
 /// PX4 TrajMath `computeMaxSpeedFromDistance`: the largest speed from which a jerk- and
