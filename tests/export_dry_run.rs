@@ -236,3 +236,169 @@ fn nothing_written_in_part_on_error() {
     );
     assert!(!other.join("plan.json").exists());
 }
+
+/// `skyrelay ARGS` from the crate's root: (exit code, stdout, stderr).
+fn cli(args: &[&str]) -> (i32, String, String) {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_skyrelay"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// `skyrelay run MISSION --dry-run ARGS`.
+fn dry_run_cli(mission: &str, args: &[&str]) -> (i32, String, String) {
+    cli(&[&["run", mission, "--dry-run"], args].concat())
+}
+
+/// The legs figure of a dry-run summary ("legs within X m of the plan").
+fn legs_within_m(stdout: &str) -> f64 {
+    let rest = stdout.split("legs within ").nth(1).expect(stdout);
+    rest.split(' ').next().unwrap().parse().unwrap()
+}
+
+/// `--params FILE` does in a dry run what `run` does with the vehicle's parameters: refuse a
+/// plan beyond its limits (exit 4, nothing written), or clamp V_max / A_max and model the legs
+/// with the file's kinematics.
+#[test]
+fn dry_run_with_a_parameter_file_checks_and_models_the_vehicle() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let out_s = out.to_str().unwrap();
+    let mission = "missions/paper-default.toml";
+    let ac = "tests/data/arducopter-4.5.7.parm";
+
+    // Refused: the 50 m/s, 5 m/s² plan is beyond ArduCopter's WPNAV_SPEED / WPNAV_ACCEL.
+    let (code, stdout, stderr) = dry_run_cli(mission, &["--params", ac, "--out", out_s]);
+    assert_eq!(code, 4, "{stdout}\n{stderr}");
+    for s in [
+        "WPNAV_SPEED = 1000",
+        "WPNAV_ACCEL = 250",
+        ac,
+        "nothing written",
+    ] {
+        assert!(stderr.contains(s), "stderr lacks {s:?}:\n{stderr}");
+    }
+    assert!(!out.exists(), "a refused dry run wrote {}", out.display());
+
+    // Clamped: planned at 10 m/s and 2.5 m/s², within the limits, the file named.
+    let (code, stdout, stderr) = dry_run_cli(
+        mission,
+        &["--params", ac, "--vehicle-limits", "clamp", "--out", out_s],
+    );
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("vehicle.v_max_mps 50 -> 10 m/s (WPNAV_SPEED = 1000)"),
+        "{stderr}"
+    );
+    assert!(
+        stdout.contains(&format!("vehicle      parameters from {ac}: speed"))
+            && stdout.contains("within the limits"),
+        "{stdout}"
+    );
+    let plan: Plan =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    assert_eq!(plan.parameters.vehicle.v_max_mps, 10.0);
+    assert_eq!(plan.parameters.vehicle.a_max_mps2, 2.5);
+    assert!(plan.summary.avg_throughput_bps > 0.0);
+
+    // The file's kinematics model the legs: the same 50 m/s plan is within a vehicle allowed
+    // 50 m/s, 5 m/s² and 45° (the default's WPNAV_JERK kept), and its mission mode strays far
+    // less than with the defaults' 2.5 m/s².
+    let fast_file = dir.path().join("fast.parm");
+    let fast: String = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(ac))
+        .unwrap()
+        .lines()
+        .map(|l| match l.split_whitespace().next() {
+            Some("WPNAV_SPEED") => "WPNAV_SPEED 5000\n".to_string(),
+            Some("WPNAV_ACCEL") => "WPNAV_ACCEL 500\n".to_string(),
+            Some("ANGLE_MAX") => "ANGLE_MAX 4500\n".to_string(),
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&fast_file, fast).unwrap();
+    let (code, with_file, stderr) = dry_run_cli(
+        mission,
+        &["--params", fast_file.to_str().unwrap(), "--out", out_s],
+    );
+    assert_eq!(code, 0, "{with_file}\n{stderr}");
+    let (code, defaults, stderr) = dry_run_cli(mission, &["--out", out_s]);
+    assert_eq!(code, 0, "{defaults}\n{stderr}");
+    let (a, b) = (legs_within_m(&with_file), legs_within_m(&defaults));
+    assert!(
+        a < 0.7 * b,
+        "legs within {a} m with the file, {b} m with the defaults"
+    );
+    assert!(
+        with_file.contains("the parameters in") && with_file.contains("WPNAV_JERK 1.000 m/s³"),
+        "{with_file}"
+    );
+
+    // PX4 (QGroundControl's format), clamped to MPC_XY_VEL_MAX: the note says mission mode's
+    // legs are commanded below it.
+    let (code, stdout, stderr) = dry_run_cli(
+        mission,
+        &[
+            "--params",
+            "tests/data/px4-1.14.params",
+            "--autopilot",
+            "px4",
+            "--vehicle-limits",
+            "clamp",
+            "--out",
+            out_s,
+        ],
+    );
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("0.9·MPC_XY_VEL_MAX = 10.800 m/s") && stdout.contains("11.999 m/s"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn dry_run_parameter_file_errors_are_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.parm");
+    std::fs::write(&bad, "WPNAV_SPEED 1000\nWPNAV_ACCEL fast\n").unwrap();
+    let bad_s = bad.to_str().unwrap();
+    let mission = "missions/paper-default.toml";
+    let out = dir.path().join("out");
+    let out_s = out.to_str().unwrap();
+    let (code, _, stderr) = dry_run_cli(mission, &["--params", bad_s, "--out", out_s]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(
+        stderr.contains("line 2") && stderr.contains("WPNAV_ACCEL"),
+        "{stderr}"
+    );
+    let (code, _, stderr) = dry_run_cli(
+        mission,
+        &[
+            "--params",
+            "tests/data/arducopter-4.5.7.parm",
+            "--vehicle-limits",
+            "ignore",
+            "--out",
+            out_s,
+        ],
+    );
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("allowed: refuse, clamp"), "{stderr}");
+    assert!(!out.exists());
+    // Flying reads the vehicle's own parameters: --params is for dry runs only.
+    let (code, _, stderr) = cli(&[
+        "run",
+        mission,
+        "--connect",
+        "udpin:127.0.0.1:9",
+        "--params",
+        bad_s,
+    ]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("--dry-run"), "{stderr}");
+}

@@ -8,6 +8,9 @@ use skyrelay::daemon::pulse::Pulse;
 use skyrelay::daemon::status::Outcome;
 use skyrelay::daemon::{shutdown, DaemonError, LimitsPolicy, RunConfig, RunMode, StatusLine};
 use skyrelay::mavlink::transport::{parse_target, read_signing_key, LinkConfig};
+use skyrelay::mission::export::DryRunVehicle;
+use skyrelay::mission::limits::{self, HomeInPlan, VehicleLimits};
+use skyrelay::mission::paramfile;
 use skyrelay::ops::exit::Exit;
 use skyrelay::ops::notify::Notifier;
 use std::path::PathBuf;
@@ -62,6 +65,12 @@ pub struct Args {
     /// parameter), clamp V_max / A_max to them before planning, or ignore them.
     #[arg(long, value_enum, default_value = "refuse")]
     pub vehicle_limits: Limits,
+    /// Dry run only: a vehicle parameter file (MAVProxy .parm `NAME VALUE`, Mission Planner
+    /// `NAME,VALUE`, QGroundControl .params). The plan is checked against its limits as `run`
+    /// checks the vehicle's (--vehicle-limits refuse or clamp; home at S), and the mission's
+    /// legs are modelled with its kinematics instead of the autopilot's defaults.
+    #[arg(long, value_name = "FILE", requires = "dry_run")]
+    pub params: Option<PathBuf>,
     /// Seconds to wait for the vehicle's HEARTBEAT.
     #[arg(long, default_value_t = 30.0)]
     pub heartbeat_timeout_s: f64,
@@ -125,16 +134,102 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     fly(args, mission)
 }
 
-/// Plans with the planner, checks, and writes every export (nothing in part on error).
+/// Plans with the planner, checks, and writes every export (nothing in part on error). With
+/// `--params`, first what `run` does with the vehicle's parameters: clamp V_max / A_max
+/// (`--vehicle-limits clamp`), then refuse a plan beyond the limits or fence (exit 4).
 fn dry_run(args: &Args, mission: &Mission) -> anyhow::Result<ExitCode> {
-    let plan = skyrelay::plan::make_plan(mission)
+    let mut mission = mission.clone();
+    let vehicle = match &args.params {
+        None => None,
+        Some(path) => match vehicle_from_file(args, path, &mut mission)? {
+            Ok(v) => Some(v),
+            Err(code) => return Ok(code),
+        },
+    };
+    let plan = skyrelay::plan::make_plan(&mission)
         .with_context(|| format!("planning {}", args.mission.display()))?;
-    let report = skyrelay::mission::export::dry_run(&plan, &args.out, args.autopilot)
-        .with_context(|| format!("dry run of {} (nothing written)", args.mission.display()))?;
+    let vehicle = match vehicle {
+        None => None,
+        Some((limits, path)) => {
+            // Home at S, as the dry run's mission files assume.
+            let home = HomeInPlan::new([0.0, 0.0], mission.site.altitude_m);
+            match limits::check_plan(&plan, &limits, Some(home)) {
+                Ok(used) => Some(DryRunVehicle {
+                    kinematics: limits.kinematics,
+                    source: path.clone(),
+                    summary: vehicle_summary(&path, &limits, &used),
+                }),
+                Err(e) => {
+                    eprintln!(
+                        "skyrelay: error: vehicle limits ({path}, home at S): {e}; nothing written"
+                    );
+                    return Ok(Exit::Refused.into());
+                }
+            }
+        }
+    };
+    let report = skyrelay::mission::export::dry_run_for(
+        &plan,
+        &args.out,
+        Some(args.autopilot.unwrap_or(mission.mission.autopilot)),
+        vehicle.as_ref(),
+    )
+    .with_context(|| format!("dry run of {} (nothing written)", args.mission.display()))?;
     // A closed stdout (`| head`) is not an error of the dry run: the files are written.
     use std::io::Write as _;
     let _ = writeln!(std::io::stdout(), "{report}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// The vehicle's limits from a parameter file for `--params`, with `mission`'s V_max / A_max
+/// clamped to them under `--vehicle-limits clamp` (each change on stderr, as `run` logs it).
+/// `Err(code)` when the run must end here.
+fn vehicle_from_file(
+    args: &Args,
+    path: &std::path::Path,
+    mission: &mut Mission,
+) -> anyhow::Result<Result<(VehicleLimits, String), ExitCode>> {
+    let shown = path.display().to_string();
+    let policy: LimitsPolicy = args.vehicle_limits.into();
+    if policy == LimitsPolicy::Ignore {
+        eprintln!(
+            "skyrelay: error: --params {shown} with --vehicle-limits ignore: nothing would be \
+             checked (allowed: refuse, clamp)"
+        );
+        return Ok(Err(Exit::BadInput.into()));
+    }
+    let values = paramfile::load(path).with_context(|| format!("--params {shown}"))?;
+    let ap = args.autopilot.unwrap_or(mission.mission.autopilot);
+    let missing: Vec<&str> = limits::param_names(ap)
+        .into_iter()
+        .filter(|n| !values.contains_key(*n))
+        .collect();
+    if !missing.is_empty() {
+        tracing::warn!(file = %shown, ?missing, "parameters not in the file: those limits are not checked, the legs use the autopilot's defaults for them");
+    }
+    let l = VehicleLimits::from_params(ap, &values);
+    if policy == LimitsPolicy::Clamp {
+        let v = &mut mission.vehicle;
+        let c = limits::clamp(v.v_max_mps, v.a_max_mps2, &l);
+        for change in &c.changes {
+            tracing::warn!(%change, "planning within the vehicle's limits (--vehicle-limits clamp)");
+        }
+        v.v_max_mps = c.v_max_mps;
+        v.a_max_mps2 = c.a_max_mps2;
+    }
+    Ok(Ok((l, shown)))
+}
+
+/// The summary's `vehicle` line: the file and the plan's peaks against its limits.
+fn vehicle_summary(path: &str, l: &VehicleLimits, used: &limits::LimitsUsed) -> String {
+    let of = |x: Option<limits::Limit>| x.map_or("unchecked".to_string(), |l| l.to_string());
+    format!(
+        "parameters from {path}: speed {:.3} m/s ({}), tilt {:.3} ° ({}), within the limits",
+        used.speed_mps,
+        of(l.speed_xy),
+        used.tilt_deg,
+        of(l.tilt_max)
+    )
 }
 
 /// The daemon: connect, plan, upload or stream, follow the clock, re-plan; summary at the end.

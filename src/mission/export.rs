@@ -9,6 +9,7 @@
 use crate::autopilot::Autopilot;
 use crate::config::Scheme;
 use crate::mission::geo::LocalFrame;
+use crate::mission::legs::LegKinematics;
 use crate::mission::plot::{self, Line, Panel};
 use crate::mission::setpoints::{self, LimitError, LimitsUsed, Setpoint};
 use crate::mission::waypoints::{self, MissionOptions, MissionPlan, WaypointError};
@@ -70,8 +71,9 @@ pub struct Exports {
     /// Largest speed and acceleration over the setpoint stream.
     pub limits: LimitsUsed,
     pub setpoint_hz: f64,
-    /// How the mission's legs were modelled (the autopilot's defaults in a dry run).
-    pub kinematics: crate::mission::legs::LegKinematics,
+    /// How the mission's legs were modelled (the autopilot's defaults unless a vehicle's own
+    /// parameters were given).
+    pub kinematics: LegKinematics,
 }
 
 /// Checks the plan and builds its mission and setpoint stream (from the plan's start; NED
@@ -93,12 +95,25 @@ pub(crate) fn check_flyable(plan: &Plan) -> Result<setpoints::LimitsUsed, Export
 /// Builds and checks everything a flight of `plan` needs (see the module doc); `autopilot`
 /// overrides the mission's.
 pub fn prepare(plan: &Plan, autopilot: Option<Autopilot>) -> Result<Exports, ExportError> {
+    prepare_with(plan, autopilot, None)
+}
+
+/// [`prepare`], the mission's legs modelled with `kinematics` (a vehicle's own parameters)
+/// instead of the autopilot's defaults.
+pub fn prepare_with(
+    plan: &Plan,
+    autopilot: Option<Autopilot>,
+    kinematics: Option<LegKinematics>,
+) -> Result<Exports, ExportError> {
     check_flyable(plan)?;
     let m = &plan.parameters;
     let mut opts = MissionOptions::from_mission(m, plan);
     if let Some(a) = autopilot {
         opts.autopilot = a;
-        opts.kinematics = crate::mission::legs::LegKinematics::default_for(a);
+        opts.kinematics = LegKinematics::default_for(a);
+    }
+    if let Some(k) = kinematics {
+        opts.kinematics = k;
     }
     let mission = waypoints::build_mission(plan, &opts)?;
     wpl::check_items(&mission.items)?;
@@ -134,6 +149,8 @@ pub struct DryRunReport {
     pub tolerance_m: f64,
     /// Why the modelled mission-mode flight strays beyond the tolerance, when it does.
     pub mission_mode_note: Option<String>,
+    /// The vehicle parameters the dry run used, when given ([`DryRunVehicle::summary`]).
+    pub vehicle: Option<String>,
     pub out_dir: PathBuf,
     pub files: Vec<PathBuf>,
 }
@@ -158,6 +175,9 @@ impl fmt::Display for DryRunReport {
         )?;
         if let Some(note) = &self.mission_mode_note {
             writeln!(f, "note         {note}")?;
+        }
+        if let Some(v) = &self.vehicle {
+            writeln!(f, "vehicle      {v}")?;
         }
         writeln!(
             f,
@@ -188,45 +208,72 @@ impl fmt::Display for DryRunReport {
 /// modelled with (the autopilot's defaults in a dry run; `run` reads the vehicle's own and
 /// checks the plan against the same parameters), else the modelled vehicle's own lag. `None`
 /// within the tolerance.
-pub fn mission_mode_note(ex: &Exports) -> Option<String> {
+pub fn mission_mode_note(ex: &Exports, vehicle: Option<&DryRunVehicle>) -> Option<String> {
     let mp = &ex.mission;
     if mp.worst_deviation_m <= mp.tolerance_m {
         return None;
     }
-    let ap = match mp.autopilot {
-        Autopilot::Ardupilot => "ArduCopter 4.5.7",
-        Autopilot::Px4 => "PX4 1.14",
+    let params = match (vehicle, mp.autopilot) {
+        (Some(v), _) => format!("the parameters in {}", v.source),
+        (None, Autopilot::Ardupilot) => "ArduCopter 4.5.7's default parameters".to_string(),
+        (None, Autopilot::Px4) => "PX4 1.14's default parameters".to_string(),
     };
     let [(speed_name, speed), (accel_name, accel)] = ex.kinematics.horizontal_params()?;
+    let used = &ex.limits;
+    let over = |x: f64, cap: f64| x > cap * (1.0 + 1e-9);
     let mut beyond = Vec::new();
-    if ex.limits.max_speed_mps > speed * (1.0 + 1e-9) {
+    if over(used.max_speed_mps, speed) {
         beyond.push(format!(
             "speed {:.3} m/s > {speed_name} {speed:.3} m/s",
-            ex.limits.max_speed_mps
+            used.max_speed_mps
         ));
     }
-    if ex.limits.max_accel_mps2 > accel * (1.0 + 1e-9) {
+    if over(used.max_accel_mps2, accel) {
         beyond.push(format!(
             "acceleration {:.3} m/s² > {accel_name} {accel:.3} m/s²",
-            ex.limits.max_accel_mps2
+            used.max_accel_mps2
         ));
     }
-    Some(if beyond.is_empty() {
-        format!(
-            "mission mode, modelled with {ap}'s default parameters, strays {:.3} m from the \
-             plan at t = {:.1} s (how the autopilot starts, stops and turns); guided mode's setpoints \
-             follow the plan",
-            mp.worst_deviation_m, mp.worst_deviation_t_s
-        )
-    } else {
-        format!(
-            "the plan is beyond {ap}'s default parameters ({}), so mission mode, modelled with \
-             them, strays {:.3} m from it; `run` reads the vehicle's own and refuses such a \
-             plan in either mode (exit 4), or plans within them with `--vehicle-limits clamp`",
-            beyond.join(", "),
-            mp.worst_deviation_m
-        )
-    })
+    let worst = mp.worst_deviation_m;
+    if !beyond.is_empty() {
+        return Some(format!(
+            "the plan is beyond {params} ({}), so mission mode, modelled with them, strays \
+             {worst:.3} m from it; `run` reads the vehicle's own and refuses such a plan in \
+             either mode (exit 4), or plans within them with `--vehicle-limits clamp`",
+            beyond.join(", ")
+        ));
+    }
+    if let Some((cap_name, cap)) = ex.kinematics.command_cap() {
+        if over(used.max_speed_mps, cap) {
+            return Some(format!(
+                "mission mode, modelled with {params}, commands its legs at most {cap_name} = \
+                 {cap:.3} m/s (faster, PX4 1.14 brakes before every waypoint), below the plan's \
+                 {:.3} m/s, and strays {worst:.3} m from it; lower vehicle.v_max_mps to {cap:.3} \
+                 m/s for mission mode, or fly guided mode",
+                used.max_speed_mps
+            ));
+        }
+    }
+    let jerk = ex.kinematics.jerk().map_or(String::new(), |(name, j)| {
+        format!("; its jerk {name} {j:.3} m/s³")
+    });
+    Some(format!(
+        "mission mode, modelled with {params}, strays {worst:.3} m from the plan at t = {:.1} s \
+         (how the autopilot starts, stops and turns{jerk}); guided mode's setpoints follow the \
+         plan",
+        mp.worst_deviation_t_s
+    ))
+}
+
+/// A vehicle's own parameters for a dry run (read from a parameter file): the mission's legs
+/// are modelled with its kinematics, and the summary says where they came from.
+#[derive(Debug, Clone)]
+pub struct DryRunVehicle {
+    pub kinematics: LegKinematics,
+    /// Where the parameters came from (the file), for the note.
+    pub source: String,
+    /// One line for the summary: the file and what the plan uses of the vehicle's limits.
+    pub summary: String,
 }
 
 /// Checks, builds and writes every export of `plan` into `out_dir`.
@@ -235,7 +282,17 @@ pub fn dry_run(
     out_dir: &Path,
     autopilot: Option<Autopilot>,
 ) -> Result<DryRunReport, ExportError> {
-    let ex = prepare(plan, autopilot)?;
+    dry_run_for(plan, out_dir, autopilot, None)
+}
+
+/// [`dry_run`], the mission's legs modelled with `vehicle`'s parameters when given.
+pub fn dry_run_for(
+    plan: &Plan,
+    out_dir: &Path,
+    autopilot: Option<Autopilot>,
+    vehicle: Option<&DryRunVehicle>,
+) -> Result<DryRunReport, ExportError> {
+    let ex = prepare_with(plan, autopilot, vehicle.map(|v| v.kinematics))?;
     let files = write_dir(plan, &ex, out_dir)?;
     let m = &plan.parameters;
     Ok(DryRunReport {
@@ -254,7 +311,8 @@ pub fn dry_run(
         max_leg_speed_mps: ex.mission.max_speed_mps(),
         worst_deviation_m: ex.mission.worst_deviation_m,
         tolerance_m: ex.mission.tolerance_m,
-        mission_mode_note: mission_mode_note(&ex),
+        mission_mode_note: mission_mode_note(&ex, vehicle),
+        vehicle: vehicle.map(|v| v.summary.clone()),
         out_dir: out_dir.to_path_buf(),
         files,
     })

@@ -172,6 +172,27 @@ impl LegKinematics {
         }
     }
 
+    /// The fastest leg this model commands, below the vehicle's speed limit, as (what, m/s):
+    /// PX4's 0.9·MPC_XY_VEL_MAX ([`Px4Kinematics::command_cap_mps`]). ArduCopter's
+    /// DO_CHANGE_SPEED is not capped below WPNAV_SPEED's limit: `None`, as for constant-speed
+    /// legs.
+    pub fn command_cap(&self) -> Option<(&'static str, f64)> {
+        match self {
+            LegKinematics::Px4(k) => Some(("0.9·MPC_XY_VEL_MAX", k.command_cap_mps())),
+            _ => None,
+        }
+    }
+
+    /// The jerk this model's legs are limited to, as (parameter, m/s³): ArduCopter's S-curve
+    /// jerk (WPNAV_JERK, or less from ATC_RATE_R/P_MAX), PX4's MPC_JERK_AUTO.
+    pub fn jerk(&self) -> Option<(&'static str, f64)> {
+        match self {
+            LegKinematics::ConstantSpeed => None,
+            LegKinematics::Px4(k) => Some(("MPC_JERK_AUTO", k.jerk_mps3)),
+            LegKinematics::ArduCopter(k) => Some(("WPNAV_JERK", k.jerk_mps3)),
+        }
+    }
+
     /// The horizontal speed and acceleration parameters this model was built from, as
     /// (name, value in SI): the same parameters `run` checks a plan against
     /// ([`crate::mission::limits`]). `None` for constant-speed legs.

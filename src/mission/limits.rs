@@ -266,6 +266,16 @@ pub struct HomeInPlan {
     pub(crate) flight_height_m: f64,
 }
 
+impl HomeInPlan {
+    /// Home at `xy_m` (plan frame, metres from S), the flight `flight_height_m` above it.
+    pub fn new(xy_m: [f64; 2], flight_height_m: f64) -> Self {
+        HomeInPlan {
+            xy_m,
+            flight_height_m,
+        }
+    }
+}
+
 /// What the plan uses of the vehicle's limits (its peaks).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LimitsUsed {

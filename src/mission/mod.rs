@@ -6,6 +6,7 @@ pub mod geo;
 pub mod home_check;
 pub mod legs;
 pub mod limits;
+pub mod paramfile;
 pub(crate) mod plot;
 pub mod setpoints;
 pub mod synthetic;
