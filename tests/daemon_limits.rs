@@ -73,16 +73,17 @@ fn a_plan_beyond_the_vehicles_speed_limit_is_refused_before_anything_is_commande
     assert!(sent.is_empty(), "commanded after a refusal: {sent:?}");
 }
 
-#[test]
-fn clamp_plans_within_the_vehicles_limits() {
-    // ArduCopter holding WPNAV_SPEED = 600 cm/s: the mission's 10 m/s is lowered to 6 m/s.
+/// `run --vehicle-limits clamp` (mission mode, no --arm) against the mock as `personality`
+/// holding `param`: the daemon's stderr must name `change`; returns the uploaded mission's
+/// DO_CHANGE_SPEED speeds (the daemon is stopped once the mission is on the vehicle).
+fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> Vec<f64> {
     let mock = Mock::start(&[
         "--duration",
         "60",
         "--personality",
-        "ardupilot",
+        personality,
         "--param",
-        "WPNAV_SPEED=600",
+        param,
     ]);
     let url = mock.url();
     let m = short();
@@ -106,12 +107,7 @@ fn clamp_plans_within_the_vehicles_limits() {
     let out = daemon.wait(Duration::from_secs(20));
     let st = uploaded.unwrap_or_else(|| panic!("no upload\n{}", explain(&out, &mock)));
     assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
-    assert!(
-        out.stderr
-            .contains("vehicle.v_max_mps 10 -> 6 m/s (WPNAV_SPEED = 600)"),
-        "{}",
-        explain(&out, &mock)
-    );
+    assert!(out.stderr.contains(change), "{}", explain(&out, &mock));
     let speeds: Vec<f64> = st["mission"]
         .as_array()
         .unwrap()
@@ -120,10 +116,37 @@ fn clamp_plans_within_the_vehicles_limits() {
         .map(|it| it["param2"].as_f64().unwrap())
         .collect();
     assert!(!speeds.is_empty(), "no DO_CHANGE_SPEED: {st}");
+    speeds
+}
+
+#[test]
+fn clamp_plans_within_the_vehicles_limits() {
+    // ArduCopter holding WPNAV_SPEED = 600 cm/s: the mission's 10 m/s is lowered to 6 m/s.
+    let speeds = clamped_mission_speeds(
+        "ardupilot",
+        "WPNAV_SPEED=600",
+        "vehicle.v_max_mps 10 -> 6 m/s (WPNAV_SPEED = 600)",
+    );
     let top = speeds.iter().cloned().fold(0.0, f64::max);
     assert!(
         top <= 6.0 + 1e-3 && top > 3.0,
         "mission speeds {speeds:?} (clamped V_max 6 m/s)"
+    );
+}
+
+#[test]
+fn clamp_for_px4_mission_mode_plans_within_its_fastest_leg() {
+    // PX4 holding MPC_XY_VEL_MAX = 10 m/s: the mission's 10 m/s is within it, but PX4's mission
+    // legs are commanded at most 0.9 × 10 m/s, so V_max is lowered to 9 m/s.
+    let speeds = clamped_mission_speeds(
+        "px4",
+        "MPC_XY_VEL_MAX=10",
+        "vehicle.v_max_mps 10 -> 9.000 m/s (0.9·MPC_XY_VEL_MAX: the fastest mission leg)",
+    );
+    let top = speeds.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        top <= 9.0 + 1e-3 && top > 4.0,
+        "mission speeds {speeds:?} (clamped V_max 9 m/s)"
     );
 }
 

@@ -339,24 +339,40 @@ fn dry_run_with_a_parameter_file_checks_and_models_the_vehicle() {
         "{with_file}"
     );
 
-    // PX4 (QGroundControl's format), clamped to MPC_XY_VEL_MAX: the note says mission mode's
-    // legs are commanded below it.
-    let (code, stdout, stderr) = dry_run_cli(
-        mission,
-        &[
-            "--params",
-            "tests/data/px4-1.14.params",
-            "--autopilot",
-            "px4",
-            "--vehicle-limits",
-            "clamp",
-            "--out",
-            out_s,
-        ],
-    );
+    // PX4 (QGroundControl's format) clamped as `run` clamps: for mission mode (the default) to
+    // the fastest leg PX4's mission is commanded, 0.9·MPC_XY_VEL_MAX; for guided mode to
+    // MPC_XY_VEL_MAX, and the note then says mission mode's legs cannot keep up.
+    let px4 = |mode: &str| {
+        dry_run_cli(
+            mission,
+            &[
+                "--params",
+                "tests/data/px4-1.14.params",
+                "--autopilot",
+                "px4",
+                "--vehicle-limits",
+                "clamp",
+                "--mode",
+                mode,
+                "--out",
+                out_s,
+            ],
+        )
+    };
+    let (code, stdout, stderr) = px4("mission");
     assert_eq!(code, 0, "{stdout}\n{stderr}");
     assert!(
-        stdout.contains("0.9·MPC_XY_VEL_MAX = 10.800 m/s") && stdout.contains("11.999 m/s"),
+        stderr.contains("vehicle.v_max_mps 12 -> 10.800 m/s (0.9·MPC_XY_VEL_MAX"),
+        "{stderr}"
+    );
+    assert!(stdout.contains("(V_max 10.8"), "{stdout}");
+    assert!(!stdout.contains("commands its legs at most"), "{stdout}");
+    let (code, stdout, stderr) = px4("guided");
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert!(stdout.contains("(V_max 12 m/s)"), "{stdout}");
+    assert!(
+        stdout.contains("commands its legs at most 0.9·MPC_XY_VEL_MAX = 10.800 m/s")
+            && stdout.contains("11.999 m/s"),
         "{stdout}"
     );
 }

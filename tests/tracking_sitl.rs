@@ -74,7 +74,8 @@ fn short() -> (String, Mission) {
 }
 
 fn clamped(m: &Mission, lim: &VehicleLimits) -> (Mission, Vec<String>) {
-    let c = clamp(m.vehicle.v_max_mps, m.vehicle.a_max_mps2, lim);
+    // As `run --mode guided` clamps (mission mode would also cap V_max at PX4's fastest leg).
+    let c = clamp(m.vehicle.v_max_mps, m.vehicle.a_max_mps2, lim, false);
     let mut m2 = m.clone();
     m2.vehicle.v_max_mps = c.v_max_mps;
     m2.vehicle.a_max_mps2 = c.a_max_mps2;

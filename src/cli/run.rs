@@ -210,7 +210,7 @@ fn vehicle_from_file(
     let l = VehicleLimits::from_params(ap, &values);
     if policy == LimitsPolicy::Clamp {
         let v = &mut mission.vehicle;
-        let c = limits::clamp(v.v_max_mps, v.a_max_mps2, &l);
+        let c = limits::clamp(v.v_max_mps, v.a_max_mps2, &l, args.mode == Mode::Mission);
         for change in &c.changes {
             tracing::warn!(%change, "planning within the vehicle's limits (--vehicle-limits clamp)");
         }

@@ -62,7 +62,7 @@ pub(super) async fn start(
     let limits = read_limits(&link, fw, cfg.limits).await?;
     if let (LimitsPolicy::Clamp, Some(l)) = (cfg.limits, &limits) {
         let v = &mut cfg.mission.vehicle;
-        let c = clamp(v.v_max_mps, v.a_max_mps2, l);
+        let c = clamp(v.v_max_mps, v.a_max_mps2, l, cfg.mode == RunMode::Mission);
         for change in &c.changes {
             tracing::warn!(%change, "planning within the vehicle's limits (--vehicle-limits clamp)");
         }

@@ -422,8 +422,17 @@ pub struct Clamped {
 
 /// Lowers the mission's V_max / A_max to the vehicle's speed and acceleration limits, then V_max
 /// so that A_max + k·V_max fits under the tilt limit (the conservative bound of |a + k·v|).
-/// Never raises them. The fence is not clamped: [`check_plan`] refuses a plan leaving it.
-pub fn clamp(v_max_mps: f64, a_max_mps2: f64, limits: &VehicleLimits) -> Clamped {
+/// For a plan flown in the autopilot's mission mode (`mission_mode`), V_max is lowered further
+/// to the fastest leg the mission's kinematics command ([`LegKinematics::command_cap`]: PX4's
+/// 0.9·MPC_XY_VEL_MAX; a faster plan leaves its legs behind it: 126 m on the paper default
+/// planned at 12 m/s, modelled on PX4 1.14's defaults). Never raises them. The fence is not
+/// clamped: [`check_plan`] refuses a plan leaving it.
+pub fn clamp(
+    v_max_mps: f64,
+    a_max_mps2: f64,
+    limits: &VehicleLimits,
+    mission_mode: bool,
+) -> Clamped {
     let mut c = Clamped {
         v_max_mps,
         a_max_mps2,
@@ -461,6 +470,15 @@ pub fn clamp(v_max_mps: f64, a_max_mps2: f64, limits: &VehicleLimits) -> Clamped
                 ));
                 c.v_max_mps = v;
             }
+        }
+    }
+    if let Some((what, cap)) = limits.kinematics.command_cap().filter(|_| mission_mode) {
+        if cap < c.v_max_mps {
+            c.changes.push(format!(
+                "vehicle.v_max_mps {} -> {cap:.3} m/s ({what}: the fastest mission leg)",
+                c.v_max_mps
+            ));
+            c.v_max_mps = cap;
         }
     }
     c

@@ -185,7 +185,7 @@ fn fence_radius_and_ceiling() {
 
 #[test]
 fn clamp_lowers_to_the_vehicle_and_the_clamped_plan_passes() {
-    let c = clamp(10.0, 2.0, &px4_sih());
+    let c = clamp(10.0, 2.0, &px4_sih(), true);
     // 45° at 1 /s of drag: V_max ≤ (g − 2) / 1.
     assert!((c.v_max_mps - (G - 2.0)).abs() < 1e-9, "{c:?}");
     assert_eq!(c.a_max_mps2, 2.0);
@@ -205,7 +205,31 @@ fn clamp_lowers_to_the_vehicle_and_the_clamped_plan_passes() {
         Autopilot::Ardupilot,
         &params(&[("WPNAV_SPEED", 500.0), ("WPNAV_ACCEL", 250.0)]),
     );
-    let c = clamp(10.0, 2.0, &ap);
+    let c = clamp(10.0, 2.0, &ap, true);
     assert_eq!((c.v_max_mps, c.a_max_mps2), (5.0, 2.0));
     assert!(c.changes[0].contains("WPNAV_SPEED = 500"));
+}
+
+#[test]
+fn clamp_for_px4_mission_mode_lowers_v_max_to_the_fastest_leg() {
+    // PX4 without drag: MPC_XY_VEL_MAX = 12, the mission's legs at most 0.9 × 12 m/s.
+    let px = VehicleLimits::from_params(
+        Autopilot::Px4,
+        &params(&[("MPC_XY_VEL_MAX", 12.0), ("MPC_ACC_HOR", 3.0)]),
+    );
+    let guided = clamp(50.0, 5.0, &px, false);
+    assert_eq!((guided.v_max_mps, guided.a_max_mps2), (12.0, 3.0));
+    let mission = clamp(50.0, 5.0, &px, true);
+    assert!((mission.v_max_mps - 10.8).abs() < 1e-9, "{mission:?}");
+    assert_eq!(mission.changes.len(), 3, "{:?}", mission.changes);
+    assert!(
+        mission.changes[2].contains("12 -> 10.800 m/s (0.9·MPC_XY_VEL_MAX"),
+        "{:?}",
+        mission.changes
+    );
+    // Already below the cap: nothing more.
+    assert_eq!(clamp(8.0, 2.0, &px, true).changes.len(), 0);
+    // ArduCopter's mission legs are not capped below WPNAV_SPEED.
+    let ap = VehicleLimits::from_params(Autopilot::Ardupilot, &params(&[("WPNAV_SPEED", 1000.0)]));
+    assert_eq!(clamp(50.0, 2.0, &ap, true).v_max_mps, 10.0);
 }
