@@ -405,6 +405,16 @@ fn dry_run_parameter_file_errors_are_bad_input() {
     );
     assert_eq!(code, 1, "{stderr}");
     assert!(stderr.contains("allowed: refuse, clamp"), "{stderr}");
+    // PX4's file for an ArduPilot mission: none of ArduCopter's parameters in it.
+    let (code, _, stderr) = dry_run_cli(
+        mission,
+        &["--params", "tests/data/px4-1.14.params", "--out", out_s],
+    );
+    assert_eq!(code, 1, "{stderr}");
+    assert!(
+        stderr.contains("none of the ArduPilot parameters") && stderr.contains("WPNAV_SPEED"),
+        "{stderr}"
+    );
     assert!(!out.exists());
     // Flying reads the vehicle's own parameters: --params is for dry runs only.
     let (code, _, stderr) = cli(&[

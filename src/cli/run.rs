@@ -200,10 +200,20 @@ fn vehicle_from_file(
     }
     let values = paramfile::load(path).with_context(|| format!("--params {shown}"))?;
     let ap = args.autopilot.unwrap_or(mission.mission.autopilot);
-    let missing: Vec<&str> = limits::param_names(ap)
-        .into_iter()
+    let names = limits::param_names(ap);
+    let missing: Vec<&str> = names
+        .iter()
+        .copied()
         .filter(|n| !values.contains_key(*n))
         .collect();
+    if missing.len() == names.len() {
+        eprintln!(
+            "skyrelay: error: --params {shown} holds none of the {ap} parameters skyrelay \
+             reads ({}); a file of the other autopilot? (--autopilot ardupilot | px4)",
+            names.join(", ")
+        );
+        return Ok(Err(Exit::BadInput.into()));
+    }
     if !missing.is_empty() {
         tracing::warn!(file = %shown, ?missing, "parameters not in the file: those limits are not checked, the legs use the autopilot's defaults for them");
     }
