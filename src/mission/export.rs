@@ -204,10 +204,11 @@ impl fmt::Display for DryRunReport {
 }
 
 /// Why the modelled mission-mode flight of `ex` strays beyond `mission.tolerance_m`, for the
-/// dry run's summary: the plan's speed or acceleration beyond the parameters the legs were
-/// modelled with (the autopilot's defaults in a dry run; `run` reads the vehicle's own and
-/// checks the plan against the same parameters), else the modelled vehicle's own lag. `None`
-/// within the tolerance.
+/// dry run's summary, first of: the plan's speed or acceleration beyond the parameters the
+/// legs were modelled with (`vehicle`'s, else the autopilot's defaults; `run` checks a plan
+/// against the vehicle's own values of the same parameters); its speed above the fastest leg
+/// the autopilot's mission is commanded ([`LegKinematics::command_cap`]); else the modelled
+/// vehicle's own start, stops and turns. `None` within the tolerance.
 pub fn mission_mode_note(ex: &Exports, vehicle: Option<&DryRunVehicle>) -> Option<String> {
     let mp = &ex.mission;
     if mp.worst_deviation_m <= mp.tolerance_m {
