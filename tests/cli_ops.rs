@@ -332,6 +332,38 @@ fn upload_refuses_a_mission_far_from_the_vehicles_home() {
     assert!(out.stdout.contains("verified"), "{}", out.stdout);
 }
 
+/// `upload MISSION.toml` reads the vehicle's limits as `run` does and refuses a plan beyond
+/// them with exit 4 before anything is sent; `--vehicle-limits ignore` uploads it.
+#[test]
+fn upload_refuses_a_plan_beyond_the_vehicles_limits() {
+    // PX4 holding MPC_XY_VEL_MAX = 5 m/s; the mission plans up to 10 m/s.
+    let mock = Mock::start(&["--personality", "px4", "--param", "MPC_XY_VEL_MAX=5"]);
+    let url = mock.url();
+    let m = mission("tests/data/daemon-short.toml");
+    let out = run_skyrelay(&["upload", &m, "--connect", &url], Duration::from_secs(120));
+    assert_eq!(out.code, Some(4), "{out:?}");
+    for part in ["MPC_XY_VEL_MAX = 5", "speed", "nothing sent"] {
+        assert!(out.stderr.contains(part), "{part} missing: {}", out.stderr);
+    }
+    assert!(
+        mock.messages_of_type("MISSION_COUNT").is_empty(),
+        "a refused mission was sent"
+    );
+    let out = run_skyrelay(
+        &[
+            "upload",
+            &m,
+            "--connect",
+            &url,
+            "--vehicle-limits",
+            "ignore",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(out.code, Some(0), "{out:?}");
+    assert!(out.stdout.contains("verified"), "{}", out.stdout);
+}
+
 /// In flight the control loop feeds systemd: STATUS= lines with the flight's state, plan time
 /// and tracking error, and WATCHDOG=1 pings while the loop beats (guided flight on the mock).
 #[test]

@@ -843,9 +843,11 @@ fn upload_waypoints(stack: Stack, test: &str) {
 
 /// `skyrelay upload MISSION.toml`: the planned mission (NAV_TAKEOFF, DO_CHANGE_SPEED and
 /// timed NAV_WAYPOINTs), verified by skyrelay's read-back; the vehicle, asked on the test's
-/// link, holds as many items as skyrelay reports.
+/// link, holds as many items as skyrelay reports. The mission is the one each stack can fly:
+/// `upload` refuses a plan beyond the vehicle's limits, as `run` does (PX4 SIH's drag and tilt
+/// limit refuse the 10 m/s one).
 fn upload_planned(stack: Stack, test: &str) {
-    let mission_file = short_mission_file();
+    let mission_file = short_mission_file_for(stack);
     let mission = load_mission(&mission_file);
     let Some(sitl) = Sitl::start(stack, mission.site.source, test) else {
         return;
@@ -868,8 +870,11 @@ fn upload_planned(stack: Stack, test: &str) {
     let items = j["items"].as_u64().expect("items") as u16;
     assert!(items >= 5, "{j}");
     println!(
-        "SITL-UPLOAD stack={} mission=daemon-short items={items} seconds={}",
+        "SITL-UPLOAD stack={} mission={} items={items} seconds={}",
         stack.name(),
+        std::path::Path::new(&mission_file)
+            .file_stem()
+            .map_or(String::new(), |s| s.to_string_lossy().into_owned()),
         j["seconds"]
     );
     assert_eq!(

@@ -2,13 +2,17 @@
 //!
 //! Exit codes: the table in `skyrelay::ops::exit` (0 success; 1 bad input; 2 no link or no
 //! vehicle; 3 the upload or its verification failed, the message naming the step and what the
-//! vehicle now holds; 4 refused: S too far from the vehicle's home).
+//! vehicle now holds; 4 refused: S too far from the vehicle's home, or the plan beyond the
+//! vehicle's limits or fence).
 
 use anyhow::Context;
 use skyrelay::autopilot::Autopilot;
 use skyrelay::config::Mission;
 use skyrelay::mavlink::mission::{self, UploadConfig, UploadReport};
+use skyrelay::mavlink::params;
 use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
+use skyrelay::mission::legs::LegKinematics;
+use skyrelay::mission::limits::{self, HomeInPlan, VehicleLimits};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -17,7 +21,7 @@ use std::time::Duration;
 pub const EXIT_LINK: u8 = skyrelay::ops::exit::Exit::NoLink.code();
 /// Exit code: the mission operation failed.
 pub const EXIT_MISSION: u8 = skyrelay::ops::exit::Exit::MissionFailed.code();
-/// Exit code: refused for this vehicle (S too far from its home).
+/// Exit code: refused for this vehicle (S too far from its home, the plan beyond its limits).
 pub const EXIT_REFUSED: u8 = skyrelay::ops::exit::Exit::Refused.code();
 
 /// Connection options shared by `upload` and `download`.
@@ -132,8 +136,24 @@ pub struct Args {
     /// GLOBAL_POSITION_INT) for the site.max_home_distance_m check of a MISSION.toml.
     #[arg(long, default_value_t = 5.0)]
     pub home_timeout_s: f64,
+    /// The vehicle's own limits for a MISSION.toml's plan, read from its parameters as `run`
+    /// reads them: refuse a plan beyond its speed, acceleration, tilt or fence (exit 4, nothing
+    /// sent; the mission's legs are then timed with the vehicle's own kinematics), or ignore
+    /// them (the autopilot's default kinematics). Not applied to --waypoints files.
+    #[arg(long, value_enum, default_value = "refuse")]
+    pub vehicle_limits: UploadLimits,
     #[command(flatten)]
     pub link: LinkArgs,
+}
+
+/// `upload --vehicle-limits`: `run`'s refuse / ignore (an upload plans before it connects, so
+/// there is no clamp).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum UploadLimits {
+    /// Refuse a plan beyond the vehicle's limits or fence (exit 4), naming the parameters.
+    Refuse,
+    /// Do not read the vehicle's limits.
+    Ignore,
 }
 
 /// Everything `--json` prints.
@@ -186,6 +206,7 @@ fn source(args: &Args) -> anyhow::Result<Source> {
 fn items_for(
     src: Source,
     target: &Target,
+    kinematics: Option<LegKinematics>,
 ) -> anyhow::Result<Vec<::mavlink::dialects::common::MISSION_ITEM_INT_DATA>> {
     match src {
         Source::File(items) => Ok(items),
@@ -200,8 +221,11 @@ fn items_for(
                         v
                     );
                     opts.autopilot = v;
-                    opts.kinematics = skyrelay::mission::legs::LegKinematics::default_for(v);
+                    opts.kinematics = LegKinematics::default_for(v);
                 }
+            }
+            if let Some(k) = kinematics {
+                opts.kinematics = k;
             }
             let mp = skyrelay::mission::waypoints::build_mission(&plan, &opts)?;
             Ok(mp.items)
@@ -211,10 +235,15 @@ fn items_for(
 
 /// Refuses a mission whose S is farther than `site.max_home_distance_m` from the vehicle's
 /// home (exit 4), or whose home the vehicle does not report within `timeout` (exit 2).
-async fn check_home(link: &Link, m: &Mission, timeout: Duration) -> Result<(), (u8, String)> {
+/// Returns the home it checked (None when the check is off, `site.max_home_distance_m = inf`).
+async fn check_home(
+    link: &Link,
+    m: &Mission,
+    timeout: Duration,
+) -> Result<Option<skyrelay::config::Geodetic>, (u8, String)> {
     let max = m.site.max_home_distance_m;
     if max == f64::INFINITY {
-        return Ok(());
+        return Ok(None);
     }
     let home = skyrelay::mavlink::home::vehicle_home(link, timeout, Duration::from_secs(2))
         .await
@@ -247,7 +276,47 @@ async fn check_home(link: &Link, m: &Mission, timeout: Duration) -> Result<(), (
         home_from = home.from.message(),
         "the mission's S is within site.max_home_distance_m of the vehicle's home"
     );
-    Ok(())
+    Ok(Some(g))
+}
+
+/// Reads the vehicle's limits (as `run` does: every name at once, bounded by
+/// `PARAM_TIMEOUT × (PARAM_RETRIES + 1)`) and refuses `plan` beyond them or its fence (exit
+/// 4), with home where the vehicle reports it. Returns the vehicle's mission kinematics.
+async fn check_limits(
+    link: &Link,
+    target: &Target,
+    m: &Mission,
+    plan: &skyrelay::trajectory::Plan,
+    home: Option<skyrelay::config::Geodetic>,
+) -> Result<LegKinematics, (u8, String)> {
+    let ap = Autopilot::from_mav(target.autopilot).unwrap_or(m.mission.autopilot);
+    let set = params::read_params(
+        link,
+        ap,
+        &limits::param_names(ap),
+        params::PARAM_TIMEOUT,
+        params::PARAM_RETRIES,
+    )
+    .await
+    .map_err(|e| (EXIT_LINK, format!("reading the vehicle's limits: {e}")))?;
+    if !set.missing.is_empty() {
+        tracing::warn!(missing = ?set.missing, "parameters not answered by the vehicle: those limits are not checked");
+    }
+    let l = VehicleLimits::from_params(ap, &set.values);
+    let home_in_plan = home.map(|h| {
+        let p = skyrelay::mission::geo::LocalFrame::from_mission(m).geodetic_to_local(&h);
+        HomeInPlan::new(
+            [p[0], p[1]],
+            m.site.source.alt_m + m.site.altitude_m - h.alt_m,
+        )
+    });
+    limits::check_plan(plan, &l, home_in_plan).map_err(|e| {
+        (
+            EXIT_REFUSED,
+            format!("{e}; nothing sent, the vehicle keeps its mission (--vehicle-limits ignore uploads it anyway)"),
+        )
+    })?;
+    Ok(l.kinematics)
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -264,13 +333,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::from(code));
             }
         };
-        if let Source::Plan(m, _) = &src {
-            if let Err((code, msg)) = check_home(&link, m, home_timeout).await {
-                eprintln!("skyrelay: error: {msg}");
-                return Ok(ExitCode::from(code));
+        let mut kinematics = None;
+        if let Source::Plan(m, plan) = &src {
+            let home = match check_home(&link, m, home_timeout).await {
+                Ok(h) => h,
+                Err((code, msg)) => {
+                    eprintln!("skyrelay: error: {msg}");
+                    return Ok(ExitCode::from(code));
+                }
+            };
+            if args.vehicle_limits == UploadLimits::Refuse {
+                match check_limits(&link, &target, m, plan, home).await {
+                    Ok(k) => kinematics = Some(k),
+                    Err((code, msg)) => {
+                        eprintln!("skyrelay: error: vehicle limits: {msg}");
+                        return Ok(ExitCode::from(code));
+                    }
+                }
             }
         }
-        let items = items_for(src, &target)?;
+        let items = items_for(src, &target, kinematics)?;
         let r = mission::upload(&link, &items, &cfg).await;
         let tgt = format!(
             "{}:{} ({:?})",
