@@ -2,11 +2,11 @@
 //! sampling between slots.
 //!
 //! The discrete dynamics are the paper's (P1) constraints:
-//! v[n+1] = v[n] + a[n]·δt and q[n+1] = q[n] + v[n]·δt + ½·a[n]·δt², n = 0..N.
-//! Between slot n and n+1 the acceleration is a[n], constant, so the continuous-time path that
+//! `v[n+1] = v[n] + a[n]·δt` and `q[n+1] = q[n] + v[n]·δt + ½·a[n]·δt²`, n = 0..N.
+//! Between slot n and n+1 the acceleration is `a[n]`, constant, so the continuous-time path that
 //! matches the slots exactly is the piecewise-quadratic one sampled by [`Plan::sample`]. Its
 //! speed is linear in time within a slot, so |v(t)| never exceeds the larger of the two slot
-//! speeds, and |a(t)| = |a[n]|: a plan within V_max/A_max at its slots is within them everywhere.
+//! speeds, and `|a(t)| = |a[n]|`: a plan within V_max/A_max at its slots is within them everywhere.
 
 use crate::config::{Mission, Scheme};
 use serde::{Deserialize, Serialize};
@@ -27,11 +27,11 @@ pub struct Slot {
     pub r_fso_bps: f64,
     /// Exact R_RF at this position, bit/s.
     pub r_rf_bps: f64,
-    /// Planned S→R transmit rate C_SR[n], bit/s.
+    /// Planned S→R transmit rate `C_SR[n]`, bit/s.
     pub c_sr_bps: f64,
-    /// Planned R→D transmit rate C_RD[n], bit/s.
+    /// Planned R→D transmit rate `C_RD[n]`, bit/s.
     pub c_rd_bps: f64,
-    /// Queue Q[n] at the relay after slot n, bits.
+    /// Queue `Q[n]` at the relay after slot n, bits.
     pub queue_bits: f64,
 }
 
@@ -39,10 +39,10 @@ pub struct Slot {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub scheme: Scheme,
-    /// Exact average throughput (1/(N−1))·Σ_{n=2..N} C_RD[n] under the exact rates, bit/s
+    /// Exact average throughput (1/(N−1))·Σ_{n=2..N} `C_RD[n]` under the exact rates, bit/s
     /// (paper eq. (AverageThroughput)).
     pub avg_throughput_bps: f64,
-    /// Average delay L' = Σ Q[n] / Σ C_SR[n], slots.
+    /// Average delay L' = Σ `Q[n]` / Σ `C_SR[n]`, slots.
     pub avg_delay_slots: f64,
     /// SCA iterations of the best start (0 for the baselines).
     pub iterations: u32,

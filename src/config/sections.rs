@@ -182,7 +182,7 @@ pub struct Buffer {
     /// L_req, slots; absent means delay-tolerant.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub delay_limit_slots: Option<f64>,
-    /// Q[0], bits.
+    /// `Q[0]`, bits.
     pub initial_bits: f64,
 }
 

@@ -144,7 +144,7 @@ pub(crate) fn propagate(state: PlanarState, lead_s: f64, v_max: f64) -> PlanarSt
 const START_SPEED_MARGIN: f64 = 0.999;
 
 /// The Mission a re-plan solves: the original mission with the start state q_I, v_I set to
-/// `start`, the queue Q[0] set, the horizon shortened to the whole slots left before the
+/// `start`, the queue `Q[0]` set, the horizon shortened to the whole slots left before the
 /// original horizon T, and the latest link estimates. Validated like a mission file.
 pub fn replan_mission(original: &Mission, start: &ReplanStart) -> Result<Mission, ReplanError> {
     let dt = original.horizon.slot_s;

@@ -1,5 +1,5 @@
 //! FSO link S→R (paper Section II-A): Beer–Lambert attenuation with the Kim visibility model
-//! and the intensity-channel capacity lower bound of the paper's reference [System_4].
+//! and the intensity-channel capacity lower bound of the paper's reference \[System_4\].
 //!
 //! Readings (they reproduce the paper's static-relaying figure 2.0203e7 bit/s and x_s = 1568 m):
 //! * `asnr_db` is a power ratio on γ_FSO itself: γ_FSO = 10^(asnr_db/10), so γ_FSO² = 10 at 5 dB;

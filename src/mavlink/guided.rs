@@ -284,7 +284,7 @@ pub(crate) const ARM_ATTEMPTS: u32 = 10;
 pub(crate) const ARM_RETRY_PAUSE: Duration = Duration::from_millis(1000);
 
 /// Arms: MAV_CMD_COMPONENT_ARM_DISARM accepted, then an armed HEARTBEAT. A temporary
-/// rejection is retried up to [`ARM_ATTEMPTS`] times, [`ARM_RETRY_PAUSE`] apart; the
+/// rejection is retried up to `ARM_ATTEMPTS` times, `ARM_RETRY_PAUSE` apart; the
 /// vehicle's STATUSTEXTs meanwhile (its reasons) are logged and go into the final error.
 pub async fn arm(link: &Link) -> Result<(), CommandError> {
     let step = "arm";

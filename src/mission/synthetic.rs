@@ -9,7 +9,7 @@ use crate::config::Mission;
 use crate::trajectory::{Plan, Slot, Summary};
 
 /// A plan whose slot n+1 follows from slot n under `acc[n]` for `slot_s` seconds:
-/// v[n+1] = v[n] + a[n]·δt, q[n+1] = q[n] + v[n]·δt + ½·a[n]·δt² (the paper's (P1) dynamics).
+/// `v[n+1] = v[n] + a[n]·δt`, `q[n+1] = q[n] + v[n]·δt + ½·a[n]·δt²` (the paper's (P1) dynamics).
 /// Slots n = 0..acc.len() (acc.len() + 1 of them), starting at time `t0_s`.
 pub fn plan_from_accelerations(
     mission: &Mission,

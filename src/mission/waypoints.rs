@@ -23,7 +23,7 @@
 //! ([`crate::mission::legs`]); `worst_deviation_m` is then the modelled vehicle's distance to
 //! the plan, reported, not refused.
 //!
-//! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), [NAV_TAKEOFF], start waypoint at
+//! Layout (ArduPilot): seq 0 home (MAV_FRAME_GLOBAL, AMSL), \[NAV_TAKEOFF\], start waypoint at
 //! the plan's position at `start_s`, then per leg DO_CHANGE_SPEED + NAV_WAYPOINT.
 //! PX4: the same without the home item. NAV items use `WAYPOINT_FRAME`, DO items
 //! MAV_FRAME_MISSION.

@@ -36,7 +36,7 @@ impl StartReport {
     /// Whether the start's exact score is below its final SCA objective, a certified lower bound
     /// of it (the rate bounds under-estimate the exact rates, so the subproblem's own transmit
     /// rates are feasible for the scoring LP), by more than the solvers' tolerance
-    /// ([`SCORE_BELOW_SCA`]): an inaccurate scoring LP, not the trajectory's worth.
+    /// (`SCORE_BELOW_SCA`): an inaccurate scoring LP, not the trajectory's worth.
     pub fn scored_below_sca(&self) -> bool {
         match (self.exact_bps, self.convergence.last()) {
             (Some(exact), Some(&sca)) => exact < sca * (1.0 - SCORE_BELOW_SCA),

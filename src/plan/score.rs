@@ -2,11 +2,13 @@
 //! carry, with the relay's queue, buffer and delay constraints. A linear program over the
 //! transmit rates, solved with Clarabel. Every plan (SCA or baseline) is scored by it.
 //!
+//! ```text
 //! max (1/(N−1)) Σ_{n=2..N} C_RD[n]   (paper eq. (AverageThroughput))
 //! s.t. 0 ≤ C_SR[n] ≤ R_FSO[n], n = 1..N;  0 ≤ C_RD[n] ≤ R_RF[n], n = 2..N;
 //!      Q[n] = Q[n−1] + (C_SR[n] − C_RD[n])·δt  (Q[0] given, C_RD[1] = 0)   (eq. (Q[n]))
 //!      0 ≤ Q[n] ≤ L_Q (no upper rows when L_Q = ∞);  Σ Q[n] ≤ L_req·δt·Σ C_SR[n] (P1 only).
-//! Q ≥ 0 is the causality constraint C_RD[n] ≤ Q[n−1]/δt + C_SR[n] of eq. (C_RD).
+//! ```
+//! Q ≥ 0 is the causality constraint `C_RD[n] ≤ Q[n−1]/δt + C_SR[n]` of eq. (C_RD).
 //! A tiny cost ε·Σ C_SR picks, among the optimal solutions, the one that does not pull data
 //! it will never deliver (it cannot lower the throughput: each delivered bit needs one sent).
 

@@ -12,7 +12,7 @@ use std::time::Instant;
 /// Re-plans warm: the SCA runs from the previous plan's own trajectory instead of the cold
 /// multi-start set.
 ///
-/// `mission` is the re-plan mission (start state = the measured state, Q[0], the whole slots
+/// `mission` is the re-plan mission (start state = the measured state, `Q[0]`, the whole slots
 /// left, the latest link estimates); `t_now_s` is the time of its slot 0 on `previous`'s clock.
 /// The warm start is `previous` sampled at t_now + k·δt (held at its last state past its end),
 /// shifted in its first [`WARM_BLEND_SLOTS`] slots by a linearly fading offset so that it starts

@@ -40,7 +40,7 @@ pub enum RecordError {
     #[error("{path} {location}: {message}")]
     Parse {
         path: String,
-        /// "line 7" or "samples[3]".
+        /// "line 7" or `samples[3]`.
         location: String,
         message: String,
     },

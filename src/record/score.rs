@@ -1,9 +1,9 @@
 //! The flown score: the planner's exact scorer applied to the trajectory the vehicle flew.
 //!
 //! How a flown track is turned into the scorer's slots, and why. The paper (Section II) models
-//! the flight at the slot instants: q_R[n] = q_R(n·δt), n = 0..N+1, and the rate of slot n is
-//! the exact rate at q_R[n] (eqs. (Rate_FSO), (Rate_RF_4)), held for the slot's δt; the queue
-//! (eq. (Q[n])), the causality bound (eq. (C_RD)) and the average (eq. (AverageThroughput))
+//! the flight at the slot instants: `q_R[n] = q_R(n·δt)`, n = 0..N+1, and the rate of slot n is
+//! the exact rate at `q_R[n]` (eqs. (Rate_FSO), (Rate_RF_4)), held for the slot's δt; the queue
+//! (eq. (`Q[n]`)), the causality bound (eq. (C_RD)) and the average (eq. (AverageThroughput))
 //! then run over those per-slot rates. `plan::score` evaluates a plan exactly so. A flown
 //! track is therefore **point-sampled at the slot instants** t_n = t_0 + n·δt: the position is
 //! interpolated linearly between the two recorded samples around t_n (telemetry at 4–10 Hz
@@ -64,7 +64,7 @@ pub struct FlownSlot {
 /// The exact score of a flown track.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlownScore {
-    /// (1/(N−1))·Σ_{n=2..N} C_RD[n] of the flown track, bit/s (eq. (AverageThroughput)).
+    /// `(1/(N−1))·Σ_{n=2..N} C_RD[n]` of the flown track, bit/s (eq. (AverageThroughput)).
     pub avg_throughput_bps: f64,
     pub avg_delay_slots: f64,
     pub links: LinkSource,
