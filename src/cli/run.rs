@@ -142,7 +142,7 @@ fn dry_run(args: &Args, mission: &Mission) -> anyhow::Result<ExitCode> {
     let vehicle = match &args.params {
         None => None,
         Some(path) => match vehicle_from_file(args, path, &mut mission)? {
-            Ok(v) => Some(v),
+            Ok(l) => Some((l, path.display().to_string())),
             Err(code) => return Ok(code),
         },
     };
@@ -152,7 +152,8 @@ fn dry_run(args: &Args, mission: &Mission) -> anyhow::Result<ExitCode> {
         None => None,
         Some((limits, path)) => {
             // Home at S, as the dry run's mission files assume.
-            let home = HomeInPlan::new([0.0, 0.0], mission.site.altitude_m);
+            let frame = skyrelay::mission::geo::LocalFrame::from_mission(&mission);
+            let home = HomeInPlan::of(&mission, &frame, &mission.site.source);
             match limits::check_plan(&plan, &limits, Some(home)) {
                 Ok(used) => Some(DryRunVehicle {
                     kinematics: limits.kinematics,
@@ -188,7 +189,7 @@ fn vehicle_from_file(
     args: &Args,
     path: &std::path::Path,
     mission: &mut Mission,
-) -> anyhow::Result<Result<(VehicleLimits, String), ExitCode>> {
+) -> anyhow::Result<Result<VehicleLimits, ExitCode>> {
     let shown = path.display().to_string();
     let policy: LimitsPolicy = args.vehicle_limits.into();
     if policy == LimitsPolicy::Ignore {
@@ -227,7 +228,7 @@ fn vehicle_from_file(
         v.v_max_mps = c.v_max_mps;
         v.a_max_mps2 = c.a_max_mps2;
     }
-    Ok(Ok((l, shown)))
+    Ok(Ok(l))
 }
 
 /// The summary's `vehicle` line: the file and the plan's peaks against its limits.

@@ -9,10 +9,9 @@ use anyhow::Context;
 use skyrelay::autopilot::Autopilot;
 use skyrelay::config::Mission;
 use skyrelay::mavlink::mission::{self, UploadConfig, UploadReport};
-use skyrelay::mavlink::params;
 use skyrelay::mavlink::transport::{self, Link, LinkConfig, LinkStats, Target};
 use skyrelay::mission::legs::LegKinematics;
-use skyrelay::mission::limits::{self, HomeInPlan, VehicleLimits};
+use skyrelay::mission::limits::{self, HomeInPlan};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -279,9 +278,9 @@ async fn check_home(
     Ok(Some(g))
 }
 
-/// Reads the vehicle's limits (as `run` does: every name at once, bounded by
-/// `PARAM_TIMEOUT × (PARAM_RETRIES + 1)`) and refuses `plan` beyond them or its fence (exit
-/// 4), with home where the vehicle reports it. Returns the vehicle's mission kinematics.
+/// Reads the vehicle's limits as `run` does (`daemon::wiring::read_vehicle_limits`, at most
+/// 3 s) and refuses `plan` beyond them or its fence (exit 4), with home where the vehicle
+/// reports it. Returns the vehicle's mission kinematics.
 async fn check_limits(
     link: &Link,
     target: &Target,
@@ -290,26 +289,11 @@ async fn check_limits(
     home: Option<skyrelay::config::Geodetic>,
 ) -> Result<LegKinematics, (u8, String)> {
     let ap = Autopilot::from_mav(target.autopilot).unwrap_or(m.mission.autopilot);
-    let set = params::read_params(
-        link,
-        ap,
-        &limits::param_names(ap),
-        params::PARAM_TIMEOUT,
-        params::PARAM_RETRIES,
-    )
-    .await
-    .map_err(|e| (EXIT_LINK, format!("reading the vehicle's limits: {e}")))?;
-    if !set.missing.is_empty() {
-        tracing::warn!(missing = ?set.missing, "parameters not answered by the vehicle: those limits are not checked");
-    }
-    let l = VehicleLimits::from_params(ap, &set.values);
-    let home_in_plan = home.map(|h| {
-        let p = skyrelay::mission::geo::LocalFrame::from_mission(m).geodetic_to_local(&h);
-        HomeInPlan::new(
-            [p[0], p[1]],
-            m.site.source.alt_m + m.site.altitude_m - h.alt_m,
-        )
-    });
+    let l = skyrelay::daemon::wiring::read_vehicle_limits(link, ap)
+        .await
+        .map_err(|e| (EXIT_LINK, format!("reading the vehicle's limits: {e}")))?;
+    let frame = skyrelay::mission::geo::LocalFrame::from_mission(m);
+    let home_in_plan = home.map(|h| HomeInPlan::of(m, &frame, &h));
     limits::check_plan(plan, &l, home_in_plan).map_err(|e| {
         (
             EXIT_REFUSED,

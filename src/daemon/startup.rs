@@ -13,10 +13,10 @@ use crate::autopilot::Autopilot;
 use crate::config::{Geodetic, PlanarState};
 use crate::mavlink::guided;
 use crate::mavlink::home::{home_from_message, HomeSource};
-use crate::mavlink::params;
+
 use crate::mavlink::transport::{Link, LinkError};
 use crate::mission::geo::LocalFrame;
-use crate::mission::limits::{self, clamp, VehicleLimits};
+use crate::mission::limits::{clamp, VehicleLimits};
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 use mavlink::MessageData as _;
 use std::sync::Arc;
@@ -137,20 +137,9 @@ async fn read_limits(
         tracing::warn!("the vehicle's own limits are not read (--vehicle-limits ignore)");
         return Ok(None);
     }
-    let ap = fw;
-    let set = params::read_params(
-        link,
-        fw,
-        &limits::param_names(ap),
-        params::PARAM_TIMEOUT,
-        params::PARAM_RETRIES,
-    )
-    .await
-    .map_err(|e| DaemonError::Limits(e.to_string()))?;
-    if !set.missing.is_empty() {
-        tracing::warn!(missing = ?set.missing, "parameters not answered by the vehicle: those limits are not checked");
-    }
-    let l = VehicleLimits::from_params(ap, &set.values);
+    let l = wiring::read_vehicle_limits(link, fw)
+        .await
+        .map_err(|e| DaemonError::Limits(e.to_string()))?;
     tracing::info!(
         speed_xy_mps = l.speed_xy.map(|x| x.si),
         accel_xy_mps2 = l.accel_xy.map(|x| x.si),

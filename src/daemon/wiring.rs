@@ -91,6 +91,29 @@ pub fn upload_config(verify: bool) -> UploadConfig {
     }
 }
 
+/// Reads the vehicle's limits and mission kinematics from its parameters
+/// ([`crate::mission::limits::param_names`]: every name requested at once, the unanswered asked
+/// again, bounded by `PARAM_TIMEOUT × (PARAM_RETRIES + 1)`). Names the vehicle does not answer
+/// leave that limit unchecked, with a warning. `run` and `upload` both read them so.
+pub async fn read_vehicle_limits(
+    link: &Link,
+    fw: Autopilot,
+) -> Result<VehicleLimits, crate::mavlink::params::ParamError> {
+    use crate::mavlink::params;
+    let set = params::read_params(
+        link,
+        fw,
+        &crate::mission::limits::param_names(fw),
+        params::PARAM_TIMEOUT,
+        params::PARAM_RETRIES,
+    )
+    .await?;
+    if !set.missing.is_empty() {
+        tracing::warn!(missing = ?set.missing, "parameters not answered by the vehicle: those limits are not checked");
+    }
+    Ok(VehicleLimits::from_params(fw, &set.values))
+}
+
 /// What every plan is checked against before it is flown, beside the dry run's own checks:
 /// the vehicle's limits read from its parameters (None: not read, `--vehicle-limits ignore`)
 /// and where its home is (for the fence; None until home is known).
@@ -111,13 +134,9 @@ impl PlanChecks {
     /// The checks with home at `home` for `mission` (local frame `frame`): its position in the
     /// plan's frame and the flight height above it.
     pub(crate) fn with_home(&self, mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {
-        let p = frame.geodetic_to_local(home);
         PlanChecks {
             limits: self.limits.clone(),
-            home: Some(HomeInPlan {
-                xy_m: [p[0], p[1]],
-                flight_height_m: mission.site.source.alt_m + mission.site.altitude_m - home.alt_m,
-            }),
+            home: Some(HomeInPlan::of(mission, frame, home)),
         }
     }
 }

@@ -18,8 +18,8 @@ use tokio::sync::broadcast;
 
 /// Per-request timeout and resends used by the daemon (the MAVLink parameter protocol's
 /// suggested values are of the same order).
-pub const PARAM_TIMEOUT: Duration = Duration::from_millis(1000);
-pub const PARAM_RETRIES: u32 = 2;
+pub(crate) const PARAM_TIMEOUT: Duration = Duration::from_millis(1000);
+pub(crate) const PARAM_RETRIES: u32 = 2;
 
 /// Why a parameter could not be read.
 #[derive(Debug, thiserror::Error)]

@@ -21,6 +21,8 @@
 //! refused where that exceeds the tilt limit. Without a known drag k = 0. Pure: no I/O.
 
 use crate::autopilot::Autopilot;
+use crate::config::{Geodetic, Mission};
+use crate::mission::geo::LocalFrame;
 use crate::mission::legs::{AcKinematics, LegKinematics, Px4Kinematics};
 use crate::trajectory::Plan;
 use std::collections::BTreeMap;
@@ -267,11 +269,13 @@ pub struct HomeInPlan {
 }
 
 impl HomeInPlan {
-    /// Home at `xy_m` (plan frame, metres from S), the flight `flight_height_m` above it.
-    pub fn new(xy_m: [f64; 2], flight_height_m: f64) -> Self {
+    /// The vehicle's home `home` seen from `mission`'s plan (local frame `frame`): its
+    /// position from S and the flight height above it.
+    pub fn of(mission: &Mission, frame: &LocalFrame, home: &Geodetic) -> Self {
+        let p = frame.geodetic_to_local(home);
         HomeInPlan {
-            xy_m,
-            flight_height_m,
+            xy_m: [p[0], p[1]],
+            flight_height_m: mission.site.source.alt_m + mission.site.altitude_m - home.alt_m,
         }
     }
 }
