@@ -6,7 +6,9 @@
 
 mod common;
 
-use common::{free_udp_port, run_skyrelay, run_skyrelay_env, Mock, Skyrelay};
+use common::{
+    change_speeds, free_udp_port, run_skyrelay, run_skyrelay_env, wait_until, Mock, Skyrelay,
+};
 use std::time::Duration;
 
 const T: Duration = Duration::from_secs(60);
@@ -362,6 +364,60 @@ fn upload_refuses_a_plan_beyond_the_vehicles_limits() {
     );
     assert_eq!(out.code, Some(0), "{out:?}");
     assert!(out.stdout.contains("verified"), "{}", out.stdout);
+    // Clamped: planned after the limits are read, at PX4's fastest mission leg 0.9 × 5 m/s.
+    let out = run_skyrelay(
+        &["upload", &m, "--connect", &url, "--vehicle-limits", "clamp"],
+        Duration::from_secs(120),
+    );
+    assert_eq!(out.code, Some(0), "{out:?}");
+    assert!(out.stdout.contains("verified"), "{}", out.stdout);
+    assert!(
+        out.stderr
+            .contains("vehicle.v_max_mps 5 -> 4.500 m/s (0.9·MPC_XY_VEL_MAX"),
+        "{}",
+        out.stderr
+    );
+    // The mock writes its state at 5 Hz: wait for the second accepted upload (ignore, then clamp).
+    let st = wait_until(Duration::from_secs(5), || {
+        let st = mock.state()?;
+        (st["uploads_accepted"].as_u64()? >= 2).then_some(st)
+    })
+    .expect("the clamped upload in the mock's state");
+    let (speeds, top) = change_speeds(&st);
+    assert!(
+        top <= 4.5 + 1e-3 && top > 2.0,
+        "DO_CHANGE_SPEED {speeds:?} (clamped V_max 4.5 m/s)"
+    );
+}
+
+#[test]
+fn upload_warns_of_a_plan_faster_than_px4s_fastest_mission_leg() {
+    // MPC_XY_VEL_MAX = 10 m/s holds the 10 m/s plan, but PX4 commands mission legs at most
+    // 0.9 × 10 m/s: uploaded, with a warning that it will lag.
+    let mock = Mock::start(&["--personality", "px4", "--param", "MPC_XY_VEL_MAX=10"]);
+    let url = mock.url();
+    let m = mission("tests/data/daemon-short.toml");
+    let out = run_skyrelay(&["upload", &m, "--connect", &url], Duration::from_secs(120));
+    assert_eq!(out.code, Some(0), "{out:?}");
+    assert!(
+        out.stderr.contains(
+            "above the fastest mission leg the vehicle commands (0.9·MPC_XY_VEL_MAX = 9.000 m/s)"
+        ),
+        "{}",
+        out.stderr
+    );
+    // The same mission clamped plans within it: no warning.
+    let out = run_skyrelay(
+        &["upload", &m, "--connect", &url, "--vehicle-limits", "clamp"],
+        Duration::from_secs(120),
+    );
+    assert_eq!(out.code, Some(0), "{out:?}");
+    assert!(
+        !out.stderr
+            .contains("fastest mission leg the vehicle commands"),
+        "{}",
+        out.stderr
+    );
 }
 
 /// In flight the control loop feeds systemd: STATUS= lines with the flight's state, plan time

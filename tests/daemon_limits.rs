@@ -77,6 +77,11 @@ fn a_plan_beyond_the_vehicles_speed_limit_is_refused_before_anything_is_commande
 /// holding `param`: the daemon's stderr must name `change`; returns the uploaded mission's
 /// DO_CHANGE_SPEED speeds (the daemon is stopped once the mission is on the vehicle).
 fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> Vec<f64> {
+    mission_speeds(personality, param, "clamp", change)
+}
+
+/// [`clamped_mission_speeds`] with `--vehicle-limits limits`, the daemon's stderr naming `said`.
+fn mission_speeds(personality: &str, param: &str, limits: &str, said: &str) -> Vec<f64> {
     let mock = Mock::start(&[
         "--duration",
         "60",
@@ -95,7 +100,7 @@ fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> Vec<f
         "--connect",
         &url,
         "--vehicle-limits",
-        "clamp",
+        limits,
     ]);
     // Without --arm the daemon uploads, then waits for a pilot: stop it once the mission is on
     // the vehicle.
@@ -107,14 +112,8 @@ fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> Vec<f
     let out = daemon.wait(Duration::from_secs(20));
     let st = uploaded.unwrap_or_else(|| panic!("no upload\n{}", explain(&out, &mock)));
     assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
-    assert!(out.stderr.contains(change), "{}", explain(&out, &mock));
-    let speeds: Vec<f64> = st["mission"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|it| it["command"] == 178)
-        .map(|it| it["param2"].as_f64().unwrap())
-        .collect();
+    assert!(out.stderr.contains(said), "{}", explain(&out, &mock));
+    let (speeds, _) = change_speeds(&st);
     assert!(!speeds.is_empty(), "no DO_CHANGE_SPEED: {st}");
     speeds
 }
@@ -147,6 +146,24 @@ fn clamp_for_px4_mission_mode_plans_within_its_fastest_leg() {
     assert!(
         top <= 9.0 + 1e-3 && top > 4.0,
         "mission speeds {speeds:?} (clamped V_max 9 m/s)"
+    );
+}
+
+#[test]
+fn a_px4_mission_faster_than_its_fastest_leg_is_flown_with_a_warning() {
+    // MPC_XY_VEL_MAX = 10 m/s holds the 10 m/s plan (refuse passes it), but PX4 commands its
+    // mission legs at most 9 m/s: uploaded with its fastest legs at that cap, with a warning
+    // that it will lag.
+    let speeds = mission_speeds(
+        "px4",
+        "MPC_XY_VEL_MAX=10",
+        "refuse",
+        "above the fastest mission leg the vehicle commands (0.9·MPC_XY_VEL_MAX = 9.000 m/s)",
+    );
+    let top = speeds.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        top > 8.9 && top <= 9.0 + 1e-3,
+        "mission speeds {speeds:?} (planned V_max 10 m/s, legs at most 9 m/s)"
     );
 }
 

@@ -22,6 +22,8 @@ pub const EXIT_LINK: u8 = skyrelay::ops::exit::Exit::NoLink.code();
 pub const EXIT_MISSION: u8 = skyrelay::ops::exit::Exit::MissionFailed.code();
 /// Exit code: refused for this vehicle (S too far from its home, the plan beyond its limits).
 pub const EXIT_REFUSED: u8 = skyrelay::ops::exit::Exit::Refused.code();
+/// Exit code: bad input (a clamped mission that no longer validates or plans).
+const EXIT_BAD_INPUT: u8 = skyrelay::ops::exit::Exit::BadInput.code();
 
 /// Connection options shared by `upload` and `download`.
 #[derive(clap::Args, Debug, Clone)]
@@ -137,20 +139,24 @@ pub struct Args {
     pub home_timeout_s: f64,
     /// The vehicle's own limits for a MISSION.toml's plan, read from its parameters as `run`
     /// reads them: refuse a plan beyond its speed, acceleration, tilt or fence (exit 4, nothing
-    /// sent; the mission's legs are then timed with the vehicle's own kinematics), or ignore
-    /// them (the autopilot's default kinematics). Not applied to --waypoints files.
+    /// sent), clamp V_max / A_max to them (and to PX4's fastest mission leg) and plan after
+    /// connecting, or ignore them (the autopilot's default kinematics). With refuse or clamp
+    /// the legs are timed with the vehicle's own kinematics. Not applied to --waypoints files.
     #[arg(long, value_enum, default_value = "refuse")]
     pub vehicle_limits: UploadLimits,
     #[command(flatten)]
     pub link: LinkArgs,
 }
 
-/// `upload --vehicle-limits`: `run`'s refuse / ignore (an upload plans before it connects, so
-/// there is no clamp).
+/// `upload --vehicle-limits`: `run`'s refuse / clamp / ignore. Refuse and ignore plan before
+/// connecting; clamp plans once the vehicle's limits are read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum UploadLimits {
     /// Refuse a plan beyond the vehicle's limits or fence (exit 4), naming the parameters.
     Refuse,
+    /// Lower V_max / A_max to the vehicle's limits (in mission mode: PX4's legs at most
+    /// 0.9·MPC_XY_VEL_MAX), then plan; a plan still beyond them (its fence) is refused.
+    Clamp,
     /// Do not read the vehicle's limits.
     Ignore,
 }
@@ -177,10 +183,12 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("cannot start the async runtime")
 }
 
-/// Where the items come from, resolved before any network traffic.
+/// Where the items come from, resolved before any network traffic (a clamped plan: its mission
+/// read and checked, the planning left until the vehicle's limits are known).
 enum Source {
     File(Vec<::mavlink::dialects::common::MISSION_ITEM_INT_DATA>),
     Plan(Box<Mission>, Box<skyrelay::trajectory::Plan>),
+    Clamped(Box<Mission>, PathBuf),
 }
 
 fn source(args: &Args) -> anyhow::Result<Source> {
@@ -193,13 +201,20 @@ fn source(args: &Args) -> anyhow::Result<Source> {
         .as_ref()
         .context("a MISSION.toml or --waypoints FILE is needed")?;
     let m = Mission::load(path)?;
-    let plan = skyrelay::plan::make_plan(&m).with_context(|| {
+    if args.vehicle_limits == UploadLimits::Clamp {
+        return Ok(Source::Clamped(Box::new(m), path.clone()));
+    }
+    let plan = plan(&m, path)?;
+    Ok(Source::Plan(Box::new(m), Box::new(plan)))
+}
+
+fn plan(m: &Mission, path: &std::path::Path) -> anyhow::Result<skyrelay::trajectory::Plan> {
+    skyrelay::plan::make_plan(m).with_context(|| {
         format!(
             "planning {} failed (use --waypoints FILE to upload a prepared QGC WPL 110 file)",
             path.display()
         )
-    })?;
-    Ok(Source::Plan(Box::new(m), Box::new(plan)))
+    })
 }
 
 fn items_for(
@@ -209,6 +224,7 @@ fn items_for(
 ) -> anyhow::Result<Vec<::mavlink::dialects::common::MISSION_ITEM_INT_DATA>> {
     match src {
         Source::File(items) => Ok(items),
+        Source::Clamped(..) => anyhow::bail!("internal: a clamped mission was not planned"),
         Source::Plan(m, plan) => {
             let mut opts = skyrelay::mission::waypoints::MissionOptions::from_mission(&m, &plan);
             let vehicle = Autopilot::from_mav(target.autopilot);
@@ -279,28 +295,95 @@ async fn check_home(
 }
 
 /// Reads the vehicle's limits as `run` does (`daemon::wiring::read_vehicle_limits`, at most
-/// 3 s) and refuses `plan` beyond them or its fence (exit 4), with home where the vehicle
-/// reports it. Returns the vehicle's mission kinematics.
-async fn check_limits(
+/// 3 s), for the autopilot the vehicle says it is.
+async fn read_limits(
     link: &Link,
     target: &Target,
     m: &Mission,
+) -> Result<limits::VehicleLimits, (u8, String)> {
+    let ap = Autopilot::from_mav(target.autopilot).unwrap_or(m.mission.autopilot);
+    skyrelay::daemon::wiring::read_vehicle_limits(link, ap)
+        .await
+        .map_err(|e| (EXIT_LINK, format!("reading the vehicle's limits: {e}")))
+}
+
+/// Lowers the mission's V_max / A_max to the vehicle's limits (mission mode: an upload is a
+/// mission), each change on stderr as `run` logs it, then plans it.
+fn clamp_and_plan(
+    mut m: Mission,
+    path: &std::path::Path,
+    l: &limits::VehicleLimits,
+) -> anyhow::Result<Source> {
+    let v = &mut m.vehicle;
+    let c = limits::clamp(v.v_max_mps, v.a_max_mps2, l, true);
+    for change in &c.changes {
+        tracing::warn!(%change, "planning within the vehicle's limits (--vehicle-limits clamp)");
+    }
+    v.v_max_mps = c.v_max_mps;
+    v.a_max_mps2 = c.a_max_mps2;
+    m.validate()
+        .with_context(|| format!("{} clamped to the vehicle's limits", path.display()))?;
+    let plan = plan(&m, path)?;
+    Ok(Source::Plan(Box::new(m), Box::new(plan)))
+}
+
+/// Refuses `plan` beyond the vehicle's limits `l` or its fence (exit 4), with home where the
+/// vehicle reports it.
+fn check_limits(
+    l: &limits::VehicleLimits,
+    m: &Mission,
     plan: &skyrelay::trajectory::Plan,
     home: Option<skyrelay::config::Geodetic>,
-) -> Result<LegKinematics, (u8, String)> {
-    let ap = Autopilot::from_mav(target.autopilot).unwrap_or(m.mission.autopilot);
-    let l = skyrelay::daemon::wiring::read_vehicle_limits(link, ap)
-        .await
-        .map_err(|e| (EXIT_LINK, format!("reading the vehicle's limits: {e}")))?;
+) -> Result<(), (u8, String)> {
     let frame = skyrelay::mission::geo::LocalFrame::from_mission(m);
     let home_in_plan = home.map(|h| HomeInPlan::of(m, &frame, &h));
-    limits::check_plan(plan, &l, home_in_plan).map_err(|e| {
+    let used = limits::check_plan(plan, l, home_in_plan).map_err(|e| {
         (
             EXIT_REFUSED,
             format!("{e}; nothing sent, the vehicle keeps its mission (--vehicle-limits ignore uploads it anyway)"),
         )
     })?;
-    Ok(l.kinematics)
+    tracing::info!(
+        speed_mps = used.speed_mps,
+        tilt_deg = used.tilt_deg,
+        "the plan is within the vehicle's limits"
+    );
+    if let Some(w) = limits::mission_leg_cap_exceeded(&used, l) {
+        tracing::warn!("{w}");
+    }
+    Ok(())
+}
+
+/// The home check, then the vehicle's limits read (unless ignored), the clamped mission planned
+/// and the plan checked against them. Returns the source to upload and the vehicle's kinematics.
+async fn prepare(
+    link: &Link,
+    target: &Target,
+    src: Source,
+    args: &Args,
+    home_timeout: Duration,
+) -> Result<(Source, Option<LegKinematics>), (u8, String)> {
+    let m = match &src {
+        Source::File(_) => return Ok((src, None)),
+        Source::Plan(m, _) | Source::Clamped(m, _) => m,
+    };
+    let home = check_home(link, m, home_timeout).await?;
+    if args.vehicle_limits == UploadLimits::Ignore {
+        return Ok((src, None));
+    }
+    let l = read_limits(link, target, m)
+        .await
+        .map_err(|(c, e)| (c, format!("vehicle limits: {e}")))?;
+    let src = match src {
+        Source::Clamped(m, path) => {
+            clamp_and_plan(*m, &path, &l).map_err(|e| (EXIT_BAD_INPUT, format!("{e:#}")))?
+        }
+        other => other,
+    };
+    if let Source::Plan(m, plan) = &src {
+        check_limits(&l, m, plan, home).map_err(|(c, e)| (c, format!("vehicle limits: {e}")))?;
+    }
+    Ok((src, Some(l.kinematics)))
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -317,25 +400,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::from(code));
             }
         };
-        let mut kinematics = None;
-        if let Source::Plan(m, plan) = &src {
-            let home = match check_home(&link, m, home_timeout).await {
-                Ok(h) => h,
-                Err((code, msg)) => {
-                    eprintln!("skyrelay: error: {msg}");
-                    return Ok(ExitCode::from(code));
-                }
-            };
-            if args.vehicle_limits == UploadLimits::Refuse {
-                match check_limits(&link, &target, m, plan, home).await {
-                    Ok(k) => kinematics = Some(k),
-                    Err((code, msg)) => {
-                        eprintln!("skyrelay: error: vehicle limits: {msg}");
-                        return Ok(ExitCode::from(code));
-                    }
-                }
+        let (src, kinematics) = match prepare(&link, &target, src, &args, home_timeout).await {
+            Ok(x) => x,
+            Err((code, msg)) => {
+                eprintln!("skyrelay: error: {msg}");
+                return Ok(ExitCode::from(code));
             }
-        }
+        };
         let items = items_for(src, &target, kinematics)?;
         let r = mission::upload(&link, &items, &cfg).await;
         let tgt = format!(

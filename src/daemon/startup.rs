@@ -121,7 +121,12 @@ pub(super) async fn start(
     f.check_geography(home_from)?;
     f.plan_from_home().await?;
     // The plan that will fly, against the vehicle's limits and the fence about its home.
-    wiring::check_plan(&f.active.plan, &f.checks)?;
+    let used = wiring::check_plan(&f.active.plan, &f.checks)?;
+    if let (Some(used), Some(l), RunMode::Mission) = (used, &f.checks.limits, f.cfg.mode) {
+        if let Some(w) = crate::mission::limits::mission_leg_cap_exceeded(&used, l) {
+            tracing::warn!("{w}");
+        }
+    }
     Ok((f, rx, est_rx))
 }
 
@@ -315,7 +320,7 @@ impl Flight {
             .map_err(|e| DaemonError::Plan(e.to_string()))?;
         match plan.and_then(|p| {
             wiring::check_plan(&p, &self.checks)
-                .map(|()| p)
+                .map(|_| p)
                 .map_err(|e| e.to_string())
         }) {
             Ok(plan) => {

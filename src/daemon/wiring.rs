@@ -144,13 +144,20 @@ impl PlanChecks {
 /// The checks every plan passes before it is flown (initial plan, re-plan, mission or stream):
 /// the dry run's own — V_max / A_max at every slot and setpoint, the dynamics residual — then
 /// the vehicle's own speed, acceleration, tilt and fence limits ([`PlanChecks`]).
-pub fn check_plan(plan: &crate::trajectory::Plan, checks: &PlanChecks) -> Result<(), Refused> {
+/// Returns what the plan uses of the vehicle's limits (None when they were not read).
+pub fn check_plan(
+    plan: &crate::trajectory::Plan,
+    checks: &PlanChecks,
+) -> Result<Option<crate::mission::limits::LimitsUsed>, Refused> {
     crate::mission::export::check_flyable(plan).map_err(|e| Refused::Flyable(e.to_string()))?;
-    if let Some(l) = &checks.limits {
-        crate::mission::limits::check_plan(plan, l, checks.home)
-            .map_err(|e| Refused::Limits(e.to_string()))?;
-    }
-    Ok(())
+    checks
+        .limits
+        .as_ref()
+        .map(|l| {
+            crate::mission::limits::check_plan(plan, l, checks.home)
+                .map_err(|e| Refused::Limits(e.to_string()))
+        })
+        .transpose()
 }
 
 /// Why [`check_plan`] refused a plan.

@@ -488,5 +488,21 @@ pub fn clamp(
     c
 }
 
+/// In mission mode, why a plan within the vehicle's limits will still lag: its top speed is
+/// above the fastest leg the autopilot commands (PX4: 0.9·MPC_XY_VEL_MAX, see
+/// [`LegKinematics::command_cap`](crate::mission::legs::LegKinematics::command_cap)). `None`
+/// when the plan is within that cap or the autopilot has none.
+pub fn mission_leg_cap_exceeded(used: &LimitsUsed, limits: &VehicleLimits) -> Option<String> {
+    let (what, cap) = limits.kinematics.command_cap()?;
+    (used.speed_mps > cap * (1.0 + 1e-3)).then(|| {
+        format!(
+            "the plan's top speed {:.3} m/s is above the fastest mission leg the vehicle \
+             commands ({what} = {cap:.3} m/s): in mission mode it will lag the plan (guided mode, \
+             or --vehicle-limits clamp, plans within it)",
+            used.speed_mps
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests;

@@ -722,3 +722,19 @@ pub fn synthetic_plan(m: &skyrelay::config::Mission) -> skyrelay::trajectory::Pl
     acc.resize(200, [0.0, 0.0]);
     plan_from_accelerations(m, 0.0, [0.0, 0.0], [0.0, 0.0], &acc)
 }
+
+/// The DO_CHANGE_SPEED speeds (m/s) of the mission in a [`Mock::state`], and their largest.
+pub fn change_speeds(state: &serde_json::Value) -> (Vec<f64>, f64) {
+    let speeds: Vec<f64> = state["mission"]
+        .as_array()
+        .map(|items| {
+            items
+                .iter()
+                .filter(|it| it["command"] == 178)
+                .filter_map(|it| it["param2"].as_f64())
+                .collect()
+        })
+        .unwrap_or_default();
+    let top = speeds.iter().cloned().fold(0.0, f64::max);
+    (speeds, top)
+}

@@ -233,3 +233,24 @@ fn clamp_for_px4_mission_mode_lowers_v_max_to_the_fastest_leg() {
     let ap = VehicleLimits::from_params(Autopilot::Ardupilot, &params(&[("WPNAV_SPEED", 1000.0)]));
     assert_eq!(clamp(50.0, 2.0, &ap, true).v_max_mps, 10.0);
 }
+
+#[test]
+fn a_plan_above_px4s_fastest_mission_leg_is_named_but_within_arducopters() {
+    // The 10 m/s plan against MPC_XY_VEL_MAX = 10 (legs at most 9 m/s) and 12 (10.8 m/s).
+    let m = mission();
+    let p = plan(&m);
+    let px = |v: f64| {
+        VehicleLimits::from_params(
+            Autopilot::Px4,
+            &params(&[("MPC_XY_VEL_MAX", v), ("MPC_ACC_HOR", 3.0)]),
+        )
+    };
+    let used = check_plan(&p, &px(10.0), None).unwrap();
+    let w = mission_leg_cap_exceeded(&used, &px(10.0)).expect("above 9 m/s");
+    assert!(w.contains("0.9·MPC_XY_VEL_MAX = 9.000 m/s"), "{w}");
+    let used = check_plan(&p, &px(12.0), None).unwrap();
+    assert_eq!(mission_leg_cap_exceeded(&used, &px(12.0)), None);
+    let ap = VehicleLimits::from_params(Autopilot::Ardupilot, &params(&[("WPNAV_SPEED", 1000.0)]));
+    let used = check_plan(&p, &ap, None).unwrap();
+    assert_eq!(mission_leg_cap_exceeded(&used, &ap), None);
+}
