@@ -22,6 +22,8 @@
 //! - SIGTERM during connect, planning, the initial upload and arming (PX4): exit 0 within
 //!   10 s, nothing commanded after it, the vehicle stays on the ground; after the upload phase
 //!   the vehicle holds the previous mission or the whole new one (never a part).
+//! - Clamping (PX4 mission mode): `--vehicle-limits clamp` with the 10 m/s mission PX4 SIH's
+//!   tilt limit refuses, judged against the dry run clamped to the same parameters.
 //! - Uploads (`skyrelay upload`, both stacks): a 101-item WPL file and the planned mission,
 //!   verified, and the vehicle's MISSION_COUNT on the test's link matches (from sitl_upload.rs).
 //! - Re-plans on PX4: drift (MPC_XY_VEL_MAX lowered mid-flight: SIH 1.14 has no wind) and fog
@@ -124,6 +126,10 @@ fn sitl_px4() {
         (
             "px4_guided_pilot",
             Box::new(move || matrix_flight(s, FlyMode::Guided, Start::Pilot, "px4_guided_pilot")),
+        ),
+        (
+            "px4_mission_clamped",
+            Box::new(|| px4_mission_clamped("px4_mission_clamped")),
         ),
         (
             "px4_upload_waypoints",
@@ -882,4 +888,70 @@ fn upload_planned(stack: Stack, test: &str) {
         Some(items),
         "{test}: the vehicle's MISSION_COUNT"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Vehicle limits
+
+/// `run --vehicle-limits clamp --mode mission --arm` with the 10 m/s short mission, which PX4
+/// SIH's tilt limit refuses (MPC_TILTMAX_AIR = 45° with the airframe's drag): the daemon lowers
+/// V_max to what the vehicle's own parameters allow and flies it. Judged as a matrix flight
+/// against the dry run of the same file with PX4 SIH's parameters (tests/data/px4-1.14.params
+/// plus SIH_KDV = SIH_MASS = 1) clamped alike; the daemon must log the change the dry run
+/// logs.
+fn px4_mission_clamped(test: &str) {
+    let file = short_mission_file();
+    let dir = tempfile::tempdir().expect("tmp");
+    let params = dir.path().join("px4-sih.params");
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/px4-1.14.params"),
+    )
+    .expect("px4-1.14.params");
+    std::fs::write(
+        &params,
+        format!("{base}1\t1\tSIH_KDV\t1\t9\n1\t1\tSIH_MASS\t1\t9\n"),
+    )
+    .unwrap();
+    let params = params.display().to_string();
+    let clamp = ["--vehicle-limits", "clamp"];
+    let mut dry = vec![
+        "--mode",
+        "mission",
+        "--autopilot",
+        "px4",
+        "--params",
+        &params,
+    ];
+    dry.extend_from_slice(&clamp);
+    let plan = PlannedPath::dry_run_with(&file, &dry);
+    // Scored against the clamped plan the dry run made (the mission file's own plan is at
+    // 10 m/s: flown/planned 0.71 when scored against it).
+    let clamped = plan.mission();
+    assert!(
+        (clamped.vehicle.v_max_mps - 7.807).abs() < 1e-3,
+        "{test}: the dry run's clamped V_max {}",
+        clamped.vehicle.v_max_mps
+    );
+    let Some(mut fl) = Flight::start_judged(
+        Stack::Px4,
+        FlyMode::Mission,
+        Start::Arm,
+        &clamp,
+        test,
+        &file,
+        plan,
+    ) else {
+        return;
+    };
+    fl.score_mission = Some(clamped);
+    let change = "vehicle.v_max_mps 10 -> 7.807 m/s (MPC_TILTMAX_AIR = 45";
+    let seen = wait_for(Duration::from_secs(60), || {
+        fl.daemon.stderr().contains(change).then_some(())
+    });
+    assert!(
+        seen.is_some(),
+        "{test}: the daemon did not clamp as the dry run does ({change})\n{}",
+        fl.explain()
+    );
+    judge_flight(fl);
 }

@@ -190,7 +190,10 @@ impl fmt::Display for DryRunReport {
         writeln!(
             f,
             "max speed    {:.3} m/s (V_max {} m/s), max acceleration {:.3} m/s² (A_max {} m/s²)",
-            self.limits.max_speed_mps, self.v_max_mps, self.limits.max_accel_mps2, self.a_max_mps2
+            self.limits.max_speed_mps,
+            milli(self.v_max_mps),
+            self.limits.max_accel_mps2,
+            milli(self.a_max_mps2)
         )?;
         write!(f, "files        {}", self.out_dir.display())?;
         for p in &self.files {
@@ -606,4 +609,10 @@ pub(crate) fn plan_svg(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportEr
     );
     plot::stacked_svg(&title, "t (s)", (t0, t1), &[trajectory, queue, rates])
         .map_err(ExportError::Plot)
+}
+
+/// `x` rounded to three decimals for display, without trailing zeros (10, 7.807): a clamped
+/// V_max such as (g·tan θ − A_max)/k prints as 7.807, not 7.806649999999998.
+fn milli(x: f64) -> f64 {
+    (x * 1e3).round() / 1e3
 }

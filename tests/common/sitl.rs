@@ -1525,11 +1525,18 @@ pub struct PlannedPath {
 
 impl PlannedPath {
     pub fn dry_run(mission_file: &str) -> PlannedPath {
+        Self::dry_run_with(mission_file, &[])
+    }
+
+    /// [`Self::dry_run`] with more `run --dry-run` arguments (e.g. `--params FILE
+    /// --vehicle-limits clamp`).
+    pub fn dry_run_with(mission_file: &str, extra: &[&str]) -> PlannedPath {
         let dir = tempfile::tempdir().expect("tmp");
         let out = dir.path().join("out");
         let o = Command::new(env!("CARGO_BIN_EXE_skyrelay"))
             .args(["run", mission_file, "--dry-run", "--out"])
             .arg(&out)
+            .args(extra)
             .output()
             .expect("dry run");
         assert!(
@@ -1548,6 +1555,15 @@ impl PlannedPath {
             .collect::<Vec<_>>();
         assert!(rows.len() > 10, "setpoints.csv too short");
         PlannedPath { rows, dir }
+    }
+
+    /// The mission the dry run planned, as its plan.json's effective `parameters` (e.g. with
+    /// V_max clamped to a parameter file's limits).
+    pub fn mission(&self) -> skyrelay::config::Mission {
+        let path = self.dir.path().join("out").join("plan.json");
+        let text = std::fs::read_to_string(&path).expect("plan.json");
+        let v: Value = serde_json::from_str(&text).expect("plan.json is JSON");
+        serde_json::from_value(v["parameters"].clone()).expect("plan.json parameters")
     }
 
     /// Plan `id` of a flight record (`flight.json`'s `plans[id].slots`: mission time, local
@@ -1885,6 +1901,9 @@ pub struct Flight {
     pub test: String,
     /// The mission file flown.
     pub mission_file: String,
+    /// The mission the flown score is judged against, when not `mission_file`'s (a clamped
+    /// flight: the dry run's effective parameters, [`PlannedPath::mission`]).
+    pub score_mission: Option<skyrelay::config::Mission>,
 }
 
 impl Flight {
@@ -1916,9 +1935,22 @@ impl Flight {
         test: &str,
         mission_file: &str,
     ) -> Option<Self> {
+        let plan = PlannedPath::dry_run(mission_file);
+        Self::start_judged(stack, mode, start, extra, test, mission_file, plan)
+    }
+
+    /// [`Flight::start_mission`] judged against `plan` (what the daemon is expected to fly).
+    pub fn start_judged(
+        stack: Stack,
+        mode: FlyMode,
+        start: Start,
+        extra: &[&str],
+        test: &str,
+        mission_file: &str,
+        plan: PlannedPath,
+    ) -> Option<Self> {
         let mission_file = mission_file.to_string();
         let mission = load_mission(&mission_file);
-        let plan = PlannedPath::dry_run(&mission_file);
         let sitl = Sitl::start(stack, mission.site.source, test)?;
         let link = sitl.link(LocalFrame::from_mission(&mission));
         link.wait_ready(&sitl);
@@ -1953,6 +1985,7 @@ impl Flight {
             plan,
             test: test.to_string(),
             mission_file,
+            score_mission: None,
         })
     }
 
@@ -2235,9 +2268,19 @@ pub fn last_texts(link: &Link, n: usize) -> Vec<String> {
 
 /// One flight of the matrix to the horizon's end.
 pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
-    let Some(mut fl) = Flight::start(stack, mode, start, &[], test) else {
+    let Some(fl) = Flight::start(stack, mode, start, &[], test) else {
         return;
     };
+    judge_flight(fl);
+}
+
+/// The matrix flight's judgement of a started [`Flight`] (the pilot's part first for a pilot
+/// start): flown to the horizon's end, tracking and flown score within [`Bounds::of`], the
+/// vehicle at the plan's end and holding; prints SITL-FLIGHT.
+pub fn judge_flight(mut fl: Flight) {
+    let (stack, mode, start) = (fl.stack, fl.mode, fl.start);
+    let test = fl.test.clone();
+    let test = test.as_str();
     if start == Start::Pilot {
         fl.pilot_start();
     }
@@ -2382,11 +2425,7 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
     let brake_m = match mode {
         FlyMode::Guided => {
             let v = fl.plan.end_speed();
-            v * v
-                / (2.0
-                    * load_mission(&short_mission_file_for(stack))
-                        .vehicle
-                        .a_max_mps2)
+            v * v / (2.0 * load_mission(&fl.mission_file).vehicle.a_max_mps2)
         }
         FlyMode::Mission => 0.0,
     };
@@ -2508,7 +2547,10 @@ impl Flight {
             .checked_duration_since(first)
             .ok_or("plan epoch before the first fix")?
             .as_secs_f64();
-        let mission = load_mission(&self.mission_file);
+        let mission = self
+            .score_mission
+            .clone()
+            .unwrap_or_else(|| load_mission(&self.mission_file));
         let s = score_file(
             &mission,
             &path,
