@@ -835,6 +835,21 @@ impl Link {
         Some((last.1[0] - prev.1[0]).hypot(last.1[1] - prev.1[1]) / dt)
     }
 
+    /// The vehicle's largest horizontal speed as it reports it (GLOBAL_POSITION_INT vx, vy),
+    /// m/s, with when it was seen.
+    pub fn peak_ground_speed(&self) -> Option<(Instant, f64)> {
+        self.log()
+            .into_iter()
+            .filter(|r| self.is_autopilot(r))
+            .filter_map(|r| match r.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) => {
+                    Some((r.t, (p.vx as f64).hypot(p.vy as f64) / 100.0))
+                }
+                _ => None,
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
     /// STATUSTEXTs from the vehicle (any component), with times.
     pub fn statustexts(&self) -> Vec<(Instant, String)> {
         self.log()
@@ -1886,6 +1901,16 @@ impl Bounds {
     }
 }
 
+/// The vehicle's own peak horizontal speed (GLOBAL_POSITION_INT) a judged flight may reach,
+/// relative to the plan's V_max. The guided setpoints respect V_max (PX4's mission legs are
+/// commanded up to 13 % above it where its kinematics need that to arrive on time); the
+/// vehicles overshoot it: on 2026-12-24 (session 18) PX4 guided 8.03–8.68 m/s at V_max 7.5
+/// (1.07–1.16), mostly at plan time 5.2–6.2 s, 1.5–2.5 s after the plan's acceleration to
+/// V_max ends (an acceleration feed-forward 0.2 s early did not change it), PX4 mission
+/// 7.93–7.97 (1.06), PX4 clamped mission 8.24 at 7.807 (1.06), ArduCopter guided 10.32 at 10
+/// (1.03), mission 10.0. A bound against a vehicle that runs away, not a goal.
+pub const PEAK_SPEED_OVER_V_MAX: f64 = 1.3;
+
 /// Flight height of tests/data/daemon-short.toml.
 pub const HEIGHT_M: f64 = 20.0;
 
@@ -2312,6 +2337,21 @@ pub fn judge_flight(mut fl: Flight) {
         .unwrap_or_else(|e| panic!("{test}: flown score: {e}\n{}", fl.explain()));
     let b = Bounds::of(stack, mode);
     let restarts = fl.link.leg_restarts();
+    // The vehicle's own peak speed against the plan's V_max (the setpoints and legs respect
+    // it; the vehicle's response overshoots it: see PEAK_SPEED_OVER_V_MAX).
+    let v_max = fl
+        .score_mission
+        .clone()
+        .unwrap_or_else(|| load_mission(&fl.mission_file))
+        .vehicle
+        .v_max_mps;
+    let (peak_at, peak) = fl
+        .link
+        .peak_ground_speed()
+        .unwrap_or_else(|| panic!("{test}: no GLOBAL_POSITION_INT\n{}", fl.explain()));
+    let peak_plan_s = fl.daemon.plan_epoch().map_or(f64::NAN, |e| {
+        peak_at.saturating_duration_since(e).as_secs_f64()
+    });
     // Mission mode is judged on the vehicle's own clock: an uploaded mission is flown on it,
     // and PX4's lockstep SIH runs at 0.99 of the wall clock on a loaded machine (0.4 s over
     // the 40 s flight: 3 m at 7.5 m/s), which a real vehicle does not. Guided mode is judged
@@ -2326,7 +2366,9 @@ pub fn judge_flight(mut fl: Flight) {
         "SITL-FLIGHT stack={} mode={} start={} track_mean_m={:.2} track_max_m={:.2} \
          flown_bps={:.4e} planned_bps={:.4e} ratio={:.4} covered_slots={}/{} \
          goal_track_m={}/{} goal_ratio={} asserted_track_m={}/{} asserted_ratio={} \
-         replans={} leg_restarts={} judged_track_m={:.2}/{:.2} judged_on={} tlog={} tlog_epoch_s={:.3} test={test}",
+         replans={} leg_restarts={} judged_track_m={:.2}/{:.2} judged_on={} \
+         peak_speed_mps={peak:.2} v_max_mps={v_max:.3} peak_over_v_max={:.3} peak_plan_s={peak_plan_s:.1} \
+         tlog={} tlog_epoch_s={:.3} test={test}",
         stack.name(),
         mode.arg(),
         start.arg(),
@@ -2351,6 +2393,7 @@ pub fn judge_flight(mut fl: Flight) {
             FlyMode::Mission => "vehicle_clock",
             FlyMode::Guided => "wall_clock",
         },
+        peak / v_max,
         sc.tlog.display(),
         sc.epoch_in_tlog_s
     );
@@ -2398,6 +2441,12 @@ pub fn judge_flight(mut fl: Flight) {
         tr.samples,
         tr.from_s,
         tr.to_s
+    );
+    assert!(
+        peak <= PEAK_SPEED_OVER_V_MAX * v_max,
+        "{test}: the vehicle flew {peak:.2} m/s at plan time {peak_plan_s:.1} s, beyond \
+         {PEAK_SPEED_OVER_V_MAX} × V_max {v_max:.3} m/s\n{}",
+        fl.explain()
     );
     let (sm, sx) = (b.mean_m, b.max_m);
     assert!(
