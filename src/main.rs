@@ -39,7 +39,7 @@ enum Cmd {
     /// Download the mission a vehicle holds into a QGC WPL 110 file.
     #[command(after_help = TABLE)]
     Download(cli::download::Args),
-    /// Score a recorded track (flight record, CSV or .tlog) against a mission: flown vs planned.
+    /// Score a recorded track (flight record, CSV or .tlog) against a mission or a plan file: flown vs planned.
     #[command(after_help = TABLE)]
     Score(cli::score::Args),
 }

@@ -270,13 +270,10 @@ fn cli_json(mission: &Path, track: &Path, extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(out.stdout.trim()).unwrap_or_else(|e| panic!("{e}: {}", out.stdout))
 }
 
-#[test]
-fn a_csv_of_lat_lon_alt_scores_like_the_plan() {
-    let p = short_plan();
-    let m = short_mission();
-    let f = LocalFrame::from_mission(&m);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("track.csv");
+/// A lat/lon/alt CSV: 10 s of climb at S from the ground, then `p`'s trajectory at 4 Hz from
+/// t = 10 s.
+fn plan_csv(p: &Plan, m: &Mission) -> String {
+    let f = LocalFrame::from_mission(m);
     let mut csv = String::from("# climb at S, then the plan\ntime_s,lat_deg,lon_deg,alt_m\n");
     // 10 s of climb at S from the ground (auto start: the first sample at flight height).
     for i in 0..40 {
@@ -302,7 +299,16 @@ fn a_csv_of_lat_lon_alt_scores_like_the_plan() {
             g.alt_m
         );
     }
-    std::fs::write(&path, csv).unwrap();
+    csv
+}
+
+#[test]
+fn a_csv_of_lat_lon_alt_scores_like_the_plan() {
+    let p = short_plan();
+    let m = short_mission();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("track.csv");
+    std::fs::write(&path, plan_csv(p, &m)).unwrap();
     let mission_path = common::manifest_dir().join("tests/data/daemon-short.toml");
     let out = cli_json(&mission_path, &path, &[]);
     println!("{out}");
@@ -333,6 +339,49 @@ fn a_csv_of_lat_lon_alt_scores_like_the_plan() {
     assert!(!out.success());
     assert!(
         out.stderr.contains("line 3") && out.stderr.contains("alt_m"),
+        "{}",
+        out.stderr
+    );
+}
+
+#[test]
+fn a_track_scores_against_a_plan_file() {
+    // The short mission clamped to 7 m/s (as `--vehicle-limits clamp` would plan it), flown
+    // exactly: against its plan.json it scores 1; against the mission file (10 m/s, planned
+    // now) the same track scores below 1.
+    let mut m = short_mission();
+    m.vehicle.v_max_mps = 7.0;
+    let p = skyrelay::plan::make_plan(&m).expect("the 7 m/s mission plans");
+    let dir = tempfile::tempdir().unwrap();
+    let track = dir.path().join("track.csv");
+    std::fs::write(&track, plan_csv(&p, &m)).unwrap();
+    let plan_path = dir.path().join("plan.json");
+    std::fs::write(&plan_path, serde_json::to_string(&p).unwrap()).unwrap();
+    let out = cli_json(&plan_path, &track, &["--start", "10"]);
+    assert_eq!(out["planned_source"], "the plan file", "{out}");
+    let planned = out["planned_avg_throughput_bps"].as_f64().unwrap();
+    assert_eq!(planned, p.summary.avg_throughput_bps, "{out}");
+    let ratio = out["ratio"].as_f64().unwrap();
+    assert!((ratio - 1.0).abs() < 1e-5, "{out}");
+    let mission_path = common::manifest_dir().join("tests/data/daemon-short.toml");
+    let fast = cli_json(&mission_path, &track, &["--start", "10"]);
+    assert_eq!(fast["planned_source"], "planned now", "{fast}");
+    assert!(fast["ratio"].as_f64().unwrap() < 0.95 * ratio, "{fast}");
+    // Not a plan: the error names the file.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{\"name\": 1}").unwrap();
+    let out = common::run_skyrelay(
+        &[
+            "score",
+            bad.to_str().unwrap(),
+            "--track",
+            track.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert_eq!(out.code, Some(1), "{out:?}");
+    assert!(
+        out.stderr.contains("bad.json is not a plan file"),
         "{}",
         out.stderr
     );

@@ -1,4 +1,4 @@
-//! `skyrelay score MISSION.toml --track FILE [--format auto|record|csv|tlog] [--start auto|first|S]
+//! `skyrelay score MISSION.toml|PLAN.json --track FILE [--format auto|record|csv|tlog] [--start auto|first|S]
 //! [--sysid N] [--json]`: the exact throughput a recorded track delivers, beside the planned.
 
 use anyhow::Context;
@@ -17,7 +17,9 @@ enum Format {
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Mission file (TOML) the track is scored against.
+    /// The mission (TOML) the track is scored against, or a plan file (plan.json, as `run
+    /// --dry-run` or `plan --out` writes it): its effective parameters are the mission, and its
+    /// own throughput is the planned figure (e.g. a plan clamped to the vehicle's limits).
     mission: PathBuf,
     /// The track: a flight record (flight.json), a CSV (t_s,lat_deg,lon_deg,alt_m or
     /// t_s,x_m,y_m,z_m) or a MAVLink .tlog.
@@ -52,8 +54,31 @@ fn parse_start(s: &str) -> anyhow::Result<StartTime> {
     })
 }
 
+/// The mission and, for a plan file, its planned throughput (bit/s).
+fn load_mission_or_plan(path: &std::path::Path) -> anyhow::Result<(Mission, Option<f64>)> {
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+    {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the plan file {}", path.display()))?;
+        let plan: skyrelay::trajectory::Plan = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{} is not a plan file (plan.json as `run --dry-run` or `plan --out` writes it)",
+                path.display()
+            )
+        })?;
+        plan.parameters
+            .validate()
+            .with_context(|| format!("the parameters of the plan file {}", path.display()))?;
+        let bps = plan.summary.avg_throughput_bps;
+        return Ok((plan.parameters, Some(bps)));
+    }
+    Ok((Mission::load(path)?, None))
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let mission = Mission::load(&args.mission)?;
+    let (mission, planned_bps) = load_mission_or_plan(&args.mission)?;
     let start = parse_start(&args.start)?;
     let format = match args.format {
         Format::Auto => None,
@@ -61,8 +86,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Format::Csv => Some(TrackFormat::Csv),
         Format::Tlog => Some(TrackFormat::Tlog),
     };
-    let r = record::score_file(&mission, &args.track, format, start, args.sysid)
-        .with_context(|| format!("scoring {}", args.track.display()))?;
+    let r = record::score_file_against(
+        &mission,
+        planned_bps,
+        &args.track,
+        format,
+        start,
+        args.sysid,
+    )
+    .with_context(|| format!("scoring {}", args.track.display()))?;
     let s = &r.score;
     if args.json {
         let mut obj = serde_json::to_value(s)?;

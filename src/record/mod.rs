@@ -203,7 +203,8 @@ pub struct FileScore {
     pub score: FlightScore,
     pub flown: FlownScore,
     pub loaded: LoadedTrack,
-    /// Where the planned figure comes from: "the record's first plan" or "planned now".
+    /// Where the planned figure comes from: "the record's first plan", "the plan file" or
+    /// "planned now".
     pub planned_source: &'static str,
 }
 
@@ -212,6 +213,19 @@ pub struct FileScore {
 /// planned now with [`crate::plan::make_plan`]).
 pub fn score_file(
     mission: &Mission,
+    path: &Path,
+    format: Option<TrackFormat>,
+    start: StartTime,
+    system_id: Option<u32>,
+) -> Result<FileScore, RecordError> {
+    score_file_against(mission, None, path, format, start, system_id)
+}
+
+/// [`score_file`] with the planned figure given (bit/s, e.g. a plan file's own summary: what
+/// the track is compared with), or, with `None`, found as [`score_file`] finds it.
+pub fn score_file_against(
+    mission: &Mission,
+    planned_bps: Option<f64>,
     path: &Path,
     format: Option<TrackFormat>,
     start: StartTime,
@@ -226,11 +240,12 @@ pub fn score_file(
             score::airborne_start_s(&loaded.track, mission.site.altitude_m).unwrap_or(first)
         }),
     };
-    let (planned_bps, planned_source) = match &loaded.first_plan {
-        Some(p) if same_scoring(&p.parameters, mission) => {
+    let (planned_bps, planned_source) = match (planned_bps, &loaded.first_plan) {
+        (Some(bps), _) => (bps, "the plan file"),
+        (None, Some(p)) if same_scoring(&p.parameters, mission) => {
             (p.summary.avg_throughput_bps, "the record's first plan")
         }
-        _ => (
+        (None, _) => (
             crate::plan::make_plan(mission)?.summary.avg_throughput_bps,
             "planned now",
         ),
