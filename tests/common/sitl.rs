@@ -1904,8 +1904,8 @@ impl Bounds {
 /// The vehicle's own peak horizontal speed (GLOBAL_POSITION_INT) a judged flight may reach,
 /// relative to the plan's V_max. The guided setpoints respect V_max (PX4's mission legs are
 /// commanded up to 13 % above it where its kinematics need that to arrive on time); the
-/// vehicles overshoot it: on 2026-12-24 (session 18) PX4 guided 8.03–8.68 m/s at V_max 7.5
-/// (1.07–1.16), mostly 1.5–6 s after the plan's acceleration to V_max ends (an acceleration
+/// vehicles overshoot it: on 2026-12-24 (session 18) PX4 guided 8.17–8.66 m/s at V_max 7.5
+/// (1.09–1.15), mostly 1.5–6 s after the plan's acceleration to V_max ends (an acceleration
 /// feed-forward 0.2 s early and A_max 1 m/s² did not remove it), PX4 mission 7.88–8.14
 /// (1.05–1.09), PX4 clamped mission 8.24–8.41 at 7.807 (1.06–1.08), ArduCopter guided 10.31–10.32
 /// at 10 (1.03), mission 10.0. A bound against a vehicle that runs away, not a goal.
