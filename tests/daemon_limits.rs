@@ -75,13 +75,14 @@ fn a_plan_beyond_the_vehicles_speed_limit_is_refused_before_anything_is_commande
 
 /// `run --vehicle-limits clamp` (mission mode, no --arm) against the mock as `personality`
 /// holding `param`: the daemon's stderr must name `change`; returns the uploaded mission's
-/// DO_CHANGE_SPEED speeds (the daemon is stopped once the mission is on the vehicle).
-fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> Vec<f64> {
+/// DO_CHANGE_SPEED speeds and their largest (the daemon is stopped once the mission is on the
+/// vehicle).
+fn clamped_mission_speeds(personality: &str, param: &str, change: &str) -> (Vec<f64>, f64) {
     mission_speeds(personality, param, "clamp", change)
 }
 
 /// [`clamped_mission_speeds`] with `--vehicle-limits limits`, the daemon's stderr naming `said`.
-fn mission_speeds(personality: &str, param: &str, limits: &str, said: &str) -> Vec<f64> {
+fn mission_speeds(personality: &str, param: &str, limits: &str, said: &str) -> (Vec<f64>, f64) {
     let mock = Mock::start(&[
         "--duration",
         "60",
@@ -113,20 +114,19 @@ fn mission_speeds(personality: &str, param: &str, limits: &str, said: &str) -> V
     let st = uploaded.unwrap_or_else(|| panic!("no upload\n{}", explain(&out, &mock)));
     assert_eq!(out.code, Some(0), "{}", explain(&out, &mock));
     assert!(out.stderr.contains(said), "{}", explain(&out, &mock));
-    let (speeds, _) = change_speeds(&st);
+    let (speeds, top) = change_speeds(&st);
     assert!(!speeds.is_empty(), "no DO_CHANGE_SPEED: {st}");
-    speeds
+    (speeds, top)
 }
 
 #[test]
 fn clamp_plans_within_the_vehicles_limits() {
     // ArduCopter holding WPNAV_SPEED = 600 cm/s: the mission's 10 m/s is lowered to 6 m/s.
-    let speeds = clamped_mission_speeds(
+    let (speeds, top) = clamped_mission_speeds(
         "ardupilot",
         "WPNAV_SPEED=600",
         "vehicle.v_max_mps 10 -> 6 m/s (WPNAV_SPEED = 600)",
     );
-    let top = speeds.iter().cloned().fold(0.0, f64::max);
     assert!(
         top <= 6.0 + 1e-3 && top > 3.0,
         "mission speeds {speeds:?} (clamped V_max 6 m/s)"
@@ -137,12 +137,11 @@ fn clamp_plans_within_the_vehicles_limits() {
 fn clamp_for_px4_mission_mode_plans_within_its_fastest_leg() {
     // PX4 holding MPC_XY_VEL_MAX = 10 m/s: the mission's 10 m/s is within it, but PX4's mission
     // legs are commanded at most 0.9 × 10 m/s, so V_max is lowered to 9 m/s.
-    let speeds = clamped_mission_speeds(
+    let (speeds, top) = clamped_mission_speeds(
         "px4",
         "MPC_XY_VEL_MAX=10",
         "vehicle.v_max_mps 10 -> 9.000 m/s (0.9·MPC_XY_VEL_MAX: the fastest mission leg)",
     );
-    let top = speeds.iter().cloned().fold(0.0, f64::max);
     assert!(
         top <= 9.0 + 1e-3 && top > 4.0,
         "mission speeds {speeds:?} (clamped V_max 9 m/s)"
@@ -154,13 +153,12 @@ fn a_px4_mission_faster_than_its_fastest_leg_is_flown_with_a_warning() {
     // MPC_XY_VEL_MAX = 10 m/s holds the 10 m/s plan (refuse passes it), but PX4 commands its
     // mission legs at most 9 m/s: uploaded with its fastest legs at that cap, with a warning
     // that it will lag.
-    let speeds = mission_speeds(
+    let (speeds, top) = mission_speeds(
         "px4",
         "MPC_XY_VEL_MAX=10",
         "refuse",
         "above the fastest mission leg the vehicle commands (0.9·MPC_XY_VEL_MAX = 9.000 m/s)",
     );
-    let top = speeds.iter().cloned().fold(0.0, f64::max);
     assert!(
         top > 8.9 && top <= 9.0 + 1e-3,
         "mission speeds {speeds:?} (planned V_max 10 m/s, legs at most 9 m/s)"

@@ -2014,6 +2014,13 @@ impl Flight {
         })
     }
 
+    /// The mission the flight is judged against: [`Flight::score_mission`], else the file's.
+    pub fn judged_mission(&self) -> Mission {
+        self.score_mission
+            .clone()
+            .unwrap_or_else(|| load_mission(&self.mission_file))
+    }
+
     pub fn explain(&self) -> String {
         format!(
             "{}\nvehicle: armed {}, mode {:?}, height {:?} m, position {:?}\nlast texts: {:?}",
@@ -2339,12 +2346,7 @@ pub fn judge_flight(mut fl: Flight) {
     let restarts = fl.link.leg_restarts();
     // The vehicle's own peak speed against the plan's V_max (the setpoints and legs respect
     // it; the vehicle's response overshoots it: see PEAK_SPEED_OVER_V_MAX).
-    let v_max = fl
-        .score_mission
-        .clone()
-        .unwrap_or_else(|| load_mission(&fl.mission_file))
-        .vehicle
-        .v_max_mps;
+    let v_max = fl.judged_mission().vehicle.v_max_mps;
     let (peak_at, peak) = fl
         .link
         .peak_ground_speed()
@@ -2596,10 +2598,7 @@ impl Flight {
             .checked_duration_since(first)
             .ok_or("plan epoch before the first fix")?
             .as_secs_f64();
-        let mission = self
-            .score_mission
-            .clone()
-            .unwrap_or_else(|| load_mission(&self.mission_file));
+        let mission = self.judged_mission();
         let s = score_file(
             &mission,
             &path,
