@@ -428,3 +428,51 @@ fn dry_run_parameter_file_errors_are_bad_input() {
     assert_eq!(code, 1, "{stderr}");
     assert!(stderr.contains("--dry-run"), "{stderr}");
 }
+
+/// The short mission ends at 8.9 m/s at its final slot N+1, where no data is planned; mission
+/// mode's last waypoint stops the vehicle there (ArduCopter's default jerk and acceleration).
+/// That stop is reported on its own line, not in the legs figure, which covers the slots that
+/// carry data and stays within the tolerance; a plan whose legs already stray (the paper
+/// default, beyond ArduCopter's defaults) keeps its note and no final-stop line.
+#[test]
+fn dry_run_reports_the_stop_after_the_last_data_slot_apart_from_the_legs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let out_s = out.to_str().unwrap();
+    let (code, stdout, stderr) = dry_run_cli("tests/data/daemon-short.toml", &["--out", out_s]);
+    assert_eq!(code, 0, "{stderr}");
+    let legs = legs_within_m(&stdout);
+    assert!(legs <= 5.0, "legs within {legs} m:\n{stdout}");
+    assert!(!stdout.contains("note "), "{stdout}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("final stop"))
+        .unwrap_or_else(|| panic!("no final-stop line:\n{stdout}"));
+    let after = line.split("up to ").nth(1).expect(line);
+    let stop: f64 = after.split(' ').next().unwrap().parse().unwrap();
+    assert!(stop > 5.0 && stop > legs, "{line}");
+    assert!(line.contains("(t = 40 s)"), "{line}");
+    // The same figures in the library's report and the GeoJSON.
+    let text = std::fs::read_to_string(out.join("trajectory.geojson")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let props = doc["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| &f["properties"])
+        .find(|p| p["name"] == "mission legs")
+        .unwrap();
+    let g_stop = props["final_stop_deviation_m"].as_f64().unwrap();
+    let g_legs = props["worst_deviation_m"].as_f64().unwrap();
+    assert!(
+        (g_stop - stop).abs() < 1e-3 && (g_legs - legs).abs() < 1e-3,
+        "{props}"
+    );
+
+    let (code, stdout, stderr) = dry_run_cli("missions/paper-default.toml", &["--out", out_s]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(
+        stdout.contains("note ") && !stdout.contains("final stop"),
+        "{stdout}"
+    );
+}

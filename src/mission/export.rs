@@ -149,6 +149,12 @@ pub struct DryRunReport {
     pub a_max_mps2: f64,
     pub(crate) max_leg_speed_mps: f64,
     pub worst_deviation_m: f64,
+    /// The modelled stop at the final waypoint after the last data slot
+    /// ([`MissionPlan::final_stop_deviation_m`]), metres, and that slot's time, seconds.
+    pub final_stop_deviation_m: f64,
+    pub horizon_end_s: f64,
+    /// The plan's speed at its final slot N+1, m/s.
+    pub final_speed_mps: f64,
     pub tolerance_m: f64,
     /// Why the modelled mission-mode flight strays beyond the tolerance, when it does.
     pub mission_mode_note: Option<String>,
@@ -178,6 +184,21 @@ impl fmt::Display for DryRunReport {
         )?;
         if let Some(note) = &self.mission_mode_note {
             writeln!(f, "note         {note}")?;
+        }
+        // Only when it is the one figure beyond the tolerance (a plan whose legs already stray
+        // has its note, and its stop strays with it).
+        if self.worst_deviation_m <= self.tolerance_m
+            && self.final_stop_deviation_m > self.tolerance_m
+        {
+            writeln!(
+                f,
+                "final stop   mission mode's last waypoint brings the vehicle to rest after the \
+                 last data slot (t = {} s), up to {:.3} m from the plan, which still moves at \
+                 {:.3} m/s; no data is planned there",
+                milli(self.horizon_end_s),
+                self.final_stop_deviation_m,
+                self.final_speed_mps
+            )?;
         }
         if let Some(v) = &self.vehicle {
             writeln!(f, "vehicle      {v}")?;
@@ -243,6 +264,9 @@ pub fn dry_run_for(
         a_max_mps2: m.vehicle.a_max_mps2,
         max_leg_speed_mps: ex.mission.max_speed_mps(),
         worst_deviation_m: ex.mission.worst_deviation_m,
+        final_stop_deviation_m: ex.mission.final_stop_deviation_m,
+        horizon_end_s: ex.mission.horizon_end_s,
+        final_speed_mps: plan.slots.last().map_or(0.0, |s| s.vx_mps.hypot(s.vy_mps)),
         tolerance_m: ex.mission.tolerance_m,
         mission_mode_note: mission_mode_note(&ex, vehicle),
         vehicle: vehicle.map(|v| v.summary.clone()),
@@ -500,7 +524,7 @@ pub fn geojson(plan: &Plan, mp: &MissionPlan) -> Result<String, ExportError> {
         }),
         json!({
             "type": "Feature",
-            "properties": {"name": "mission legs", "tolerance_m": mp.tolerance_m, "worst_deviation_m": mp.worst_deviation_m},
+            "properties": {"name": "mission legs", "tolerance_m": mp.tolerance_m, "worst_deviation_m": mp.worst_deviation_m, "final_stop_deviation_m": mp.final_stop_deviation_m},
             "geometry": {"type": "LineString", "coordinates": legs},
         }),
     ];

@@ -153,12 +153,19 @@ pub struct MissionPlan {
     /// The upload list, seq = index.
     pub items: Vec<MISSION_ITEM_INT_DATA>,
     pub waypoints: Vec<Waypoint>,
-    /// Largest distance between plan and leg model over the check samples, metres.
+    /// Largest distance between plan and leg model over the check samples up to the last rate
+    /// slot N (`horizon_end_s`), metres.
     pub worst_deviation_m: f64,
     /// Plan time of that largest distance, seconds.
     pub(crate) worst_deviation_t_s: f64,
-    /// Mean distance between plan and leg model over the check samples, metres.
+    /// Mean distance between plan and leg model over the same samples, metres.
     pub mean_deviation_m: f64,
+    /// Largest distance over the samples after slot N, on the way to the final state q[N+1]
+    /// (paper Section II: slots 1..N carry data, N+1 is the final slot), where the mission's
+    /// last waypoint brings the vehicle to rest while the plan may still move; metres.
+    pub final_stop_deviation_m: f64,
+    /// Time of the last slot that carries data (slot N), seconds.
+    pub horizon_end_s: f64,
     /// Seconds after the vehicle is seen to start the mission (PX4: MISSION_CURRENT at the
     /// start waypoint; ArduPilot: the start waypoint completed) at which the plan's clock
     /// reads 0: a head start for the autopilot's slower, jerk-limited start from rest (0 for a
@@ -491,16 +498,25 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         first.current = 1;
     }
     // Independent check of the result: fly the legs (constant speed, or the autopilot's
-    // modelled flight) and compare at every sample.
+    // modelled flight) and compare at every sample. Samples after the last rate slot N (the
+    // way to the final state q[N+1], where the mission's last waypoint stops the vehicle and
+    // no data is planned) are reported apart, as the final stop.
+    let horizon_end_s = horizon_end_s(plan);
     let mut worst = (0.0, opts.start_s);
-    let mut sum = 0.0;
+    let mut final_stop = 0.0_f64;
+    let (mut sum, mut count) = (0.0, 0usize);
     for s in &samples {
         let p = match &predicted {
             None => fly_legs(&waypoints, s.t),
             Some(pred) => timed::predicted_position(pred, &raw, s.t - model_t0),
         };
         let d = dist(s.p, p);
+        if s.t > horizon_end_s + 1e-9 {
+            final_stop = final_stop.max(d);
+            continue;
+        }
         sum += d;
+        count += 1;
         if d > worst.0 {
             worst = (d, s.t);
         }
@@ -514,13 +530,22 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
         waypoints,
         worst_deviation_m: worst.0,
         worst_deviation_t_s: worst.1,
-        mean_deviation_m: sum / samples.len().max(1) as f64,
+        mean_deviation_m: sum / count.max(1) as f64,
+        final_stop_deviation_m: final_stop,
+        horizon_end_s,
         clock_delay_s,
         departure: match (&predicted, opts.kinematics, opts.takeoff) {
             (Some(pred), LegKinematics::Px4(_), true) => departure(pred, &raw, model_t0),
             _ => None,
         },
     })
+}
+
+/// Time of slot N, the last slot that carries data (the plan's slots are 0..N+1), seconds.
+fn horizon_end_s(plan: &Plan) -> f64 {
+    let mut rev = plan.slots.iter().rev();
+    let last = rev.next();
+    rev.next().or(last).map_or(0.0, |s| s.t_s)
 }
 
 /// Slot samples from `start_s` on (the first at `start_s` itself), with SUBSAMPLES sub-slot
