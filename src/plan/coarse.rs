@@ -141,22 +141,12 @@ pub(super) fn coarse_mission(m: &Mission, f: usize) -> Mission {
 }
 
 /// Positions (metres) of `t` (slots `dt_c` apart, constant acceleration within a slot) at the
-/// times k·dt + (dt_c − dt)/2, k = 0..len; past its last slot it holds there.
-///
-/// The half-slot shift (session 19): a coarse slot's rates are taken at its end point
-/// q_c(j·dt_c) and stand for the f = dt_c/dt finer slots that end at (j−1)·dt_c + dt, …, j·dt_c,
-/// whose mean time is (dt_c − dt)/2 before it. So the coarse optimum puts its end points where
-/// the rates are good for the whole coarse slot, and the finer level's linearisation point puts
-/// each of them at the middle of the slots it stood for. Unshifted, a coarse optimum resampled
-/// to the mission's slots scored 1–3 % below it (paper default P2 with L_Q = ∞ at ×4:
-/// 6.897e7 against 7.071e7 shifted and the final 7.075e7), and the finer SCA spent its
-/// iterations catching up that time (README, "Speed in session 19").
+/// times k·dt, k = 0..len; past its last slot it holds there.
 pub(super) fn resample(t: &Trajectory, dt_c: f64, dt: f64, len: usize) -> Vec<(f64, f64)> {
     let last = t.len() - 1;
-    let shift = 0.5 * (dt_c - dt).max(0.0);
     (0..len)
         .map(|k| {
-            let time = k as f64 * dt + shift;
+            let time = k as f64 * dt;
             let kc = ((time / dt_c).floor() as usize).min(last);
             if kc == last {
                 return (t.x[last], t.y[last]);
@@ -332,63 +322,18 @@ mod tests {
     }
 
     #[test]
-    fn resample_follows_the_slot_kinematics_half_a_coarse_slot_ahead_and_holds_at_the_end() {
-        // 0 → 1 s: from rest at 10 m with a = 2 m/s²; then coasting at 2 m/s to 13 m at 2 s.
-        // Resampled at 0.25 s, each sample k reads the coarse path at k·0.25 + 0.375 s.
+    fn resample_follows_the_slot_kinematics_and_holds_at_the_end() {
+        // 0 → 1 s: from rest at 10 m with a = 2 m/s²; then coasting at 2 m/s.
         let t = Trajectory::integrate([10.0, 0.0, 0.0, 0.0], &[2.0, 0.0], &[0.0, 0.0], 1.0);
         let r = resample(&t, 1.0, 0.25, 12);
-        let want = [
-            (0, 10.140625),
-            (2, 10.765625),
-            (4, 11.75),
-            (6, 12.75),
-            (8, 13.0),
-        ];
-        for (k, x) in want {
-            assert!((r[k].0 - x).abs() < 1e-12, "r[{k}] = {:?}, want {x}", r[k]);
-        }
-        assert!((r[11].0 - 13.0).abs() < 1e-12, "holds at the last slot");
-        // The same slot length: no shift.
-        let same = resample(&t, 1.0, 1.0, 3);
-        assert!((same[1].0 - 11.0).abs() < 1e-12 && (same[2].0 - 13.0).abs() < 1e-12);
-    }
-
-    /// The shift is the right way round: a coarse optimum (paper default P2, L_Q = ∞, ×4)
-    /// resampled half a coarse slot ahead scores above the same optimum resampled at the
-    /// coarse slots' own times, and above one shifted the other way.
-    #[test]
-    fn a_coarse_optimum_resampled_half_a_slot_ahead_scores_best() {
-        let mut m = mission(200.0, 1.0, None);
-        m.buffer.size_bits = f64::INFINITY;
-        let p = Problem::new(&m, m.planner.scheme).unwrap();
-        let cm = coarse_mission(&m, 4);
-        let cp = Problem::new(&cm, cm.planner.scheme).unwrap();
-        let (_, _, best) = best_of(&cp, starts(&cp, &cm), Search::production(&cm)).unwrap();
-        let (_, coarse) = &best.finals[0];
-        let score = |q: &[(f64, f64)]| {
-            let r_fso: Vec<f64> = q.iter().map(|&(x, y)| p.links.r_fso(x, y)).collect();
-            let r_rf: Vec<f64> = q.iter().map(|&(x, y)| p.links.r_rf(x, y)).collect();
-            super::super::score::score_rates(&p, r_fso, r_rf, None)
-                .unwrap()
-                .avg_throughput_bps
-        };
-        let shifted = score(&resample(coarse, cp.dt, p.dt, p.n + 2));
-        // Unshifted and shifted back: the same path read at k·δt and k·δt − (δ_c − δ)/2.
-        let read_at = |shift: f64| {
-            let fine = resample(coarse, cp.dt, cp.dt / 64.0, 64 * (p.n + 2) + 128);
-            let base = 0.5 * (cp.dt - cp.dt / 64.0);
-            (0..p.n + 2)
-                .map(|k| {
-                    let t = (k as f64 * p.dt + shift - base).max(0.0);
-                    fine[(t / (cp.dt / 64.0)).round() as usize]
-                })
-                .collect::<Vec<_>>()
-        };
-        let plain = score(&read_at(0.0));
-        let back = score(&read_at(-1.5 * p.dt));
         assert!(
-            shifted > 1.01 * plain && plain > back,
-            "{shifted} {plain} {back}"
+            (r[2].0 - (10.0 + 0.5 * 2.0 * 0.25)).abs() < 1e-12,
+            "{:?}",
+            r[2]
         );
+        assert!((r[4].0 - 11.0).abs() < 1e-12);
+        assert!((r[6].0 - 12.0).abs() < 1e-12);
+        assert!((r[8].0 - 13.0).abs() < 1e-12);
+        assert!((r[11].0 - 13.0).abs() < 1e-12, "holds at the last slot");
     }
 }
