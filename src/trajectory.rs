@@ -121,6 +121,14 @@ impl Plan {
         self.parameters.horizon.slot_s
     }
 
+    /// Slot N, the last slot that carries data (slots run 0..N+1; N+1 is the final state,
+    /// paper Section II), or the only slot of a one-slot plan.
+    pub fn last_data_slot(&self) -> Option<&Slot> {
+        let mut rev = self.slots.iter().rev();
+        let last = rev.next();
+        rev.next().or(last)
+    }
+
     /// Time of the last slot, seconds.
     pub fn end_time_s(&self) -> f64 {
         self.slots.last().map_or(0.0, |s| s.t_s)

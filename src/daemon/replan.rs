@@ -57,7 +57,7 @@ impl ActivePlan {
     pub(crate) fn planned_throughput_after(&self, tau: f64) -> f64 {
         let dt = self.plan.slot_s();
         let from = tau - self.t0_s + 1.5 * dt;
-        let last = self.plan.slots.len().saturating_sub(2); // slot N (N+1 carries no traffic)
+        let last = self.plan.last_data_slot().map_or(0, |s| s.n);
         let (sum, n) = self
             .plan
             .slots

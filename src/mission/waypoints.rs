@@ -501,7 +501,7 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
     // modelled flight) and compare at every sample. Samples after the last rate slot N (the
     // way to the final state q[N+1], where the mission's last waypoint stops the vehicle and
     // no data is planned) are reported apart, as the final stop.
-    let horizon_end_s = horizon_end_s(plan);
+    let horizon_end_s = plan.last_data_slot().map_or(0.0, |s| s.t_s);
     let mut worst = (0.0, opts.start_s);
     let mut final_stop = 0.0_f64;
     let (mut sum, mut count) = (0.0, 0usize);
@@ -539,13 +539,6 @@ pub fn build_mission(plan: &Plan, opts: &MissionOptions) -> Result<MissionPlan, 
             _ => None,
         },
     })
-}
-
-/// Time of slot N, the last slot that carries data (the plan's slots are 0..N+1), seconds.
-fn horizon_end_s(plan: &Plan) -> f64 {
-    let mut rev = plan.slots.iter().rev();
-    let last = rev.next();
-    rev.next().or(last).map_or(0.0, |s| s.t_s)
 }
 
 /// Slot samples from `start_s` on (the first at `start_s` itself), with SUBSAMPLES sub-slot
