@@ -1,5 +1,6 @@
-//! The multi-start SCA: the initial trajectories, their lock-step runs with pruning of
-//! coinciding starts, exact scoring of the survivors, and the best of them.
+//! The multi-start SCA: the initial trajectories, their runs with pruning of coinciding starts
+//! (decided in rounds, as if the starts advanced in lock-step), exact scoring of the survivors,
+//! and the best of them.
 
 use super::problem::{Problem, Trajectory};
 use super::score::{self, Score};
@@ -100,8 +101,8 @@ fn ferry_cycle_start(p: &Problem) -> Option<Vec<(f64, f64)>> {
 /// No start is dropped on its trend (a start that climbs slowly early may still win on a long
 /// horizon): a start only stops early when its iterate has come within [`COINCIDE_M`] of a
 /// better run's everywhere, after at least [`COINCIDE_AFTER`] iterations, i.e. both are
-/// converging to the same fixed point. The starts advance in lock-step, so this is
-/// deterministic.
+/// converging to the same fixed point. The prunes are decided round by round as if the starts
+/// advanced in lock-step ([`run_starts`]), so this is deterministic.
 pub(super) const COINCIDE_AFTER: usize = 3;
 
 /// Two iterates closer than this everywhere (metres) are taken to converge to the same point.
@@ -119,7 +120,7 @@ fn max_deviation_m(a: &Trajectory, b: &Trajectory) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Runs the SCA from each of `starts` in lock-step (one thread per live start), prunes the
+/// Runs the SCA from each of `starts` ([`run_starts`]: one thread per core), prunes the
 /// dominated ones, scores the survivors exactly and keeps the best.
 pub(super) fn best_of(
     p: &Problem,
@@ -140,117 +141,8 @@ pub(super) fn best_of(
             }
         })
         .collect();
-    let prune = search.prune;
-    let mut pruned = vec![false; states.len()];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    // Each start's second solver for the speculative plain step (built from the same start on
-    // first use) and its stop flag.
-    let inits: Vec<Vec<(f64, f64)>> = states.iter().map(|s| s.init().to_vec()).collect();
-    let twins: Vec<Mutex<Option<subproblem::Subproblem>>> =
-        states.iter().map(|_| Mutex::new(None)).collect();
-    let stops: Vec<Arc<AtomicBool>> = states.iter().map(|_| Arc::default()).collect();
-    while states.iter().any(|s| !s.done()) {
-        // One thread per core (more threads than cores would only time-slice the cores and
-        // thrash their caches), each taking the next live start not yet stepped this round: a
-        // start's step costs one or two solves (a rejected extrapolation), so a fixed share per
-        // thread left one core idle while the other finished its share. Each start steps
-        // exactly once per round on its own solver, so the result does not depend on which
-        // thread stepped it. A thread left without a start to step runs the plain step of a
-        // start whose extrapolated solve is still running (`Plain`), which that start takes
-        // if its extrapolation is rejected: on the paper default P1 a fifth of the time was
-        // spent in rounds with one live start and one idle core.
-        // Only a round with no more live starts than threads speculates: with more, a core is
-        // spare only at the round's tail, and speculating there too saved no time (3200 slots:
-        // 41.3 / 41.5 s, paper default P1 320 / 325 ms median, seeds 38, 40, 24, 11, 1 within
-        // ±5 % either way) for up to one more solver per start (peak 231–254 MB instead of
-        // 182 MB at 3200 slots).
-        let speculate = threads > 1 && states.iter().filter(|s| !s.done()).count() <= threads;
-        let live: Vec<(Mutex<&mut sca::ScaState>, Option<Plain>, usize)> = states
-            .iter_mut()
-            .enumerate()
-            .filter(|(_, s)| !s.done())
-            .map(|(i, s)| {
-                let plain = (speculate && s.will_extrapolate())
-                    .then(|| s.plain_point())
-                    .flatten()
-                    .map(|at| {
-                        stops[i].store(false, Ordering::Relaxed);
-                        Plain::new(at, stops[i].clone())
-                    });
-                (Mutex::new(s), plain, i)
-            })
-            .collect();
-        let next = AtomicUsize::new(0);
-        let spare = live.iter().filter(|l| l.1.is_some()).count();
-        std::thread::scope(|sc| {
-            for _ in 0..threads.min(live.len() + spare) {
-                sc.spawn(|| {
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some((st, plain, _)) = live.get(i) else {
-                            break;
-                        };
-                        let spec = plain.as_ref().map(|s| s as &dyn sca::Speculation);
-                        st.lock().unwrap_or_else(|e| e.into_inner()).step_with(spec);
-                    }
-                    for (_, plain, i) in &live {
-                        if let Some(pl) = plain {
-                            pl.run(p, &inits[*i], &twins[*i]);
-                        }
-                    }
-                });
-            }
-        });
-        drop(live);
-        // A finished start's solvers are not needed again (≈ 20 MB each at 3200 slots).
-        for (st, twin) in states.iter_mut().zip(&twins) {
-            if st.done() {
-                st.release_solver();
-                *twin.lock().unwrap_or_else(|e| e.into_inner()) = None;
-            }
-        }
-        // Two starts whose iterates have come within COINCIDE_M of each other everywhere are
-        // converging to the same fixed point: the one behind in objective (the later one on a
-        // tie) stops, once it has run COINCIDE_AFTER iterations. Its partner is either converged
-        // or still running, so one run always carries on to the common point.
-        let snapshot: Vec<Option<(f64, Trajectory)>> = states
-            .iter()
-            .enumerate()
-            .map(|(i, s)| {
-                let keep = s.converged() || !s.done();
-                (keep && !pruned[i])
-                    .then(|| Some((s.objective()?, s.trajectory()?.clone())))
-                    .flatten()
-            })
-            .collect();
-        let mut stopped = vec![false; states.len()];
-        for i in 0..states.len() {
-            let st = &states[i];
-            if !prune || st.done() || st.iterations.len() < COINCIDE_AFTER {
-                continue;
-            }
-            let Some((obj, t)) = &snapshot[i] else {
-                continue;
-            };
-            let ahead = |j: usize| {
-                snapshot[j].as_ref().is_some_and(|(o, f)| {
-                    j != i
-                        && !stopped[j]
-                        && (*o > *obj || (*o == *obj && j < i))
-                        && max_deviation_m(t, f) < COINCIDE_M
-                })
-            };
-            if (0..states.len()).any(ahead) {
-                stopped[i] = true;
-            }
-        }
-        for (i, st) in states.iter_mut().enumerate() {
-            if stopped[i] {
-                st.stop();
-                pruned[i] = true;
-            }
-        }
-    }
+    let pruned = run_starts(p, &mut states, search.prune, threads);
     let mut all = Vec::new();
     let mut finals = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
@@ -365,6 +257,315 @@ pub(super) fn best_of(
     }
 }
 
+/// How many steps a start may run ahead of the last round whose prunes are decided. A start
+/// stepping ahead of the others keeps both cores busy where a round's barrier idled one (the
+/// round's slowest solve, a level's last starts); a step found wasted (its start is pruned at
+/// an earlier round) is dropped from the record, so the plan is the lock-step one to the bit.
+const AHEAD: usize = 2;
+
+/// A start's state after one of its steps, kept until that step's round is decided.
+struct Snap {
+    step: usize,
+    done: bool,
+    converged: bool,
+    /// Iterations recorded, and the last one's interior-point iterations (a step that ends on
+    /// the fixed point adds its solve to the last record).
+    len: usize,
+    last_ipm: Option<u32>,
+    objective: Option<f64>,
+    trajectory: Option<Trajectory>,
+}
+
+impl Snap {
+    fn of(st: &sca::ScaState, step: usize) -> Snap {
+        Snap {
+            step,
+            done: st.done(),
+            converged: st.converged(),
+            len: st.iterations.len(),
+            last_ipm: st.iterations.last().map(|r| r.ipm_iterations),
+            objective: st.objective(),
+            trajectory: st.trajectory().cloned(),
+        }
+    }
+}
+
+/// The shared book of [`run_starts`]: which start steps next, and the rounds decided so far.
+struct Book {
+    /// Steps each start has completed.
+    steps: Vec<usize>,
+    running: Vec<bool>,
+    /// The step after which the start stopped on its own (converged, limit, failure).
+    final_step: Vec<Option<usize>>,
+    /// Pruned at a decided round: its record then (iterations, the last one's IPM iterations).
+    pruned: Vec<Option<(usize, Option<u32>)>>,
+    /// Snapshots of the steps not yet decided, and of the final step.
+    hist: Vec<Vec<Snap>>,
+    /// Rounds 1..=decided have had their prunes decided.
+    decided: usize,
+    /// Each start's speculative plain step for its running step, and whether a thread took it.
+    specs: Vec<Option<(Arc<Plain>, bool)>>,
+    /// The round at which each pruned start was pruned.
+    pruned_round: Vec<usize>,
+    /// Tests: step the last start with the most steps first (as far ahead as allowed), so the
+    /// prunes are found after the pruned start ran on.
+    run_ahead: bool,
+}
+
+impl Book {
+    fn alive_at(&self, i: usize, round: usize) -> bool {
+        self.pruned[i].is_none() && self.final_step[i].is_none_or(|k| k >= round)
+    }
+
+    /// Whether every start's part in the run is settled: pruned or stopped on its own with every
+    /// round up to that decided, and no step running.
+    fn finished(&self) -> bool {
+        !self.running.iter().any(|&r| r)
+            && (0..self.steps.len()).all(|i| !self.alive_at(i, self.decided + 1))
+    }
+
+    /// The next start to step: not stopped, not running, within [`AHEAD`] of the decided
+    /// rounds; the one with the fewest steps first (then in start order), so the undecided
+    /// round's steps come first.
+    fn pick(&self) -> Option<usize> {
+        let ready = (0..self.steps.len()).filter(|&i| {
+            !self.running[i]
+                && self.pruned[i].is_none()
+                && self.final_step[i].is_none()
+                && self.steps[i] < self.decided + AHEAD
+        });
+        if self.run_ahead {
+            ready.max_by_key(|&i| (self.steps[i], i))
+        } else {
+            ready.min_by_key(|&i| (self.steps[i], i))
+        }
+    }
+
+    /// A registered speculative plain step no thread has taken yet.
+    fn spare_spec(&mut self) -> Option<(usize, Arc<Plain>)> {
+        self.specs
+            .iter_mut()
+            .enumerate()
+            .find_map(|(i, s)| match s {
+                Some((pl, taken @ false)) => {
+                    *taken = true;
+                    Some((i, pl.clone()))
+                }
+                _ => None,
+            })
+    }
+
+    fn record(&mut self, i: usize, snap: Snap) {
+        self.steps[i] = snap.step;
+        if snap.done {
+            self.final_step[i] = Some(snap.step);
+        }
+        self.hist[i].push(snap);
+    }
+
+    /// The snapshot of start `i` for `round`: after that step, or its final one before it.
+    fn snap(&self, i: usize, round: usize) -> Option<&Snap> {
+        let step = self.final_step[i].map_or(round, |k| k.min(round));
+        self.hist[i].iter().find(|s| s.step == step)
+    }
+
+    /// Decides every round whose steps are all in, as the lock-step rounds did (see
+    /// [`COINCIDE_AFTER`]): two starts whose iterates have come within COINCIDE_M of each
+    /// other everywhere are converging to the same fixed point; the one behind in objective
+    /// (the later one on a tie) stops, once it has run COINCIDE_AFTER iterations. Its partner
+    /// is either converged or still running, so one run always carries on to the common point.
+    fn decide(&mut self, prune: bool) {
+        let n = self.steps.len();
+        loop {
+            let r = self.decided + 1;
+            let alive: Vec<usize> = (0..n).filter(|&i| self.alive_at(i, r)).collect();
+            if alive.is_empty() || alive.iter().any(|&i| self.steps[i] < r) {
+                return;
+            }
+            // Every start still in the running or converged, as it stood after round r.
+            let snapshot: Vec<Option<(f64, &Trajectory)>> = (0..n)
+                .map(|i| {
+                    let s = self.snap(i, r).filter(|_| self.pruned[i].is_none())?;
+                    (s.converged || !s.done)
+                        .then(|| Some((s.objective?, s.trajectory.as_ref()?)))
+                        .flatten()
+                })
+                .collect();
+            let mut stopped = vec![false; n];
+            for &i in &alive {
+                let Some(s) = self.snap(i, r) else { continue };
+                if !prune || s.done || s.len < COINCIDE_AFTER {
+                    continue;
+                }
+                let Some((obj, t)) = snapshot[i] else {
+                    continue;
+                };
+                let ahead = |j: usize| {
+                    snapshot[j].is_some_and(|(o, f)| {
+                        j != i
+                            && !stopped[j]
+                            && (o > obj || (o == obj && j < i))
+                            && max_deviation_m(t, f) < COINCIDE_M
+                    })
+                };
+                if (0..n).any(ahead) {
+                    stopped[i] = true;
+                }
+            }
+            for i in (0..n).filter(|&i| stopped[i]) {
+                self.pruned[i] = self.snap(i, r).map(|s| (s.len, s.last_ipm));
+                self.pruned_round[i] = r;
+            }
+            self.decided = r;
+            for h in &mut self.hist {
+                h.retain(|s| s.step > r || s.done);
+            }
+        }
+    }
+}
+
+/// Runs the SCA of every start to its end, pruning coinciding ones; returns which were pruned.
+///
+/// One thread per core (more threads than cores would only time-slice the cores and thrash
+/// their caches), each taking the live start with the fewest steps. The prunes are decided in
+/// rounds exactly as when the starts advanced in lock-step (every start one step per round):
+/// a start's steps depend only on its own start, so a start may step up to [`AHEAD`] rounds
+/// before the others' steps of the round are in, and a prune found later truncates its record
+/// to the round ([`sca::ScaState::stop_at`]); the plan does not depend on the timing. A thread
+/// left without a step runs the plain step (linearised at x_k) of a start whose extrapolated
+/// solve is running, on a second solver built from the same start data; the start takes that
+/// result if its extrapolation is rejected (about one step in three) and stops it through
+/// Clarabel's termination callback if it is kept. A start registers that speculation only while
+/// no more starts are live than threads (with more, a core is spare only at a round's tail, and
+/// speculating there too saved no time in session 14 for up to one more solver per start: peak
+/// 231–254 MB instead of 182 MB at 3200 slots).
+fn run_starts(p: &Problem, states: &mut [sca::ScaState], prune: bool, threads: usize) -> Vec<bool> {
+    run_starts_in(p, states, prune, threads, false).0
+}
+
+/// [`run_starts`], with the test's order ([`Book::run_ahead`]); also returns the steps wasted.
+fn run_starts_in(
+    p: &Problem,
+    states: &mut [sca::ScaState],
+    prune: bool,
+    threads: usize,
+    run_ahead: bool,
+) -> (Vec<bool>, usize) {
+    let n = states.len();
+    let inits: Vec<Vec<(f64, f64)>> = states.iter().map(|s| s.init().to_vec()).collect();
+    let twins: Vec<Mutex<Option<subproblem::Subproblem>>> =
+        (0..n).map(|_| Mutex::new(None)).collect();
+    let stops: Vec<Arc<AtomicBool>> = (0..n).map(|_| Arc::default()).collect();
+    let mut book = Book {
+        steps: vec![0; n],
+        running: vec![false; n],
+        final_step: vec![None; n],
+        pruned: vec![None; n],
+        hist: (0..n).map(|_| Vec::new()).collect(),
+        decided: 0,
+        specs: (0..n).map(|_| None).collect(),
+        pruned_round: vec![0; n],
+        run_ahead,
+    };
+    for (i, st) in states.iter().enumerate() {
+        if st.done() {
+            book.record(i, Snap::of(st, 0));
+        }
+    }
+    let book = Mutex::new(book);
+    let wake = Condvar::new();
+    let cells: Vec<Mutex<&mut sca::ScaState>> = states.iter_mut().map(Mutex::new).collect();
+    let lock_book = || book.lock().unwrap_or_else(|e| e.into_inner());
+    enum Task {
+        /// Start, its step number, and how many starts are live.
+        Step(usize, usize, usize),
+        Spec(usize, Arc<Plain>),
+    }
+    std::thread::scope(|sc| {
+        for _ in 0..threads.clamp(1, n.max(1)) {
+            sc.spawn(|| loop {
+                let task = {
+                    let mut b = lock_book();
+                    loop {
+                        if b.finished() {
+                            break None;
+                        }
+                        if let Some(i) = b.pick() {
+                            b.running[i] = true;
+                            let live = (0..n).filter(|&j| b.alive_at(j, b.steps[j] + 1)).count();
+                            break Some(Task::Step(i, b.steps[i] + 1, live));
+                        }
+                        if let Some((i, pl)) = b.spare_spec() {
+                            break Some(Task::Spec(i, pl));
+                        }
+                        b = wake.wait(b).unwrap_or_else(|e| e.into_inner());
+                    }
+                };
+                match task {
+                    None => {
+                        wake.notify_all();
+                        break;
+                    }
+                    Some(Task::Spec(i, pl)) => pl.run(p, &inits[i], &twins[i]),
+                    Some(Task::Step(i, step, live)) => {
+                        let mut st = cells[i].lock().unwrap_or_else(|e| e.into_inner());
+                        let plain = (threads > 1 && live <= threads && st.will_extrapolate())
+                            .then(|| st.plain_point())
+                            .flatten()
+                            .map(|at| {
+                                stops[i].store(false, Ordering::Relaxed);
+                                let pl = Arc::new(Plain::new(at, stops[i].clone()));
+                                lock_book().specs[i] = Some((pl.clone(), false));
+                                wake.notify_all();
+                                pl
+                            });
+                        st.step_with(plain.as_deref().map(|s| s as &dyn sca::Speculation));
+                        if let Some(pl) = &plain {
+                            // Not taken: no thread may start it now; taken or running: let a
+                            // cancelled twin solve stop before the next step resets the flag.
+                            sca::Speculation::cancel(pl.as_ref());
+                            pl.settle();
+                        }
+                        let snap = Snap::of(&st, step);
+                        if st.done() {
+                            // A finished start's solvers are not needed again (≈ 20 MB each
+                            // at 3200 slots).
+                            st.release_solver();
+                            *twins[i].lock().unwrap_or_else(|e| e.into_inner()) = None;
+                        }
+                        drop(st);
+                        let mut b = lock_book();
+                        b.specs[i] = None;
+                        b.running[i] = false;
+                        if b.pruned[i].is_none() {
+                            b.record(i, snap);
+                        } else {
+                            b.steps[i] = snap.step;
+                        }
+                        b.decide(prune);
+                        drop(b);
+                        wake.notify_all();
+                    }
+                }
+            });
+        }
+    });
+    drop(cells);
+    let b = book.into_inner().unwrap_or_else(|e| e.into_inner());
+    for (st, pr) in states.iter_mut().zip(&b.pruned) {
+        if let Some((len, last_ipm)) = *pr {
+            st.stop_at(len, last_ipm);
+            st.release_solver();
+        }
+    }
+    // Steps run by starts already pruned at an earlier round (dropped from their records).
+    let wasted = (0..n)
+        .filter(|&i| b.pruned[i].is_some())
+        .map(|i| b.steps[i] - b.pruned_round[i])
+        .sum();
+    (b.pruned.iter().map(Option::is_some).collect(), wasted)
+}
+
 /// A start's speculative plain step for one round (see [`sca::Speculation`]).
 struct Plain {
     /// x_k, where the plain step is linearised (metres).
@@ -396,6 +597,14 @@ impl Plain {
 
     fn lock(&self) -> std::sync::MutexGuard<'_, PlainState> {
         self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Waits until no thread is solving it (a cancelled solve stops at its next iteration).
+    fn settle(&self) {
+        let mut s = self.lock();
+        while matches!(*s, PlainState::Running) {
+            s = self.ready.wait(s).unwrap_or_else(|e| e.into_inner());
+        }
     }
 
     /// Runs the plain step on `twin` (built from `init`, as the start's own solver was) unless
@@ -537,6 +746,51 @@ mod tests {
             }
             r
         }
+    }
+
+    /// The prunes decided round by round do not depend on the order the starts step in: two
+    /// identical starts (the second pruned once it has run COINCIDE_AFTER iterations), stepped
+    /// as far ahead as allowed with the pruned one first, give the records of the lock-step
+    /// order (one thread, fewest steps first), and the pruned start did run on past its round.
+    /// A start's converged and done flags and its record (objective bits, IPM iterations).
+    type Record = (bool, bool, Vec<(u64, u32)>);
+
+    #[test]
+    fn prunes_found_after_a_start_ran_ahead_give_the_lock_step_records() {
+        let mut m =
+            Mission::from_toml_str(include_str!("../../missions/paper-default.toml")).unwrap();
+        m.horizon.duration_s = 60.0;
+        let p = Problem::new(&m, m.planner.scheme).unwrap();
+        let init = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
+        let run = |threads: usize, run_ahead: bool| {
+            let mut states: Vec<sca::ScaState> = (0..2)
+                .map(|_| sca::ScaState::new(&p, init.clone(), 60, 1e-7))
+                .collect();
+            let (pruned, wasted) = run_starts_in(&p, &mut states, true, threads, run_ahead);
+            let records: Vec<Record> = states
+                .iter()
+                .map(|s| {
+                    let rec = s
+                        .iterations
+                        .iter()
+                        .map(|r| (r.objective_bps.to_bits(), r.ipm_iterations))
+                        .collect();
+                    (s.converged(), s.done(), rec)
+                })
+                .collect();
+            (pruned, records, wasted)
+        };
+        let (pruned, lockstep, wasted) = run(1, false);
+        assert_eq!(pruned, vec![false, true]);
+        assert_eq!(lockstep[1].2.len(), COINCIDE_AFTER);
+        assert!(lockstep[0].2.len() > COINCIDE_AFTER && lockstep[0].0);
+        assert_eq!(wasted, 0);
+        let (pruned_ahead, ahead, wasted) = run(1, true);
+        assert_eq!(pruned_ahead, pruned);
+        assert_eq!(ahead, lockstep);
+        assert!(wasted >= 1, "the pruned start never ran past its round");
+        let (pruned_two, two, _) = run(2, false);
+        assert_eq!((pruned_two, two), (pruned, lockstep));
     }
 
     /// A start stepped with its plain steps run speculatively on a twin solver (here always,

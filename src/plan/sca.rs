@@ -30,8 +30,8 @@ pub struct ScaRun {
     pub kkt_nnz: (usize, usize),
 }
 
-/// Algorithm 1 from one start, advanced one SCA iteration at a time (so several starts can run
-/// in lock-step and be compared deterministically).
+/// Algorithm 1 from one start, advanced one SCA iteration at a time (so several starts can be
+/// compared round by round, deterministically).
 ///
 /// Extrapolated linearisation: after an improving iteration the next subproblem is linearised
 /// at x_k + β·(x_k − x_{k−1}) instead of x_k. The bounds are global under-estimators wherever
@@ -124,9 +124,17 @@ impl<'a> ScaState<'a> {
         }
     }
 
-    /// Stops the run here (a dominated start); its last iterate is kept.
-    pub fn stop(&mut self) {
+    /// Stops the run as it stood after its first `len` iterations, the last of them recorded
+    /// with `last_ipm` interior-point iterations (a dominated start found so only after it had
+    /// stepped on: the same record as if it had been stopped then). The latest iterate is not
+    /// rolled back: a stopped start's trajectory is never scored or handed on.
+    pub(crate) fn stop_at(&mut self, len: usize, last_ipm: Option<u32>) {
+        self.iterations.truncate(len);
+        if let (Some(rec), Some(ipm)) = (self.iterations.last_mut(), last_ipm) {
+            rec.ipm_iterations = ipm;
+        }
         self.done = true;
+        self.converged = false;
     }
 
     /// The latest SCA objective, bit/s.

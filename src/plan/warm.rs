@@ -22,8 +22,8 @@ use std::time::Instant;
 ///
 /// When the link estimates have moved since `previous` was planned (visibility by more than
 /// [`GUARD_VISIBILITY_REL`] or the reference SNR by more than [`GUARD_SNR_DB`]), a hover at the
-/// balance point runs beside the warm start (lock-step, the dominated or coinciding run
-/// stopped early) as a guard against a stale previous plan; when it scores better than the warm
+/// balance point runs beside the warm start (the dominated or coinciding run stopped
+/// early) as a guard against a stale previous plan; when it scores better than the warm
 /// run by more than [`GUARD_MARGIN`] (the previous plan is then no longer a good start) the rest
 /// of the cold set runs and the best of it and the hover run is kept. A drift re-plan (links
 /// unchanged) runs the warm start alone: the plan it starts from was the best for these links.
