@@ -142,7 +142,7 @@ pub(super) fn best_of(
         })
         .collect();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let pruned = run_starts(p, &mut states, search.prune, threads);
+    let (pruned, early) = run_starts(p, &mut states, search.prune, threads);
     let mut all = Vec::new();
     let mut finals = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
@@ -155,21 +155,33 @@ pub(super) fn best_of(
             *first = Some(e);
         }
     };
-    // Every start's run, then the exact scores of those that ran to their end, scored in
-    // parallel (one LP each, as costly as one or two SCA iterations: 5 of them were 5–8 % of a
-    // plan's time when scored one after another) and read back in start order.
+    // Every start's run, then the exact scores of those that ran to their end (scored by
+    // [`run_starts`] as each one's run was settled, on a core the steps left idle; one LP each,
+    // as costly as one or two SCA iterations: 5 of them were 5–8 % of a plan's time when scored
+    // one after another), read back in start order.
     let runs: Vec<(&'static str, bool, bool, Result<sca::ScaRun, PlanError>)> = states
         .into_iter()
         .zip(names)
         .zip(pruned)
         .map(|((st, name), was_pruned)| (name, was_pruned, st.converged(), st.finish()))
         .collect();
-    let to_score: Vec<&Trajectory> = runs
+    let to_score: Vec<(usize, &Trajectory)> = runs
         .iter()
-        .filter(|r| !r.1)
-        .filter_map(|r| r.3.as_ref().ok().map(|run| &run.trajectory))
+        .enumerate()
+        .filter(|(_, r)| !r.1)
+        .filter_map(|(i, r)| r.3.as_ref().ok().map(|run| (i, &run.trajectory)))
         .collect();
-    let mut scores = parallel_map(&to_score, threads, |t| score::score(p, t, None)).into_iter();
+    let mut early = early;
+    // A run the scheduler did not score (none should be left): scored here, in parallel.
+    let late = parallel_map(&to_score, threads, |&(i, t)| {
+        early[i].is_none().then(|| score::score(p, t, None))
+    });
+    let mut scores = to_score
+        .iter()
+        .zip(late)
+        .map(|(&(i, _), late)| early[i].take().or(late.flatten()))
+        .collect::<Vec<_>>()
+        .into_iter();
     for (name, was_pruned, converged, run) in runs {
         let run = match run {
             Ok(r) => r,
@@ -263,6 +275,9 @@ pub(super) fn best_of(
 /// an earlier round) is dropped from the record, so the plan is the lock-step one to the bit.
 const AHEAD: usize = 2;
 
+/// A start's exact score: `None` for a start not scored (pruned, or no iterate).
+type StartScore = Option<Result<Score, PlanError>>;
+
 /// A start's state after one of its steps, kept until that step's round is decided.
 struct Snap {
     step: usize,
@@ -307,6 +322,8 @@ struct Book {
     specs: Vec<Option<(Arc<Plain>, bool)>>,
     /// The round at which each pruned start was pruned.
     pruned_round: Vec<usize>,
+    /// Each settled start's exact score (`Some(None)` while it is being scored).
+    scores: Vec<Option<StartScore>>,
     /// Tests: step the last start with the most steps first (as far ahead as allowed), so the
     /// prunes are found after the pruned start ran on.
     run_ahead: bool,
@@ -322,6 +339,29 @@ impl Book {
     fn finished(&self) -> bool {
         !self.running.iter().any(|&r| r)
             && (0..self.steps.len()).all(|i| !self.alive_at(i, self.decided + 1))
+            && self.to_score().is_none()
+            && !self.scores.iter().any(|s| matches!(s, Some(None)))
+    }
+
+    /// A start whose run is settled (stopped on its own, every round before its last decided,
+    /// not pruned) and not yet scored: its final iterate is what the plan may keep.
+    fn to_score(&self) -> Option<usize> {
+        (0..self.steps.len()).find(|&i| {
+            self.scores[i].is_none()
+                && self.pruned[i].is_none()
+                && self.final_step[i].is_some_and(|k| self.decided + 1 >= k)
+                && self.hist[i]
+                    .iter()
+                    .any(|s| s.done && s.trajectory.is_some())
+        })
+    }
+
+    /// The final iterate of start `i` (see [`Self::to_score`]).
+    fn final_trajectory(&self, i: usize) -> Option<Trajectory> {
+        self.hist[i]
+            .iter()
+            .find(|s| s.done)
+            .and_then(|s| s.trajectory.clone())
     }
 
     /// The next start to step: not stopped, not running, within [`AHEAD`] of the decided
@@ -439,8 +479,14 @@ impl Book {
 /// no more starts are live than threads (with more, a core is spare only at a round's tail, and
 /// speculating there too saved no time in session 14 for up to one more solver per start: peak
 /// 231–254 MB instead of 182 MB at 3200 slots).
-fn run_starts(p: &Problem, states: &mut [sca::ScaState], prune: bool, threads: usize) -> Vec<bool> {
-    run_starts_in(p, states, prune, threads, false).0
+fn run_starts(
+    p: &Problem,
+    states: &mut [sca::ScaState],
+    prune: bool,
+    threads: usize,
+) -> (Vec<bool>, Vec<StartScore>) {
+    let (pruned, scores, _) = run_starts_in(p, states, prune, threads, false);
+    (pruned, scores)
 }
 
 /// [`run_starts`], with the test's order ([`Book::run_ahead`]); also returns the steps wasted.
@@ -450,7 +496,7 @@ fn run_starts_in(
     prune: bool,
     threads: usize,
     run_ahead: bool,
-) -> (Vec<bool>, usize) {
+) -> (Vec<bool>, Vec<StartScore>, usize) {
     let n = states.len();
     let inits: Vec<Vec<(f64, f64)>> = states.iter().map(|s| s.init().to_vec()).collect();
     let twins: Vec<Mutex<Option<subproblem::Subproblem>>> =
@@ -465,6 +511,7 @@ fn run_starts_in(
         decided: 0,
         specs: (0..n).map(|_| None).collect(),
         pruned_round: vec![0; n],
+        scores: (0..n).map(|_| None).collect(),
         run_ahead,
     };
     for (i, st) in states.iter().enumerate() {
@@ -479,6 +526,7 @@ fn run_starts_in(
     enum Task {
         /// Start, its step number, and how many starts are live.
         Step(usize, usize, usize),
+        Score(usize, Trajectory),
         Spec(usize, Arc<Plain>),
     }
     std::thread::scope(|sc| {
@@ -495,6 +543,12 @@ fn run_starts_in(
                             let live = (0..n).filter(|&j| b.alive_at(j, b.steps[j] + 1)).count();
                             break Some(Task::Step(i, b.steps[i] + 1, live));
                         }
+                        if let Some(i) = b.to_score() {
+                            if let Some(t) = b.final_trajectory(i) {
+                                b.scores[i] = Some(None);
+                                break Some(Task::Score(i, t));
+                            }
+                        }
                         if let Some((i, pl)) = b.spare_spec() {
                             break Some(Task::Spec(i, pl));
                         }
@@ -507,6 +561,14 @@ fn run_starts_in(
                         break;
                     }
                     Some(Task::Spec(i, pl)) => pl.run(p, &inits[i], &twins[i]),
+                    Some(Task::Score(i, t)) => {
+                        let scored = std::panic::catch_unwind(|| score::score(p, &t, None))
+                            .unwrap_or_else(|_| {
+                                Err(PlanError::Solver("the scoring LP panicked".into()))
+                            });
+                        lock_book().scores[i] = Some(Some(scored));
+                        wake.notify_all();
+                    }
                     Some(Task::Step(i, step, live)) => {
                         let mut st = cells[i].lock().unwrap_or_else(|e| e.into_inner());
                         let plain = (threads > 1 && live <= threads && st.will_extrapolate())
@@ -563,7 +625,12 @@ fn run_starts_in(
         .filter(|&i| b.pruned[i].is_some())
         .map(|i| b.steps[i] - b.pruned_round[i])
         .sum();
-    (b.pruned.iter().map(Option::is_some).collect(), wasted)
+    let scores = b.scores.into_iter().map(Option::flatten).collect();
+    (
+        b.pruned.iter().map(Option::is_some).collect(),
+        scores,
+        wasted,
+    )
 }
 
 /// A start's speculative plain step for one round (see [`sca::Speculation`]).
@@ -766,7 +833,10 @@ mod tests {
             let mut states: Vec<sca::ScaState> = (0..2)
                 .map(|_| sca::ScaState::new(&p, init.clone(), 60, 1e-7))
                 .collect();
-            let (pruned, wasted) = run_starts_in(&p, &mut states, true, threads, run_ahead);
+            let (pruned, scores, wasted) = run_starts_in(&p, &mut states, true, threads, run_ahead);
+            // The kept start was scored as its run settled, the pruned one never.
+            assert!(scores[0].as_ref().is_some_and(|s| s.is_ok()));
+            assert!(scores[1].is_none());
             let records: Vec<Record> = states
                 .iter()
                 .map(|s| {
