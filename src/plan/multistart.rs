@@ -275,6 +275,17 @@ pub(super) fn best_of(
 /// an earlier round) is dropped from the record, so the plan is the lock-step one to the bit.
 const AHEAD: usize = 2;
 
+/// Runs its closure when dropped during a panic.
+struct OnPanic<F: FnMut()>(F);
+
+impl<F: FnMut()> Drop for OnPanic<F> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            (self.0)();
+        }
+    }
+}
+
 /// A start's exact score: `None` for a start not scored (pruned, or no iterate).
 type StartScore = Option<Result<Score, PlanError>>;
 
@@ -324,6 +335,8 @@ struct Book {
     pruned_round: Vec<usize>,
     /// Each settled start's exact score (`Some(None)` while it is being scored).
     scores: Vec<Option<StartScore>>,
+    /// A thread panicked outside the solver (a bug): the others stop, and the scope re-raises it.
+    aborted: bool,
     /// Tests: step the last start with the most steps first (as far ahead as allowed), so the
     /// prunes are found after the pruned start ran on.
     run_ahead: bool,
@@ -337,10 +350,11 @@ impl Book {
     /// Whether every start's part in the run is settled: pruned or stopped on its own with every
     /// round up to that decided, and no step running.
     fn finished(&self) -> bool {
-        !self.running.iter().any(|&r| r)
-            && (0..self.steps.len()).all(|i| !self.alive_at(i, self.decided + 1))
-            && self.to_score().is_none()
-            && !self.scores.iter().any(|s| matches!(s, Some(None)))
+        self.aborted
+            || !self.running.iter().any(|&r| r)
+                && (0..self.steps.len()).all(|i| !self.alive_at(i, self.decided + 1))
+                && self.to_score().is_none()
+                && !self.scores.iter().any(|s| matches!(s, Some(None)))
     }
 
     /// A start whose run is settled (stopped on its own, every round before its last decided,
@@ -512,6 +526,7 @@ fn run_starts_in(
         specs: (0..n).map(|_| None).collect(),
         pruned_round: vec![0; n],
         scores: (0..n).map(|_| None).collect(),
+        aborted: false,
         run_ahead,
     };
     for (i, st) in states.iter().enumerate() {
@@ -532,6 +547,12 @@ fn run_starts_in(
     std::thread::scope(|sc| {
         for _ in 0..threads.clamp(1, n.max(1)) {
             sc.spawn(|| loop {
+                // A panic in this thread (outside the solver, which is guarded) would leave its
+                // task running for ever and the other threads waiting: stop them instead.
+                let _abort = OnPanic(|| {
+                    lock_book().aborted = true;
+                    wake.notify_all();
+                });
                 let task = {
                     let mut b = lock_book();
                     loop {
