@@ -884,6 +884,26 @@ mod tests {
         assert_eq!((pruned_two, two), (pruned, lockstep));
     }
 
+    /// The scheduler's panic guard acts only while its thread unwinds.
+    #[test]
+    fn the_panic_guard_runs_only_on_a_panic() {
+        let ran = std::sync::atomic::AtomicU32::new(0);
+        {
+            let _quiet = OnPanic(|| {
+                ran.fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        assert_eq!(ran.load(Ordering::Relaxed), 0);
+        let r = std::panic::catch_unwind(|| {
+            let _g = OnPanic(|| {
+                ran.fetch_add(1, Ordering::Relaxed);
+            });
+            panic!("a bug");
+        });
+        assert!(r.is_err());
+        assert_eq!(ran.load(Ordering::Relaxed), 1);
+    }
+
     /// A start stepped with its plain steps run speculatively on a twin solver (here always,
     /// and before the extrapolated solve) gives the same record and iterates to the bit as the
     /// start stepped alone, and the rejected extrapolations did take the twin's result.
