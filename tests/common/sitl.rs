@@ -2309,6 +2309,20 @@ pub fn matrix_flight(stack: Stack, mode: FlyMode, start: Start, test: &str) {
 /// The matrix flight's judgement of a started [`Flight`] (the pilot's part first for a pilot
 /// start): flown to the horizon's end, tracking and flown score within [`Bounds::of`], the
 /// vehicle at the plan's end and holding; prints SITL-FLIGHT.
+/// The last plan the daemon adopted, from its flight record, when it re-planned (None when it
+/// did not, or the record has no such plan).
+fn last_adopted_plan(fl: &Flight, summary: &Value) -> Option<PlannedPath> {
+    if summary["replans"].as_array().is_none_or(|a| a.is_empty()) {
+        return None;
+    }
+    let path = summary["flight_record"].as_str()?;
+    let record: Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+    let last = record["plans"].as_array()?.len().checked_sub(1)?;
+    let mission = load_mission(&fl.mission_file);
+    let frame = skyrelay::mission::geo::LocalFrame::from_mission(&mission);
+    PlannedPath::from_record(&record, last, &frame, mission.site.altitude_m)
+}
+
 pub fn judge_flight(mut fl: Flight) {
     let (stack, mode, start) = (fl.stack, fl.mode, fl.start);
     let test = fl.test.clone();
@@ -2459,9 +2473,14 @@ pub fn judge_flight(mut fl: Flight) {
         judged.max_m,
         fl.explain()
     );
-    // The vehicle got to the plan's end (guided: and braked from the plan's final velocity
-    // at A_max along it, v²/2a beyond the end).
-    let end = fl.plan.end();
+    // The vehicle got to the end of the plan in force at the end (guided: and braked from its
+    // final velocity at A_max along it, v²/2a beyond the end): the first plan's, or after a
+    // re-plan the last plan adopted (the flight record's last `plans` entry; a drift re-plan
+    // from a vehicle that lags the plan, e.g. PX4 SIH's clock at 0.87 of the wall, plans its
+    // own free end state: seen 28 and 45 m from the first plan's end in CI, 2026-12-25).
+    let last_plan = last_adopted_plan(&fl, &summary);
+    let in_force = last_plan.as_ref().unwrap_or(&fl.plan);
+    let end = in_force.end();
     let miss_now = || {
         let last = fl.link.position().unwrap();
         (last[0] - end[0]).hypot(last[1] - end[1])
@@ -2475,14 +2494,15 @@ pub fn judge_flight(mut fl: Flight) {
     let miss = miss_now();
     let brake_m = match mode {
         FlyMode::Guided => {
-            let v = fl.plan.end_speed();
+            let v = in_force.end_speed();
             v * v / (2.0 * load_mission(&fl.mission_file).vehicle.a_max_mps2)
         }
         FlyMode::Mission => 0.0,
     };
     assert!(
         miss < sx + brake_m,
-        "{test}: the vehicle ended {miss:.1} m from the plan's end (braking {brake_m:.1} m)\n{}",
+        "{test}: the vehicle ended {miss:.1} m from the end of the {} plan (braking {brake_m:.1} m)\n{}",
+        if last_plan.is_some() { "last adopted" } else { "first" },
         fl.explain()
     );
     // Without --arm the daemon arms nothing and takes off nothing.
