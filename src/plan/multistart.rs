@@ -6,7 +6,7 @@ use super::problem::{Problem, Trajectory};
 use super::score::{self, Score};
 use super::{baselines, sca, subproblem, PlanError, Search};
 use crate::config::Mission;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
 /// One SCA start's outcome.
@@ -142,7 +142,7 @@ pub(super) fn best_of(
         })
         .collect();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let (pruned, early) = run_starts(p, &mut states, search.prune, threads);
+    let (pruned, mut scores) = run_starts(p, &mut states, search.prune, threads);
     let mut all = Vec::new();
     let mut finals = Vec::new();
     let mut best: Option<(Trajectory, Score, &'static str, Vec<f64>, bool)> = None;
@@ -165,24 +165,7 @@ pub(super) fn best_of(
         .zip(pruned)
         .map(|((st, name), was_pruned)| (name, was_pruned, st.converged(), st.finish()))
         .collect();
-    let to_score: Vec<(usize, &Trajectory)> = runs
-        .iter()
-        .enumerate()
-        .filter(|(_, r)| !r.1)
-        .filter_map(|(i, r)| r.3.as_ref().ok().map(|run| (i, &run.trajectory)))
-        .collect();
-    let mut early = early;
-    // A run the scheduler did not score (none should be left): scored here, in parallel.
-    let late = parallel_map(&to_score, threads, |&(i, t)| {
-        early[i].is_none().then(|| score::score(p, t, None))
-    });
-    let mut scores = to_score
-        .iter()
-        .zip(late)
-        .map(|(&(i, _), late)| early[i].take().or(late.flatten()))
-        .collect::<Vec<_>>()
-        .into_iter();
-    for (name, was_pruned, converged, run) in runs {
+    for (i, (name, was_pruned, converged, run)) in runs.into_iter().enumerate() {
         let run = match run {
             Ok(r) => r,
             Err(e) => {
@@ -217,9 +200,8 @@ pub(super) fn best_of(
             error: None,
         };
         if !was_pruned {
-            let scored = scores
-                .next()
-                .flatten()
+            let scored = scores[i]
+                .take()
                 .unwrap_or_else(|| Err(PlanError::Solver("a start's score went missing".into())));
             match scored {
                 Ok(sc) => {
@@ -755,31 +737,6 @@ impl sca::Speculation for Plain {
     }
 }
 
-/// `f` of every item, on at most `threads` threads, each taking the next item not yet taken;
-/// the results in the items' order (`None` for an item whose call did not return).
-fn parallel_map<T: Sync, R: Send>(
-    items: &[T],
-    threads: usize,
-    f: impl Fn(&T) -> R + Sync,
-) -> Vec<Option<R>> {
-    let slots: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
-    std::thread::scope(|sc| {
-        for _ in 0..threads.clamp(1, items.len().max(1)) {
-            sc.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(item) = items.get(i) else { break };
-                let r = f(item);
-                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
-            });
-        }
-    });
-    slots
-        .into_iter()
-        .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
-        .collect()
-}
-
 /// Names what is infeasible when every start failed as infeasible: the kinematics (an end state
 /// out of reach) or the queue/delay constraints.
 fn explain(p: &Problem, err: Option<PlanError>) -> PlanError {
@@ -836,19 +793,33 @@ mod tests {
         }
     }
 
-    /// The prunes decided round by round do not depend on the order the starts step in: two
-    /// identical starts (the second pruned once it has run COINCIDE_AFTER iterations), stepped
-    /// as far ahead as allowed with the pruned one first, give the records of the lock-step
-    /// order (one thread, fewest steps first), and the pruned start did run on past its round.
-    /// A start's converged and done flags and its record (objective bits, IPM iterations).
-    type Record = (bool, bool, Vec<(u64, u32)>);
-
-    #[test]
-    fn prunes_found_after_a_start_ran_ahead_give_the_lock_step_records() {
+    /// The paper default over 60 s (a short problem for the scheduler's tests).
+    fn short_paper_default() -> (Mission, Problem) {
         let mut m =
             Mission::from_toml_str(include_str!("../../missions/paper-default.toml")).unwrap();
         m.horizon.duration_s = 60.0;
         let p = Problem::new(&m, m.planner.scheme).unwrap();
+        (m, p)
+    }
+
+    /// A run's record: each iteration's objective (bits) and interior-point iterations.
+    fn record(s: &sca::ScaState) -> Vec<(u64, u32)> {
+        s.iterations
+            .iter()
+            .map(|r| (r.objective_bps.to_bits(), r.ipm_iterations))
+            .collect()
+    }
+
+    /// A start's converged and done flags and its record.
+    type Record = (bool, bool, Vec<(u64, u32)>);
+
+    /// The prunes decided round by round do not depend on the order the starts step in: two
+    /// identical starts (the second pruned once it has run COINCIDE_AFTER iterations), stepped
+    /// as far ahead as allowed with the pruned one first, give the records of the lock-step
+    /// order (one thread, fewest steps first), and the pruned start did run on past its round.
+    #[test]
+    fn prunes_found_after_a_start_ran_ahead_give_the_lock_step_records() {
+        let (_, p) = short_paper_default();
         let init = vec![(p.links.balance_point_m(), 0.0); p.n + 2];
         let run = |threads: usize, run_ahead: bool| {
             let mut states: Vec<sca::ScaState> = (0..2)
@@ -860,14 +831,7 @@ mod tests {
             assert!(scores[1].is_none());
             let records: Vec<Record> = states
                 .iter()
-                .map(|s| {
-                    let rec = s
-                        .iterations
-                        .iter()
-                        .map(|r| (r.objective_bps.to_bits(), r.ipm_iterations))
-                        .collect();
-                    (s.converged(), s.done(), rec)
-                })
+                .map(|s| (s.converged(), s.done(), record(s)))
                 .collect();
             (pruned, records, wasted)
         };
@@ -909,10 +873,7 @@ mod tests {
     /// start stepped alone, and the rejected extrapolations did take the twin's result.
     #[test]
     fn speculative_plain_steps_give_the_same_run_to_the_bit() {
-        let mut m =
-            Mission::from_toml_str(include_str!("../../missions/paper-default.toml")).unwrap();
-        m.horizon.duration_s = 60.0;
-        let p = Problem::new(&m, m.planner.scheme).unwrap();
+        let (m, p) = short_paper_default();
         let (_, init) = starts(&p, &m).swap_remove(0);
         let mut alone = sca::ScaState::new(&p, init.clone(), 60, 1e-7);
         let mut paired = sca::ScaState::new(&p, init.clone(), 60, 1e-7);
@@ -937,12 +898,6 @@ mod tests {
             assert_eq!(alone.iterations.len(), paired.iterations.len());
             assert_eq!(alone.trajectory(), paired.trajectory());
         }
-        let record = |s: &sca::ScaState| -> Vec<(u64, u32)> {
-            s.iterations
-                .iter()
-                .map(|r| (r.objective_bps.to_bits(), r.ipm_iterations))
-                .collect()
-        };
         assert_eq!(record(&alone), record(&paired));
         assert!(alone.converged() && paired.converged());
         assert!(taken.get() >= 1, "no extrapolation was rejected");
