@@ -734,3 +734,75 @@ fn px4_mission_pacing_keeps_a_slow_vehicle_on_the_plans_clock() {
         mean(off)
     );
 }
+
+/// A simulator whose clock runs slow (the mock at `--clock-rate 0.8`, as PX4 SIH's lockstep
+/// clock at 0.87–0.97 of the wall on a loaded machine): with `--clock autopilot` the daemon
+/// flies the plan on the vehicle's clock (the horizon ends after 40 / 0.8 = 50 s of wall, the
+/// summary's fitted `clock_rate` is 0.8) and tracks it as on a vehicle at the wall's rate; on the companion's
+/// clock the same stream asks the vehicle for 1.25 × the plan's speeds on its own clock and
+/// it falls behind.
+#[test]
+fn guided_on_the_autopilots_clock_follows_a_simulator_that_runs_slow() {
+    // Both flights at once (each on its own mock): about a minute of wall.
+    let runs: Vec<_> = std::thread::scope(|sc| {
+        let hs: Vec<_> = ["autopilot", "companion"]
+            .map(|clock| {
+                sc.spawn(move || {
+                    let mock = Mock::start(&[
+                        "--duration",
+                        "150",
+                        "--personality",
+                        "px4",
+                        "--clock-rate",
+                        "0.8",
+                    ]);
+                    let fl = fly(
+                        &mock,
+                        &mission("daemon-short-px4.toml"),
+                        &["--mode", "guided", "--clock", clock],
+                    );
+                    assert!(fl.out.success(), "{}", fl.explain(&mock));
+                    assert_eq!(
+                        fl.summary["outcome"],
+                        "horizon_end",
+                        "{}",
+                        fl.explain(&mock)
+                    );
+                    // Wall seconds the plan's clock ran: status lines are 1 s apart on the wall.
+                    let flying = fl.status.iter().filter(|s| s["state"] == "flying").count();
+                    let mean = f(&fl.summary["tracking_error_mean_m"]);
+                    println!(
+                        "CLOCK {clock}: {flying} flying status lines, tracking mean {mean:.2} m"
+                    );
+                    assert_eq!(fl.summary["clock"], clock, "{}", fl.summary);
+                    (
+                        flying,
+                        mean,
+                        fl.summary["clock_rate"].as_f64(),
+                        fl.explain(&mock),
+                    )
+                })
+            })
+            .into();
+        hs.into_iter()
+            .map(|h| h.join().expect("flight thread"))
+            .collect()
+    });
+    let (a_wall, a_mean, a_rate, a_explain) = &runs[0];
+    let (c_wall, c_mean, c_rate, _) = &runs[1];
+    let rate = a_rate.expect("clock_rate in the summary");
+    assert!((rate - 0.8).abs() < 0.01, "fitted rate {rate}\n{a_explain}");
+    assert!(c_rate.is_none(), "the companion's clock has no fitted rate");
+    assert!(
+        (47..=53).contains(a_wall),
+        "{a_wall} s of wall on the autopilot's clock"
+    );
+    assert!(
+        (38..=42).contains(c_wall),
+        "{c_wall} s of wall on the companion's clock"
+    );
+    assert!(
+        *a_mean < 1.0 && *a_mean < 0.5 * c_mean,
+        "tracking mean {a_mean} m on the autopilot's clock, {c_mean} m on the companion's"
+    );
+}

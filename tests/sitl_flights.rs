@@ -556,11 +556,11 @@ fn px4_drift_replan(test: &str) {
         .as_f64()
         .or(drift[0]["at_s"].as_f64())
         .unwrap();
-    // From the test's telemetry: when the vehicle first went beyond drift_m from the plan
-    // and stayed there up to the trigger.
+    // From the test's telemetry (on the clock the daemon flies on: PX4's own): when the
+    // vehicle first went beyond drift_m from the plan and stayed there up to the trigger.
     let epoch = fl.daemon.plan_epoch().expect("plan epoch");
     let mut since: Option<f64> = None;
-    for (t, p) in fl.link.positions() {
+    for (t, p) in fl.judged_positions() {
         let Some(pt) = t.checked_duration_since(epoch).map(|d| d.as_secs_f64()) else {
             continue;
         };
@@ -625,7 +625,7 @@ fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
     let at = fog["at_s"].as_f64().unwrap();
     let epoch = fl.daemon.plan_epoch().expect("plan epoch");
     let (mut dv, mut dp, mut n) = (0.0, 0.0, 0);
-    for (t, p) in fl.link.positions() {
+    for (t, p) in fl.judged_positions() {
         if t < t_sent {
             continue;
         }

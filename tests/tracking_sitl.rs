@@ -169,6 +169,8 @@ fn sitl_px4_guided_clamped_tracking() {
             "--status-json",
             "--start-timeout-s",
             "90",
+            "--clock",
+            Stack::Px4.daemon_clock(),
         ],
         sitl.dir(),
     );
@@ -184,8 +186,15 @@ fn sitl_px4_guided_clamped_tracking() {
             daemon.explain()
         )
     });
-    let tr = tracking(&plan, epoch, &link.positions(), 0.0, plan.end_s())
-        .unwrap_or_else(|| panic!("{test}: no positions\n{}", daemon.explain()));
+    // On the vehicle's clock, the one the daemon flies on (`--clock autopilot`).
+    let tr = tracking(
+        &plan,
+        epoch,
+        &link.positions_on_vehicle_clock(epoch),
+        0.0,
+        plan.end_s(),
+    )
+    .unwrap_or_else(|| panic!("{test}: no positions\n{}", daemon.explain()));
     println!(
         "TRACKING autopilot=px4 mode=guided mission=daemon-short-clamped v_max={:.2} a_max={:.2} mean_m={:.2} max_m={:.2} samples={} clock_factor={:?} clamp={changes:?}",
         m2.vehicle.v_max_mps, m2.vehicle.a_max_mps2, tr.mean_m, tr.max_m, tr.samples, link.clock_factor()

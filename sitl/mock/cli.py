@@ -75,6 +75,10 @@ def parse_args(argv):
                    help='NAMED_VALUE_FLOAT schedule "T:NAME=VALUE,...", T seconds after start; '
                         "the latest value of each name is repeated at 1 Hz")
     p.add_argument("--sim-hz", type=float, default=20.0, help="physics rate (default 20 Hz)")
+    p.add_argument("--clock-rate", type=float, default=1.0, metavar="R",
+                   help="the vehicle's own clock (time_boot_ms) and its physics run at R times "
+                        "the wall clock, as PX4 SIH's lockstep clock does on a loaded machine "
+                        "(0.87-0.99 seen; default 1)")
     p.add_argument("--blackout", default="",
                    help='link outages "T0:T1,..." in seconds after start: every datagram in '
                         "both directions is dropped during [T0, T1)")
@@ -121,6 +125,8 @@ def parse_args(argv):
         parse_param_overrides(a.param, a.personality == "ardupilot")
     except ValueError as e:
         p.error(str(e))
+    if not 0.1 <= a.clock_rate <= 1.0:
+        p.error("--clock-rate must be within 0.1..1")
     if a.v_max <= 0 or a.a_max <= 0 or a.sim_hz <= 0:
         p.error("--v-max, --a-max and --sim-hz must be > 0")
     if not (1 <= a.sysid <= 255 and 0 <= a.compid <= 255):

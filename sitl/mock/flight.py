@@ -313,7 +313,8 @@ class FlightModel:
 
     def sim_step_physics(self):
         t = now()
-        dt = min(max(t - self.last_sim, 0.0), 0.2)
+        # --clock-rate: the physics advances on the vehicle's clock (PX4 SIH lockstep).
+        dt = min(max(t - self.last_sim, 0.0), 0.2) * self.a.clock_rate
         self.last_sim = t
         if dt <= 0:
             return

@@ -105,7 +105,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
                     z=f32(self.geo.alt))
 
     def boot_ms(self):
-        return int(max(0.0, now() - self.boot_t) * 1000) & 0xFFFFFFFF
+        return int(max(0.0, now() - self.boot_t) * self.a.clock_rate * 1000) & 0xFFFFFFFF
 
     def run(self):
         sys.stdout.write("READY\n")

@@ -4,6 +4,7 @@
 use anyhow::Context as _;
 use skyrelay::autopilot::Autopilot;
 use skyrelay::config::Mission;
+use skyrelay::daemon::clock::ClockSource;
 use skyrelay::daemon::pulse::Pulse;
 use skyrelay::daemon::status::Outcome;
 use skyrelay::daemon::{shutdown, DaemonError, LimitsPolicy, RunConfig, RunMode, StatusLine};
@@ -71,6 +72,11 @@ pub struct Args {
     /// legs are modelled with its kinematics instead of the autopilot's defaults.
     #[arg(long, value_name = "FILE", requires = "dry_run")]
     pub params: Option<PathBuf>,
+    /// The clock the plan is flown on: the companion computer's (default) or the autopilot's
+    /// own boot clock (time_boot_ms of its GLOBAL_POSITION_INT), for a simulator that keeps its
+    /// own clock (PX4 SIH runs in lockstep, at 0.87-0.99 of the wall on a loaded machine).
+    #[arg(long, value_enum, default_value = "companion")]
+    pub clock: Clock,
     /// Seconds to wait for the vehicle's HEARTBEAT.
     #[arg(long, default_value_t = 30.0)]
     pub heartbeat_timeout_s: f64,
@@ -93,6 +99,24 @@ impl From<Mode> for RunMode {
         match m {
             Mode::Mission => RunMode::Mission,
             Mode::Guided => RunMode::Guided,
+        }
+    }
+}
+
+/// `--clock`: the CLI's names for [`ClockSource`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Clock {
+    /// The companion computer's monotonic clock.
+    Companion,
+    /// The autopilot's boot clock, estimated from its GLOBAL_POSITION_INT time_boot_ms.
+    Autopilot,
+}
+
+impl From<Clock> for ClockSource {
+    fn from(c: Clock) -> ClockSource {
+        match c {
+            Clock::Companion => ClockSource::Companion,
+            Clock::Autopilot => ClockSource::Autopilot,
         }
     }
 }
@@ -264,6 +288,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     cfg.arm = args.arm;
     cfg.status_json = args.status_json;
     cfg.limits = args.vehicle_limits.into();
+    cfg.clock = args.clock.into();
     // The flight record (flight.json, flight.svg) goes to --out.
     cfg.record_dir = Some(args.out.clone());
     cfg.estimates = args
@@ -331,11 +356,15 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     notify_logged(notifier.stopping());
     println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
     eprintln!(
-        "skyrelay run: {:?} after {:.1} s ({} mode): {} re-plan(s), {} failed re-plan(s), \
+        "skyrelay run: {:?} after {:.1} s ({} mode{}): {} re-plan(s), {} failed re-plan(s), \
          {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es){}{}",
         summary.outcome,
         summary.flown_s,
         summary.mode,
+        match summary.clock_rate {
+            Some(r) => format!(", on the autopilot's clock at {r:.3} of the wall"),
+            None => String::new(),
+        },
         summary.replans.len(),
         summary.replan_failures,
         summary.upload_failures,

@@ -104,6 +104,8 @@ impl Flight {
         RunSummary {
             outcome,
             mode: self.cfg.mode.as_str(),
+            clock: self.cfg.clock.as_str(),
+            clock_rate: self.clock.rate(),
             flown_s: self.flown_s,
             replans: self.records.clone(),
             replan_failures: self.replan_failures,

@@ -3,6 +3,7 @@
 //! authority is lost.
 
 use super::authority::{Authority, Lost};
+use super::clock::PlanClock;
 use super::estimates::{self, Estimate, EstimateKind};
 use super::policy::Policy;
 use super::replan::{tracking_error_m, ActivePlan};
@@ -46,15 +47,6 @@ pub(super) struct Measured {
     pub at: Instant,
 }
 
-/// Seconds since `epoch`, negative while it is still ahead.
-pub(crate) fn clock_reading(epoch: Instant) -> f64 {
-    let now = Instant::now();
-    match now.checked_duration_since(epoch) {
-        Some(d) => d.as_secs_f64(),
-        None => -(epoch - now).as_secs_f64(),
-    }
-}
-
 /// Everything the loop owns.
 pub(super) struct Flight {
     pub cfg: RunConfig,
@@ -71,7 +63,9 @@ pub(super) struct Flight {
     pub home: Option<Geodetic>,
     /// What every plan is checked against before it is flown (vehicle limits, home).
     pub checks: wiring::PlanChecks,
-    /// Instant of mission time 0 (None until the flight starts).
+    /// The clock the plan is flown on; `epoch` and `stream_epoch` are its instants.
+    pub(crate) clock: Arc<PlanClock>,
+    /// Instant of mission time 0 on `clock` (None until the flight starts).
     pub epoch: Option<Instant>,
     pub(crate) stream_epoch: Instant,
     /// NED position of the vehicle's LOCAL_NED origin relative to S (guided mode).
@@ -157,7 +151,11 @@ impl Flight {
         let lead = (1.5 * initial_solve_s + 0.3).clamp(MIN_LEAD_S, MAX_LEAD_S);
         let recorder = crate::record::FlightRecorder::new(&cfg.mission);
         let estimate_store = estimates::EstimateStore::for_mission(&cfg.mission);
+        let clock = Arc::new(PlanClock::new(cfg.clock, &link));
+        tracing::info!(clock = cfg.clock.as_str(), "plan clock");
         Flight {
+            stream_epoch: clock.now(),
+            clock,
             cfg,
             link,
             target,
@@ -169,7 +167,6 @@ impl Flight {
             home: None,
             checks: wiring::PlanChecks::default(),
             epoch: None,
-            stream_epoch: Instant::now(),
             origin_ned: [0.0; 3],
             measured: None,
             last_global: None,
@@ -212,7 +209,7 @@ impl Flight {
 
     /// The plan's clock, seconds (negative before its epoch: a mission's clock delay).
     pub fn tau(&self) -> Option<f64> {
-        self.epoch.map(clock_reading)
+        self.epoch.map(|e| self.clock.reading(e))
     }
 
     pub(crate) fn set_state(&mut self, s: FlightState) {
@@ -461,7 +458,7 @@ impl Flight {
                             tracing::error!(tau, "horizon end with the HEARTBEAT still lost");
                             return Outcome::HeartbeatLost;
                         }
-                        tracing::info!(tau, "horizon end");
+                        tracing::info!(tau, clock_rate = self.clock.rate(), "horizon end");
                         return Outcome::HorizonEnd;
                     }
                     self.on_tick(tau);

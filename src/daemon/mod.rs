@@ -14,11 +14,13 @@
 //!   typed errors carrying what the vehicle now holds;
 //! - `stream`: the guided-mode setpoint source (plan, switch, brake, hold);
 //! - [`authority`]: who controls the vehicle (pure); `policy`: when to re-plan (pure);
+//!   [`clock`]: which clock the plan is flown on (companion or autopilot);
 //!   [`replan`]: the plan clock, tracking error and the re-plan Mission (pure);
 //!   [`estimates`]: link estimates; [`status`]: status lines and the summary;
 //!   [`wiring`]: the daemon's calls into the mission builder and the mission protocol.
 
 pub mod authority;
+pub mod clock;
 pub mod error;
 pub mod estimates;
 mod finish;
@@ -120,6 +122,8 @@ pub struct RunConfig {
     /// Beaten by the control loop on every tick, with a one-line state each second (the
     /// binary's systemd watchdog reads it).
     pub pulse: std::sync::Arc<pulse::Pulse>,
+    /// The clock the plan is flown on (default: the companion computer's).
+    pub clock: clock::ClockSource,
 }
 
 impl std::fmt::Debug for RunConfig {
@@ -149,6 +153,7 @@ impl RunConfig {
             record_dir: None,
             limits: LimitsPolicy::Refuse,
             pulse: Default::default(),
+            clock: clock::ClockSource::Companion,
         }
     }
 }
@@ -157,12 +162,13 @@ impl RunConfig {
 /// A shutdown during any step (connect, planning, upload, arming, flight) ends the run with
 /// outcome `Signal` and a summary; errors before the flight starts are `Err`.
 pub async fn run(cfg: RunConfig, mut shutdown: Shutdown) -> Result<RunSummary, DaemonError> {
-    let mode = cfg.mode;
+    let (mode, clock) = (cfg.mode, cfg.clock);
     let Some(started) = shutdown.or_cancel(startup::start(cfg)).await else {
         tracing::info!("signal received during start-up: stopping (nothing was commanded)");
         return Ok(RunSummary::not_flown(
             status::Outcome::Signal,
             mode.as_str(),
+            clock.as_str(),
         ));
     };
     let (mut f, mut rx, mut est_rx) = started?;

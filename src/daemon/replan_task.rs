@@ -298,6 +298,7 @@ impl Flight {
         let mission_mode = self.cfg.mode == RunMode::Mission;
         let generation = self.active.generation + 1;
         let epoch = self.epoch;
+        let clock = self.clock.clone();
         let started = Instant::now();
         let prev = self.active.plan.clone();
         // The new plan's slot 0 on the flying plan's clock.
@@ -354,7 +355,7 @@ impl Flight {
                 let up = wiring::upload(&link, &items, false)
                     .await
                     .map_err(ReplanError::Upload)?;
-                let now = epoch.map_or(start.tau_s, super::flight::clock_reading);
+                let now = epoch.map_or(start.tau_s, |e| clock.reading(e));
                 let seq = items.item_to_fly_next(now);
                 wiring::set_current(&link, seq)
                     .await

@@ -129,6 +129,10 @@ pub struct ReplanRecord {
 pub struct RunSummary {
     pub outcome: Outcome,
     pub mode: &'static str,
+    /// The clock the plan was flown on (`companion` or `autopilot`) and, on the autopilot's,
+    /// its rate against the wall as last fitted.
+    pub clock: &'static str,
+    pub clock_rate: Option<f64>,
     pub flown_s: f64,
     pub replans: Vec<ReplanRecord>,
     pub replan_failures: u32,
@@ -164,10 +168,16 @@ pub struct RunSummary {
 
 impl RunSummary {
     /// The summary of a run that ended before its flight started (nothing was flown).
-    pub(crate) fn not_flown(outcome: Outcome, mode: &'static str) -> RunSummary {
+    pub(crate) fn not_flown(
+        outcome: Outcome,
+        mode: &'static str,
+        clock: &'static str,
+    ) -> RunSummary {
         RunSummary {
             outcome,
             mode,
+            clock,
+            clock_rate: None,
             flown_s: 0.0,
             replans: vec![],
             replan_failures: 0,

@@ -12,7 +12,6 @@ use crate::mission::setpoints::feed_forward_accel;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::watch;
-use tokio::time::Instant;
 
 /// Longest brake after the plan's end that the stop waits for.
 const MAX_BRAKE_WAIT: Duration = Duration::from_secs(30);
@@ -139,11 +138,13 @@ impl Flight {
             t.abort();
         }
         let (tx, rx) = watch::channel(source);
-        self.stream_epoch = Instant::now();
+        self.stream_epoch = self.clock.now();
+        let clock = self.clock.clone();
         self.stream_task = Some(tokio::spawn(guided::stream_setpoints(
             self.link.clone(),
             self.cfg.mission.mission.setpoint_hz,
             self.stream_epoch,
+            Arc::new(move || clock.now()),
             rx,
             self.stream_stats.clone(),
         )));

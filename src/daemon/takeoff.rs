@@ -195,7 +195,7 @@ impl Flight {
                 );
             }
         };
-        let now = Instant::now();
+        let now = self.clock.now();
         self.epoch = Some(if clock_ran_s >= 0.0 {
             now.checked_sub(Duration::from_secs_f64(clock_ran_s))
                 .unwrap_or(now)

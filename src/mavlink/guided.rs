@@ -389,10 +389,13 @@ pub(crate) struct StreamStats {
 /// Streams SET_POSITION_TARGET_LOCAL_NED at `hz` from whatever source `source` holds at each
 /// tick (swapping the source switches plans at the next setpoint). Ends when the source's
 /// sender is dropped. A non-finite setpoint is never sent (the previous one is repeated).
+/// The stream clock is `now()` − `epoch` (the caller's clock: the wall, or a virtual clock
+/// that follows the autopilot's); the ticks are on the wall.
 pub(crate) async fn stream_setpoints(
     link: Link,
     hz: f64,
     epoch: tokio::time::Instant,
+    now: Arc<dyn Fn() -> tokio::time::Instant + Send + Sync>,
     mut source: watch::Receiver<SetpointSource>,
     stats: Arc<StreamStats>,
 ) {
@@ -408,8 +411,7 @@ pub(crate) async fn stream_setpoints(
         if source.has_changed().is_err() {
             return; // sender dropped
         }
-        let now = tokio::time::Instant::now();
-        let t = now.duration_since(epoch).as_secs_f64();
+        let t = now().saturating_duration_since(epoch).as_secs_f64();
         let f = source.borrow_and_update().clone();
         let mut sp = f(t);
         if !sp.is_finite() {

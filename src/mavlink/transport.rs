@@ -18,6 +18,7 @@
 
 mod io;
 
+use super::boot_clock::BootClock;
 use ::mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
 };
@@ -273,6 +274,7 @@ impl Link {
             tx,
             target,
             last_heartbeat: std::sync::Mutex::new(None),
+            boot_clock: std::sync::Mutex::new(BootClock::new()),
             closed,
             counters: Counters::default(),
             config,
@@ -301,6 +303,14 @@ impl Link {
     /// The target if known (discovered from its HEARTBEAT).
     pub fn target(&self) -> Option<Target> {
         *self.inner.target.borrow()
+    }
+
+    /// The target's boot clock (its GLOBAL_POSITION_INT time_boot_ms against their arrival,
+    /// see [`BootClock`]) at `at`: (seconds, rate against the wall, reboot generation);
+    /// `None` before the first GLOBAL_POSITION_INT.
+    pub(crate) fn target_boot_clock(&self, at: Instant) -> Option<(f64, f64, u64)> {
+        let c = self.inner.boot_clock.lock().ok()?;
+        Some((c.read(at)?, c.rate()?, c.generation()))
     }
 
     /// When the target's last HEARTBEAT arrived.

@@ -67,6 +67,17 @@ pub enum Stack {
 }
 
 impl Stack {
+    /// The daemon's `--clock` for this stack: PX4 SIH keeps its own lockstep clock (0.87–0.99
+    /// of the wall on a loaded machine), so the plan is flown on the autopilot's clock there;
+    /// ArduCopter SITL runs on the wall (`--speedup 1`) and flies on the default, the
+    /// companion's.
+    pub fn daemon_clock(self) -> &'static str {
+        match self {
+            Stack::ArduCopter => "companion",
+            Stack::Px4 => "autopilot",
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Stack::ArduCopter => "arducopter",
@@ -1993,6 +2004,8 @@ impl Flight {
             "--status-json",
             "--start-timeout-s",
             "90",
+            "--clock",
+            stack.daemon_clock(),
         ];
         if start == Start::Arm {
             args.push("--arm");
@@ -2141,6 +2154,24 @@ impl Flight {
         Some((late, delay))
     }
 
+    /// Whether the flight is judged on the vehicle's own clock: an uploaded mission is flown
+    /// on it, and so is a setpoint stream when the daemon runs on the autopilot's clock
+    /// (`--clock autopilot`, [`Stack::daemon_clock`]); otherwise on the wall (arrival).
+    pub fn judged_on_vehicle_clock(&self) -> bool {
+        self.mode == FlyMode::Mission || self.stack.daemon_clock() == "autopilot"
+    }
+
+    /// The judge link's positions stamped on the clock the flight is judged on
+    /// ([`Flight::judged_on_vehicle_clock`]; anchored at the plan's epoch).
+    pub fn judged_positions(&self) -> Vec<(Instant, [f64; 3])> {
+        match self.daemon.plan_epoch() {
+            Some(epoch) if self.judged_on_vehicle_clock() => {
+                self.link.positions_on_vehicle_clock(epoch)
+            }
+            _ => self.link.positions(),
+        }
+    }
+
     /// Tracking from the test's telemetry over the first plan (to `to_s` or its end).
     pub fn tracking(&self, to_s: f64) -> Option<Tracking> {
         let epoch = self.daemon.plan_epoch()?;
@@ -2168,10 +2199,7 @@ impl Flight {
 
     pub fn print_tracking(&self, tr: &Option<Tracking>, summary: &Value) {
         if let (Some(epoch), Some(t)) = (self.daemon.plan_epoch(), tr) {
-            let positions = match self.mode {
-                FlyMode::Mission => self.link.positions_on_vehicle_clock(epoch),
-                FlyMode::Guided => self.link.positions(),
-            };
+            let positions = self.judged_positions();
             let prof: Vec<String> = lag_profile(&self.plan, epoch, &positions, t.to_s)
                 .iter()
                 .map(|(t, lag, off)| format!("{t:.0}:{lag:.2}s/{off:.1}m"))
@@ -2369,14 +2397,16 @@ pub fn judge_flight(mut fl: Flight) {
         peak_at.saturating_duration_since(e).as_secs_f64()
     });
     // Mission mode is judged on the vehicle's own clock: an uploaded mission is flown on it,
-    // and PX4's lockstep SIH runs at 0.99 of the wall clock on a loaded machine (0.4 s over
-    // the 40 s flight: 3 m at 7.5 m/s), which a real vehicle does not. Guided mode is judged
-    // on the wall clock the daemon streams on. Both are printed (SITL-TRACKING).
-    let judged = match mode {
-        FlyMode::Mission => fl
-            .tracking_on_vehicle_clock(tr.to_s)
-            .unwrap_or_else(|| panic!("{test}: no vehicle-clock samples\n{}", fl.explain())),
-        FlyMode::Guided => tr,
+    // and PX4's lockstep SIH runs at 0.87-0.99 of the wall clock on a loaded machine (0.4 s
+    // over the 40 s flight at 0.99: 3 m at 7.5 m/s), which a real vehicle does not. Guided
+    // mode is judged on the clock the daemon streams on: PX4's (`--clock autopilot`), the
+    // wall on ArduCopter. Both are printed (SITL-TRACKING).
+    let vclock = fl.judged_on_vehicle_clock();
+    let judged = if vclock {
+        fl.tracking_on_vehicle_clock(tr.to_s)
+            .unwrap_or_else(|| panic!("{test}: no vehicle-clock samples\n{}", fl.explain()))
+    } else {
+        tr
     };
     println!(
         "SITL-FLIGHT stack={} mode={} start={} track_mean_m={:.2} track_max_m={:.2} \
@@ -2405,10 +2435,7 @@ pub fn judge_flight(mut fl: Flight) {
         restarts.len(),
         judged.mean_m,
         judged.max_m,
-        match mode {
-            FlyMode::Mission => "vehicle_clock",
-            FlyMode::Guided => "wall_clock",
-        },
+        if vclock { "vehicle_clock" } else { "wall_clock" },
         peak / v_max,
         sc.tlog.display(),
         sc.epoch_in_tlog_s
@@ -2603,12 +2630,13 @@ impl Flight {
     /// Records the judge link's telemetry as a tlog and scores it against the mission with
     /// `skyrelay::record::score_file`, slot 0 at the plan's epoch (status lines). None when
     /// the flight has no epoch or fix. Mission mode is stamped and scored on the vehicle's
-    /// own clock (as its tracking: see `matrix_flight`), guided mode on arrival.
+    /// own clock (as its tracking: see `matrix_flight`), and so is guided mode on the
+    /// autopilot's clock ([`Flight::judged_on_vehicle_clock`]); guided mode otherwise on arrival.
     pub fn judged_score(&self) -> Result<JudgedScore, String> {
         use skyrelay::record::{score_file, StartTime, TrackFormat};
         let path = tlog_dir().join(format!("{}.tlog", self.test));
         let epoch = self.daemon.plan_epoch().ok_or("no plan epoch")?;
-        let clock = (self.mode == FlyMode::Mission).then_some(epoch);
+        let clock = self.judged_on_vehicle_clock().then_some(epoch);
         let first = self
             .link
             .write_tlog(&path, clock)

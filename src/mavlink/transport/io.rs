@@ -3,6 +3,7 @@
 //! decoding, target filter, reply address) before it is published to the subscribers.
 
 use super::{is_autopilot_heartbeat, LinkConfig, LinkError, Received, Target, CONNECT_TIMEOUT};
+use crate::mavlink::boot_clock::BootClock;
 use ::mavlink::dialects::common::{
     MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
@@ -51,6 +52,8 @@ pub(super) struct Inner {
     pub(super) tx: broadcast::Sender<Received>,
     pub(super) target: watch::Sender<Option<Target>>,
     pub(super) last_heartbeat: std::sync::Mutex<Option<Instant>>,
+    /// The target's boot clock, from its GLOBAL_POSITION_INT time_boot_ms at arrival.
+    pub(super) boot_clock: std::sync::Mutex<BootClock>,
     pub(super) closed: watch::Sender<Option<String>>,
     pub(super) counters: Counters,
 }
@@ -304,6 +307,13 @@ fn handle_frame(
     if header.component_id == target.component && matches!(msg, MavMessage::HEARTBEAT(_)) {
         if let Ok(mut g) = inner.last_heartbeat.lock() {
             *g = Some(Instant::now());
+        }
+    }
+    if header.component_id == target.component {
+        if let MavMessage::GLOBAL_POSITION_INT(g) = &msg {
+            if let Ok(mut c) = inner.boot_clock.lock() {
+                c.observe(Instant::now(), g.time_boot_ms);
+            }
         }
     }
     c.received.fetch_add(1, Ordering::Relaxed);
