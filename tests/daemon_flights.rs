@@ -740,7 +740,7 @@ fn px4_mission_pacing_keeps_a_slow_vehicle_on_the_plans_clock() {
 /// flies the plan on the vehicle's clock (the horizon ends after 40 / 0.8 = 50 s of wall, the
 /// summary's fitted `clock_rate` is 0.8) and tracks it as on a vehicle at the wall's rate; on the companion's
 /// clock the same stream asks the vehicle for 1.25 × the plan's speeds on its own clock and
-/// it falls behind.
+/// it falls behind, and the daemon warns that the autopilot's clock runs at 0.8 of its own.
 #[test]
 fn guided_on_the_autopilots_clock_follows_a_simulator_that_runs_slow() {
     // Both flights at once (each on its own mock): about a minute of wall.
@@ -775,10 +775,12 @@ fn guided_on_the_autopilots_clock_follows_a_simulator_that_runs_slow() {
                         "CLOCK {clock}: {flying} flying status lines, tracking mean {mean:.2} m"
                     );
                     assert_eq!(fl.summary["clock"], clock, "{}", fl.summary);
+                    let warned = fl.out.stderr.contains("the autopilot's clock runs at 0.8");
                     (
                         flying,
                         mean,
                         fl.summary["clock_rate"].as_f64(),
+                        warned,
                         fl.explain(&mock),
                     )
                 })
@@ -788,8 +790,10 @@ fn guided_on_the_autopilots_clock_follows_a_simulator_that_runs_slow() {
             .map(|h| h.join().expect("flight thread"))
             .collect()
     });
-    let (a_wall, a_mean, a_rate, a_explain) = &runs[0];
-    let (c_wall, c_mean, c_rate, _) = &runs[1];
+    let (a_wall, a_mean, a_rate, a_warned, a_explain) = &runs[0];
+    let (c_wall, c_mean, c_rate, c_warned, c_explain) = &runs[1];
+    // On the companion's clock the daemon says the vehicle's clock is off and what to use.
+    assert!(*c_warned && !*a_warned, "slow clock warning\n{c_explain}");
     let rate = a_rate.expect("clock_rate in the summary");
     assert!((rate - 0.8).abs() < 0.01, "fitted rate {rate}\n{a_explain}");
     assert!(c_rate.is_none(), "the companion's clock has no fitted rate");

@@ -44,8 +44,23 @@ impl ClockSource {
 
 /// The plan's clock (see the module docs).
 pub struct PlanClock {
+    /// The link whose autopilot's clock the plan follows (`None`: the companion's).
     source: Option<Link>,
+    /// The link, for the autopilot clock's rate whichever clock the plan follows.
+    link: Option<Link>,
     state: Mutex<Virtual>,
+}
+
+/// On the companion's clock, an autopilot clock this far from the wall's rate is worth a
+/// warning: a lockstep simulator (PX4 SIH at 0.967 put guided flights 3 % behind). ArduCopter
+/// SITL read 1.000; through 50 ms of radio jitter the 5 s fit should spread by about 0.5 %
+/// (estimated, not measured).
+pub const RATE_WARNING: f64 = 0.02;
+
+/// Whether a fitted autopilot clock rate calls for [`PlanClock::slow_autopilot_clock`]'s
+/// warning.
+pub fn rate_is_off(rate: f64) -> bool {
+    (rate - 1.0).abs() > RATE_WARNING
 }
 
 /// The virtual clock of [`ClockSource::Autopilot`].
@@ -92,6 +107,7 @@ impl PlanClock {
     pub fn new(source: ClockSource, link: &Link) -> Self {
         PlanClock {
             source: (source == ClockSource::Autopilot).then(|| link.clone()),
+            link: Some(link.clone()),
             state: Mutex::new(Virtual::default()),
         }
     }
@@ -100,6 +116,7 @@ impl PlanClock {
     pub fn companion() -> Self {
         PlanClock {
             source: None,
+            link: None,
             state: Mutex::new(Virtual::default()),
         }
     }
@@ -131,9 +148,23 @@ impl PlanClock {
     /// The autopilot's boot clock rate against the wall, as last fitted (`None` on the
     /// companion's clock or before the first GLOBAL_POSITION_INT).
     pub fn rate(&self) -> Option<f64> {
-        let link = self.source.as_ref()?;
+        self.source.as_ref()?;
+        self.autopilot_rate()
+    }
+
+    fn autopilot_rate(&self) -> Option<f64> {
+        let link = self.link.as_ref()?;
         link.target_boot_clock(std::time::Instant::now())
             .map(|(_, r, _)| r)
+    }
+
+    /// On the companion's clock: the autopilot clock's fitted rate when it is off the wall's
+    /// by more than [`RATE_WARNING`] (`None` otherwise, and always on the autopilot's clock).
+    pub fn slow_autopilot_clock(&self) -> Option<f64> {
+        if self.source.is_some() {
+            return None;
+        }
+        self.autopilot_rate().filter(|r| rate_is_off(*r))
     }
 }
 
@@ -183,12 +214,18 @@ mod tests {
     }
 
     #[test]
+    fn a_rate_two_percent_off_the_wall_is_worth_a_warning() {
+        assert!(rate_is_off(0.967) && rate_is_off(0.8) && rate_is_off(1.03));
+        assert!(!rate_is_off(1.0) && !rate_is_off(0.985) && !rate_is_off(1.015));
+    }
+
+    #[test]
     fn the_companion_clock_is_the_wall() {
         let c = PlanClock::companion();
         let before = Instant::now();
         let n = c.now();
         assert!(n >= before && n <= Instant::now());
-        assert!(c.rate().is_none());
+        assert!(c.rate().is_none() && c.slow_autopilot_clock().is_none());
         assert!(c.reading(before) >= 0.0);
         assert!(c.reading(Instant::now() + Duration::from_secs(5)) < -4.0);
     }

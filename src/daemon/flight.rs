@@ -36,6 +36,8 @@ pub(super) const MIN_LEAD_S: f64 = 0.3;
 pub(super) const MAX_LEAD_S: f64 = 8.0;
 /// Control-loop tick.
 const TICK: Duration = Duration::from_millis(100);
+/// Plan seconds before the autopilot clock's rate is judged for the warning (the fit spans 5 s).
+const CLOCK_WARNING_AFTER_S: f64 = 6.0;
 
 /// The vehicle's latest measured state in the plan's local frame.
 #[derive(Debug, Clone, Copy)]
@@ -65,6 +67,8 @@ pub(super) struct Flight {
     pub checks: wiring::PlanChecks,
     /// The clock the plan is flown on; `epoch` and `stream_epoch` are its instants.
     pub(crate) clock: Arc<PlanClock>,
+    /// Whether the slow autopilot clock was warned about.
+    clock_warned: bool,
     /// Instant of mission time 0 on `clock` (None until the flight starts).
     pub epoch: Option<Instant>,
     pub(crate) stream_epoch: Instant,
@@ -156,6 +160,7 @@ impl Flight {
         Flight {
             stream_epoch: clock.now(),
             clock,
+            clock_warned: false,
             cfg,
             link,
             target,
@@ -472,6 +477,25 @@ impl Flight {
     }
 
     /// One control tick at mission time `tau`: plan switch, heartbeat watch, drift, re-plan.
+    /// Once a flight, on the companion's clock: the autopilot's clock runs off the wall's
+    /// rate (a lockstep simulator), so the plan's speeds are not the vehicle's.
+    fn warn_slow_autopilot_clock(&mut self, tau: f64) {
+        if self.clock_warned || tau < CLOCK_WARNING_AFTER_S {
+            return;
+        }
+        if let Some(rate) = self.clock.slow_autopilot_clock() {
+            self.clock_warned = true;
+            tracing::warn!(
+                rate,
+                "the autopilot's clock runs at {rate:.3} of the companion's (a simulator with \
+                 its own clock?): the plan is flown on the companion's clock, so the vehicle is \
+                 asked for {:.0} % of the plan's speeds on its own; --clock autopilot flies it \
+                 on the vehicle's",
+                100.0 / rate
+            );
+        }
+    }
+
     fn on_tick(&mut self, tau: f64) {
         if let Some(p) = self.pending.clone() {
             if tau >= p.t0_s {
@@ -489,6 +513,7 @@ impl Flight {
             self.policy.request_resume();
         }
         self.expire_estimates();
+        self.warn_slow_autopilot_clock(tau);
         if self.holding {
             return;
         }
