@@ -44,9 +44,9 @@ impl ClockSource {
 
 /// The plan's clock (see the module docs).
 pub struct PlanClock {
-    /// The link whose autopilot's clock the plan follows (`None`: the companion's).
-    source: Option<Link>,
-    /// The link, for the autopilot clock's rate whichever clock the plan follows.
+    source: ClockSource,
+    /// The link whose autopilot's clock is read: followed on [`ClockSource::Autopilot`], only
+    /// watched for [`PlanClock::slow_autopilot_clock`] on the companion's.
     link: Option<Link>,
     state: Mutex<Virtual>,
 }
@@ -106,17 +106,8 @@ impl PlanClock {
     /// A clock of `source`; `link` is read for the autopilot's clock.
     pub fn new(source: ClockSource, link: &Link) -> Self {
         PlanClock {
-            source: (source == ClockSource::Autopilot).then(|| link.clone()),
+            source,
             link: Some(link.clone()),
-            state: Mutex::new(Virtual::default()),
-        }
-    }
-
-    /// The companion computer's clock, for flights that never read an autopilot's.
-    pub fn companion() -> Self {
-        PlanClock {
-            source: None,
-            link: None,
             state: Mutex::new(Virtual::default()),
         }
     }
@@ -124,7 +115,7 @@ impl PlanClock {
     /// Now on this clock.
     pub fn now(&self) -> Instant {
         let wall = Instant::now();
-        let Some(link) = &self.source else {
+        let (ClockSource::Autopilot, Some(link)) = (self.source, &self.link) else {
             return wall;
         };
         let boot = link
@@ -148,8 +139,9 @@ impl PlanClock {
     /// The autopilot's boot clock rate against the wall, as last fitted (`None` on the
     /// companion's clock or before the first GLOBAL_POSITION_INT).
     pub fn rate(&self) -> Option<f64> {
-        self.source.as_ref()?;
-        self.autopilot_rate()
+        (self.source == ClockSource::Autopilot)
+            .then(|| self.autopilot_rate())
+            .flatten()
     }
 
     fn autopilot_rate(&self) -> Option<f64> {
@@ -161,10 +153,9 @@ impl PlanClock {
     /// On the companion's clock: the autopilot clock's fitted rate when it is off the wall's
     /// by more than [`RATE_WARNING`] (`None` otherwise, and always on the autopilot's clock).
     pub fn slow_autopilot_clock(&self) -> Option<f64> {
-        if self.source.is_some() {
-            return None;
-        }
-        self.autopilot_rate().filter(|r| rate_is_off(*r))
+        (self.source == ClockSource::Companion)
+            .then(|| self.autopilot_rate().filter(|r| rate_is_off(*r)))
+            .flatten()
     }
 }
 
@@ -221,7 +212,12 @@ mod tests {
 
     #[test]
     fn the_companion_clock_is_the_wall() {
-        let c = PlanClock::companion();
+        // The companion's clock with no autopilot heard.
+        let c = PlanClock {
+            source: ClockSource::Companion,
+            link: None,
+            state: Mutex::new(Virtual::default()),
+        };
         let before = Instant::now();
         let n = c.now();
         assert!(n >= before && n <= Instant::now());
