@@ -242,6 +242,37 @@ mod tests {
     }
 
     #[test]
+    fn a_radio_links_jitter_moves_the_fitted_rate_by_under_one_per_cent() {
+        // A real autopilot (rate 1) behind a telemetry radio: GLOBAL_POSITION_INT at 10 Hz,
+        // arrivals up to 50 ms late, and every 17th one 250 ms late (a retransmission burst).
+        // After the first 5 s the fitted rate stays within 0.85 % of 1 (0.9915–1.0045 over the
+        // 115 s, 5th–95th percentile 0.9929–1.0038) and the estimate within 40 ms of the
+        // truth (the README's "Flying" figures): a radio link is what the companion's clock,
+        // the default, is for.
+        let t0 = Instant::now();
+        let mut c = BootClock::new();
+        let (mut worst_rate, mut worst_lag) = (0.0f64, 0.0f64);
+        for k in 0..1200u32 {
+            let wall = k as f64 * 0.1;
+            let delay = jitter(k, 0.05) + if k % 17 == 5 { 0.25 } else { 0.0 };
+            c.observe(
+                at(t0, wall + delay),
+                (7000.0 + 1000.0 * wall).round() as u32,
+            );
+            if wall >= 5.0 {
+                worst_rate = worst_rate.max((c.rate().unwrap() - 1.0).abs());
+                // Read between two samples, where a plan's setpoint would be taken.
+                let now = wall + 0.06;
+                let lag = 7.0 + now - c.read(at(t0, now)).unwrap();
+                worst_lag = worst_lag.max(lag.abs());
+            }
+        }
+        eprintln!("radio jitter: worst rate error {worst_rate:.5}, worst lag {worst_lag:.3} s");
+        assert!(worst_rate < 0.01, "rate off by {worst_rate}");
+        assert!(worst_lag < 0.06, "estimate {worst_lag} s off the truth");
+    }
+
+    #[test]
     fn a_stalled_simulator_stops_the_clock_and_the_clock_picks_up_after_it() {
         let t0 = Instant::now();
         let mut c = BootClock::new();
