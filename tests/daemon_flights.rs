@@ -622,7 +622,8 @@ fn unix_now() -> f64 {
 
 /// A pilot switches the mode `switch_s` after the mock started: the daemon must end with
 /// outcome pilot_took_over (exit 5) and send nothing but HEARTBEAT once it has seen the new
-/// mode (one HEARTBEAT period, 1 s, plus a tick of grace).
+/// mode: ArduPilot announces it at once (a HEARTBEAT within ms, as ArduCopter 4.5.7 SITL
+/// does), so 0.4 s of grace; PX4 in its next 1 Hz HEARTBEAT, so 1 s plus 0.6 s of grace.
 fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64) {
     let at = format!("{switch_s}:{pilot_mode}");
     let mock = Mock::start(&[
@@ -650,7 +651,8 @@ fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_
         "the takeover came before the flight: {s}"
     );
     assert!(fl.status.iter().any(|st| st["authority"] == "lost"));
-    let deadline = started + switch_s + 1.0 + 0.6;
+    let shown_within_s = if personality == "ardupilot" { 0.4 } else { 1.6 };
+    let deadline = started + switch_s + shown_within_s;
     let late: Vec<Value> = mock
         .log_messages()
         .into_iter()
@@ -667,7 +669,9 @@ fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_
 
 #[test]
 fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
-    assert_takeover("ardupilot", "guided", "5", 25.0);
+    // Half a HEARTBEAT period after the mock's 1 Hz schedule: only an announced mode reaches
+    // the daemon within 0.4 s.
+    assert_takeover("ardupilot", "guided", "5", 25.5);
 }
 
 #[test]

@@ -564,6 +564,56 @@ async fn px4_mock_boots_in_hold_and_refuses_what_px4_1_14_refuses() {
     assert_eq!(seq, Some(1));
 }
 
+/// Seconds from each COMMAND_ACK of six commanded mode changes, each sent 0.3 s after a
+/// HEARTBEAT, to the first HEARTBEAT in the new mode. `Gcs::command` reads up to the ACK, so
+/// a HEARTBEAT sent before its ACK is missed and the next one counts.
+async fn mode_shown_after_ack_s(g: &Gcs, modes: [(f32, f32, u32); 2]) -> Vec<f64> {
+    let mut out = Vec::new();
+    for i in 0..6 {
+        let (custom, sub, want) = modes[i % 2];
+        g.until(Duration::from_secs(3), |m| {
+            matches!(m, MavMessage::HEARTBEAT(_)).then_some(())
+        })
+        .await
+        .expect("a HEARTBEAT");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert_eq!(
+            g.set_mode(custom, sub).await,
+            Some(mav::MavResult::MAV_RESULT_ACCEPTED),
+            "mode {custom}/{sub}"
+        );
+        let acked = std::time::Instant::now();
+        g.until(Duration::from_secs(3), |m| match m {
+            MavMessage::HEARTBEAT(h) if h.custom_mode == want => Some(()),
+            _ => None,
+        })
+        .await
+        .unwrap_or_else(|| panic!("no HEARTBEAT in mode {want:#x}"));
+        out.push(acked.elapsed().as_secs_f64());
+    }
+    out
+}
+
+/// As measured on the SITL builds (session 22): ArduCopter 4.5.7 sends a HEARTBEAT on all its
+/// links within a few ms of every mode change, after the COMMAND_ACK (12 switches, 0.7–6.2 ms;
+/// another link saw them 0.6–6.4 ms after the command), so a pilot's takeover reaches the
+/// daemon at once; PX4 1.14 shows a new mode only in its next 1 Hz HEARTBEAT (0.20–0.91 s).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_announces_a_mode_change_at_once_and_px4_at_its_next_heartbeat() {
+    let ap = Mock::start(&["--personality", "ardupilot", "--duration", "60"]);
+    let px4 = Mock::start(&["--personality", "px4", "--duration", "60"]);
+    let (ga, gp) = (Gcs::connect(&ap).await, Gcs::connect(&px4).await);
+    // ArduCopter STABILIZE ↔ ALT_HOLD; PX4 POSCTL ↔ AUTO.LOITER.
+    let (a, p) = tokio::join!(
+        mode_shown_after_ack_s(&ga, [(2.0, 0.0, 2), (0.0, 0.0, 0)]),
+        mode_shown_after_ack_s(&gp, [(3.0, 0.0, 3 << 16), (4.0, 3.0, PX4_AUTO_LOITER)]),
+    );
+    eprintln!("mode shown after the ACK: ArduPilot {a:.3?} s, PX4 {p:.3?} s");
+    assert!(a.iter().all(|&s| s < 0.15), "ArduPilot: {a:?}");
+    // The switch went 0.3 s after a HEARTBEAT: PX4's next one is ≈ 0.7 s later.
+    assert!(p.iter().all(|&s| s > 0.3), "PX4: {p:?}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn px4_mock_disarms_a_vehicle_armed_and_not_flown() {
     // COM_DISARM_PRFLT: the SITL disarmed 11 s after arming in Hold.

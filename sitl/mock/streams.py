@@ -24,6 +24,7 @@ class Streams:
             if self.a.heartbeat_stop_after is not None and now() - self.t0 >= self.a.heartbeat_stop_after:
                 return
             self.send(self.heartbeat_msg(), addr)
+            self.hb_mode_sent = self.mode
         elif mid == 1:
             self.send(self.tx.sys_status_encode(0x20000F, 0x20000F, 0x20000F, 200, 12600, 1000, 90,
                                                 0, 0, 0, 0, 0, 0), addr)
@@ -61,6 +62,12 @@ class Streams:
 
     def streams(self):
         t = now()
+        # ArduCopter 4.5.7 announces every mode change at once with an extra HEARTBEAT on all
+        # its links (a few ms after the COMMAND_ACK when commanded; the 1 Hz schedule goes on
+        # unshifted), but not an arming or a disarm; PX4 1.14 shows either only in its next
+        # 1 Hz HEARTBEAT (both measured on the SITL builds, session 22).
+        if self.ap and self.hb_mode_sent not in (None, self.mode) and self.intervals.get(0) is not None:
+            self.send_stream(0)
         for mid, iv in self.intervals.items():
             if iv is None:
                 continue

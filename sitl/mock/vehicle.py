@@ -73,6 +73,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.armed = False
         # ArduCopter boots in STABILIZE, PX4 1.14 in AUTO.LOITER (Hold)
         self.mode = STABILIZE if self.ap else (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24)
+        self.hb_mode_sent = None  # the mode of the last HEARTBEAT sent (ArduPilot: see streams)
         self.behaviour = STABILIZE if self.ap else LOITER
         self.px4_int_mode = False  # PX4 requests with MISSION_REQUEST until a MISSION_ITEM_INT
         self.auto_armed = False  # ArduCopter: AUTO leaves the ground only after MISSION_START/takeoff
