@@ -13,7 +13,8 @@
 //!   planned_bps=… ratio=…`: tracking against the daemon's first plan (its dry run) from the
 //!   judge link, and the flown score (issue 13): the judge link's telemetry written as a
 //!   `.tlog` and scored with `skyrelay::record::score_file` against the mission.
-//! - Takeover (issue 10): mid-flight the test's link switches to a hold mode; the relay shows
+//! - Takeover (issue 10): mid-flight the test's link switches to a hold mode (DO_SET_MODE; on
+//!   ArduCopter also the RC mode switch, by RC_CHANNELS_OVERRIDE of channel 5); the relay shows
 //!   nothing but HEARTBEAT from the daemon after it has seen the switch, the vehicle stays in
 //!   the pilot's mode and holds, the daemon exits 5 (pilot_took_over).
 //! - SIGTERM mid-flight (PX4 guided; ArduCopter mission mode after a drift re-plan deferred
@@ -98,7 +99,11 @@ fn sitl_arducopter() {
         ),
         (
             "arducopter_takeover",
-            Box::new(move || takeover(s, "arducopter_takeover")),
+            Box::new(move || takeover(s, Switch::Command, "arducopter_takeover")),
+        ),
+        (
+            "arducopter_rc_takeover",
+            Box::new(move || takeover(s, Switch::Rc, "arducopter_rc_takeover")),
         ),
         (
             "arducopter_wind_drift_then_sigterm",
@@ -141,7 +146,7 @@ fn sitl_px4() {
         ),
         (
             "px4_takeover",
-            Box::new(move || takeover(s, "px4_takeover")),
+            Box::new(move || takeover(s, Switch::Command, "px4_takeover")),
         ),
         (
             "px4_sigterm_mid_flight",
@@ -180,18 +185,43 @@ fn describe(recs: &[Rec]) -> Vec<String> {
         .collect()
 }
 
-/// Guided `--arm`; at plan time 8 s the test's link switches to a hold mode (a pilot's
-/// takeover): ArduCopter BRAKE (its LOITER follows the throttle stick, which SITL leaves at
-/// the bottom: it would descend), PX4 AUTO.LOITER.
-fn takeover(stack: Stack, test: &str) {
+/// How the pilot takes over in [`takeover`].
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Switch {
+    /// A ground station's DO_SET_MODE on the test's link.
+    Command,
+    /// The RC mode switch (ArduCopter): channel 5 overridden from the radio's position 6
+    /// (1800 µs, FLTMODE6) to position 5 (1685 µs), FLTMODE5 set to BRAKE beforehand.
+    Rc,
+}
+
+/// The mode switch's position 5 (FLTMODE5: 1621–1749 µs) and BRAKE's mode number.
+const RC_POSITION_5_US: u16 = 1685;
+const ARDUCOPTER_BRAKE: f32 = 17.0;
+
+/// Guided `--arm`; at plan time 8 s the pilot switches to a hold mode (a takeover), by a
+/// command or the RC mode switch: ArduCopter BRAKE (its LOITER follows the throttle stick,
+/// which SITL leaves at the bottom: it would descend), PX4 AUTO.LOITER.
+fn takeover(stack: Stack, switch: Switch, test: &str) {
     let Some(mut fl) = Flight::start(stack, FlyMode::Guided, Start::Arm, &[], test) else {
         return;
     };
+    if switch == Switch::Rc {
+        assert!(
+            fl.link.set_param("FLTMODE5", ARDUCOPTER_BRAKE),
+            "{test}: FLTMODE5 = BRAKE not acknowledged\n{}",
+            fl.explain()
+        );
+    }
     fl.wait_flying(8.0);
     let t_switch = Instant::now();
-    fl.link
-        .set_mode(Mode::Brake)
-        .unwrap_or_else(|e| panic!("{test}: pilot's hold mode: {e}\n{}", fl.explain()));
+    match switch {
+        Switch::Command => fl
+            .link
+            .set_mode(Mode::Brake)
+            .unwrap_or_else(|e| panic!("{test}: pilot's hold mode: {e}\n{}", fl.explain())),
+        Switch::Rc => fl.link.rc_mode_switch(RC_POSITION_5_US),
+    }
     let loiter = stack.custom_mode(Mode::Brake);
     // The relay's copy of the HEARTBEAT may come a little after the judge link's.
     let seen = wait_for(Duration::from_secs(3), || {
@@ -202,9 +232,14 @@ fn takeover(stack: Stack, test: &str) {
     let after = fl.relay.commands_since(seen + REACTION);
     let summary = fl.daemon.summary().unwrap_or_default();
     println!(
-        "SITL-TAKEOVER stack={} daemon_commands_after_takeover={} exit={code:?} outcome={} \
-         seen_after_s={:.2} test={test}",
+        "SITL-TAKEOVER stack={} switch={} daemon_commands_after_takeover={} exit={code:?} \
+         outcome={} seen_after_s={:.2} test={test}",
         stack.name(),
+        if switch == Switch::Rc {
+            "rc"
+        } else {
+            "command"
+        },
         after.len(),
         summary["outcome"],
         seen.duration_since(t_switch).as_secs_f64()

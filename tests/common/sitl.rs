@@ -24,6 +24,7 @@
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavResult, MavState, MavType,
     COMMAND_LONG_DATA, HEARTBEAT_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
+    RC_CHANNELS_OVERRIDE_DATA,
 };
 use mavlink::{MavHeader, MavlinkReader};
 use serde_json::Value;
@@ -36,7 +37,7 @@ use std::os::unix::io::AsRawFd;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
@@ -508,9 +509,37 @@ struct LinkInner {
     seq: AtomicU8,
     log: Mutex<Vec<Rec>>,
     stop: AtomicBool,
+    /// The pilot's RC mode switch (channel 5, µs) overridden on this link, 0 while untouched
+    /// ([`Link::rc_mode_switch`]).
+    rc_mode_us: AtomicU16,
 }
 
 impl LinkInner {
+    /// RC_CHANNELS_OVERRIDE of the mode switch alone (channel 5; UINT16_MAX leaves channels
+    /// 1–8 to the radio, 0 channels 9–18), when one is set.
+    fn send_rc_override(&self, target: (u8, u8)) {
+        let us = self.rc_mode_us.load(Ordering::Relaxed);
+        if us == 0 {
+            return;
+        }
+        let keep = u16::MAX;
+        self.send(&MavMessage::RC_CHANNELS_OVERRIDE(
+            RC_CHANNELS_OVERRIDE_DATA {
+                chan1_raw: keep,
+                chan2_raw: keep,
+                chan3_raw: keep,
+                chan4_raw: keep,
+                chan5_raw: us,
+                chan6_raw: keep,
+                chan7_raw: keep,
+                chan8_raw: keep,
+                target_system: target.0,
+                target_component: target.1,
+                ..RC_CHANNELS_OVERRIDE_DATA::default()
+            },
+        ));
+    }
+
     fn send(&self, msg: &MavMessage) {
         let seq = self.seq.fetch_add(1, Ordering::Relaxed);
         let b = frame(PILOT_SYSTEM, PILOT_COMPONENT, seq, msg);
@@ -587,6 +616,7 @@ impl Link {
             seq: AtomicU8::new(0),
             log: Mutex::new(Vec::new()),
             stop: AtomicBool::new(false),
+            rc_mode_us: AtomicU16::new(0),
         });
         let mut threads = vec![];
         // Reader.
@@ -628,8 +658,10 @@ impl Link {
                 }
             }));
         }
-        // Heartbeat at 1 Hz, and the streams we need (ArduCopter's TCP port streams nothing
-        // until asked; PX4's GCS link streams by default).
+        // Heartbeat at 1 Hz, the streams we need (ArduCopter's TCP port streams nothing
+        // until asked; PX4's GCS link streams by default), and a pilot's RC mode switch at
+        // 10 Hz once set (an override lapses after RC_OVERRIDE_TIME, 3 s: the switch would
+        // fall back to the radio's position, another mode).
         {
             let inner = inner.clone();
             let stack = sitl.stack;
@@ -657,6 +689,7 @@ impl Link {
                             ));
                         }
                     }
+                    inner.send_rc_override(target);
                     k += 1;
                     thread::sleep(Duration::from_millis(100));
                 }
@@ -1069,6 +1102,15 @@ impl Link {
             [0.0; 7],
             Duration::from_secs(5),
         )
+    }
+
+    /// A pilot moves the RC mode switch (channel 5, FLTMODE_CH) to `us` µs: an
+    /// RC_CHANNELS_OVERRIDE from this link (system 255 = ArduCopter's SYSID_MYGCS) now and
+    /// every 100 ms while the link lives, the path a radio's switch takes (debounced by the
+    /// autopilot). ArduCopter only; the switch's positions select FLTMODE1–6.
+    pub fn rc_mode_switch(&self, us: u16) {
+        self.inner.rc_mode_us.store(us, Ordering::Relaxed);
+        self.inner.send_rc_override(self.target);
     }
 
     /// PARAM_SET (float), waiting for the PARAM_VALUE echo (bounded, resent each second).
