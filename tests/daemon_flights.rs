@@ -591,6 +591,15 @@ fn px4_guided_takes_udp_estimates_and_holds_on_sigint() {
     );
     assert_eq!(summary["estimates_received"].as_u64(), Some(1), "{summary}");
     assert!(out.stderr.contains("FSO_VISS"), "typo not reported");
+    // COM_RC_OVERRIDE = 1 (PX4 1.14's default, the mock's): a pilot's sticks do not take the
+    // vehicle out of OFFBOARD, and the daemon says so at start-up.
+    assert!(
+        out.stderr.contains(
+            "COM_RC_OVERRIDE = 1: a pilot's sticks do not take the vehicle out of OFFBOARD"
+        ),
+        "no stick-override warning: {}",
+        tail(&out.stderr, 40)
+    );
     // After the signal: a hold mode, PX4 AUTO.LOITER (DO_SET_MODE main 4, sub 3).
     let after: Vec<Value> = mock.messages_of_type("COMMAND_LONG")[before_signal..].to_vec();
     assert!(

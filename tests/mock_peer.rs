@@ -1231,3 +1231,141 @@ async fn ardupilot_mock_ground_level_target_keeps_it_down_until_it_disarms() {
     let after = armed_at.elapsed().as_secs_f64();
     assert!((8.0..13.0).contains(&after), "disarmed after {after:.1} s");
 }
+
+/// PX4's POSCTL and AUTO.OFFBOARD custom modes.
+const PX4_POSCTL: u32 = 3 << 16;
+const PX4_OFFBOARD: u32 = 6 << 16;
+
+/// Sends the joystick's sticks `xyzr` (and with `setpoints` a hold setpoint, for OFFBOARD) at
+/// 10 Hz for `secs` or until `pick` takes something from the messages received meanwhile
+/// (the first it takes).
+async fn sticks_for<T>(
+    g: &Gcs,
+    xyzr: Option<[i16; 4]>,
+    setpoints: bool,
+    secs: f64,
+    mut pick: impl FnMut(&MavMessage) -> Option<T>,
+) -> Option<T> {
+    let done = std::cell::Cell::new(false);
+    let send = async {
+        let end = std::time::Instant::now() + Duration::from_secs_f64(secs);
+        while !done.get() && std::time::Instant::now() < end {
+            if let Some([x, y, z, r]) = xyzr {
+                g.send(MavMessage::MANUAL_CONTROL(mav::MANUAL_CONTROL_DATA {
+                    x,
+                    y,
+                    z,
+                    r,
+                    target: g.target.0,
+                    ..mav::MANUAL_CONTROL_DATA::default()
+                }))
+                .await;
+            }
+            if setpoints {
+                g.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                    mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                        target_system: g.target.0,
+                        target_component: g.target.1,
+                        coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
+                        type_mask: mav::PositionTargetTypemask::from_bits_truncate(
+                            0b1101_1111_1000,
+                        ),
+                        z: -3.0,
+                        ..mav::SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+                    },
+                ))
+                .await;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    };
+    let mut got = None;
+    let watch = async {
+        let end = std::time::Instant::now() + Duration::from_secs_f64(secs);
+        while got.is_none() && std::time::Instant::now() < end {
+            if let Ok(Ok((_, m))) =
+                tokio::time::timeout(Duration::from_millis(100), g.conn.recv()).await
+            {
+                got = pick(&m);
+            }
+        }
+        done.set(true);
+    };
+    tokio::join!(send, watch);
+    got
+}
+
+/// As measured on PX4 1.14 SIH (2026-12-25, a joystick's MANUAL_CONTROL on the API link,
+/// centred, then pitched 60 %): in AUTO.LOITER "Pilot took over using sticks" and POSCTL
+/// (COM_RC_OVERRIDE = 1, the default); in OFFBOARD no change until COM_RC_OVERRIDE = 3; the
+/// joystick gone, "Failsafe activated, entering Hold for 5 seconds" 0.6 s later and Hold.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_without_them() {
+    let centred = Some([0, 0, 500, 0]);
+    let forward = Some([600, 0, 500, 0]);
+    let mode_is = |want: u32| {
+        move |m: &MavMessage| match m {
+            MavMessage::HEARTBEAT(h) if h.custom_mode == want => Some(()),
+            _ => None,
+        }
+    };
+    let text_has = |want: &'static str| {
+        move |m: &MavMessage| match m {
+            MavMessage::STATUSTEXT(s) if text_of(s).contains(want) => Some(()),
+            _ => None,
+        }
+    };
+    for (override_bits, offboard_taken) in [(None, false), (Some("COM_RC_OVERRIDE=3"), true)] {
+        let mut args = vec!["--personality", "px4", "--duration", "60"];
+        if let Some(p) = override_bits {
+            args.extend(["--param", p]);
+        }
+        let mock = Mock::start(&args);
+        let g = Gcs::connect(&mock).await;
+        assert_eq!(g.arm().await, Some(mav::MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            g.set_mode(4.0, 2.0).await,
+            Some(mav::MavResult::MAV_RESULT_ACCEPTED),
+            "AUTO.TAKEOFF"
+        );
+        // OFFBOARD: a setpoint stream first, then the mode, with the joystick centred.
+        sticks_for(&g, centred, true, 1.5, |_| None::<()>).await;
+        assert_eq!(
+            g.set_mode(6.0, 0.0).await,
+            Some(mav::MavResult::MAV_RESULT_ACCEPTED),
+            "OFFBOARD"
+        );
+        sticks_for(&g, centred, true, 1.5, |_| None::<()>).await;
+        let taken = sticks_for(&g, forward, true, 2.5, mode_is(PX4_POSCTL)).await;
+        assert_eq!(
+            taken.is_some(),
+            offboard_taken,
+            "OFFBOARD with {override_bits:?}"
+        );
+        if !offboard_taken {
+            let still = sticks_for(&g, centred, true, 1.5, mode_is(PX4_OFFBOARD)).await;
+            assert!(still.is_some(), "OFFBOARD left with {override_bits:?}");
+            // AUTO.LOITER: taken at the default too.
+            assert_eq!(
+                g.set_mode(4.0, 3.0).await,
+                Some(mav::MavResult::MAV_RESULT_ACCEPTED)
+            );
+            sticks_for(&g, centred, false, 1.0, |_| None::<()>).await;
+            let said = sticks_for(&g, forward, false, 2.5, text_has("took over using sticks"));
+            assert!(said.await.is_some(), "no takeover text in AUTO.LOITER");
+            let taken = sticks_for(&g, centred, false, 2.0, mode_is(PX4_POSCTL)).await;
+            assert!(taken.is_some(), "AUTO.LOITER not handed to the sticks");
+        }
+        // The joystick gone: Hold (AUTO.LOITER) after COM_RC_LOSS_T.
+        let gone = std::time::Instant::now();
+        let failsafe = sticks_for(&g, None, false, 3.0, text_has("Failsafe activated")).await;
+        let after = gone.elapsed().as_secs_f64();
+        assert!(failsafe.is_some(), "no failsafe without the joystick");
+        assert!(
+            (0.4..1.5).contains(&after),
+            "failsafe {after:.2} s after the last sticks"
+        );
+        let hold = sticks_for(&g, None, false, 2.0, mode_is(PX4_AUTO_LOITER)).await;
+        assert!(hold.is_some(), "not in Hold after the joystick's loss");
+    }
+}

@@ -14,7 +14,8 @@
 //!   judge link, and the flown score (issue 13): the judge link's telemetry written as a
 //!   `.tlog` and scored with `skyrelay::record::score_file` against the mission.
 //! - Takeover (issue 10): mid-flight the test's link switches to a hold mode (DO_SET_MODE; on
-//!   ArduCopter also the RC mode switch, by RC_CHANNELS_OVERRIDE of channel 5); the relay shows
+//!   ArduCopter also the RC mode switch, by RC_CHANNELS_OVERRIDE of channel 5; on PX4 also
+//!   the sticks, a joystick's MANUAL_CONTROL, in mission mode); the relay shows
 //!   nothing but HEARTBEAT from the daemon after it has seen the switch, the vehicle stays in
 //!   the pilot's mode and holds, the daemon exits 5 (pilot_took_over).
 //! - SIGTERM mid-flight (PX4 guided; ArduCopter mission mode after a drift re-plan deferred
@@ -149,6 +150,10 @@ fn sitl_px4() {
             Box::new(move || takeover(s, Switch::Command, "px4_takeover")),
         ),
         (
+            "px4_stick_takeover",
+            Box::new(move || takeover(s, Switch::Sticks, "px4_stick_takeover")),
+        ),
+        (
             "px4_sigterm_mid_flight",
             Box::new(move || sigterm_mid_flight(s, FlyMode::Guided, "px4_sigterm_mid_flight")),
         ),
@@ -188,30 +193,48 @@ fn describe(recs: &[Rec]) -> Vec<String> {
 /// How the pilot takes over in [`takeover`].
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Switch {
-    /// A ground station's DO_SET_MODE on the test's link.
+    /// A ground station's DO_SET_MODE on the test's link (guided flight; to BRAKE /
+    /// AUTO.LOITER).
     Command,
-    /// The RC mode switch (ArduCopter): channel 5 overridden from the radio's position 6
-    /// (1800 µs, FLTMODE6) to position 5 (1685 µs), FLTMODE5 set to BRAKE beforehand.
+    /// The RC mode switch (ArduCopter, guided flight): channel 5 overridden from the radio's
+    /// position 6 (1800 µs, FLTMODE6) to position 5 (1685 µs), FLTMODE5 set to BRAKE
+    /// beforehand.
     Rc,
+    /// The sticks (PX4, mission flight): a joystick on the test's link (MANUAL_CONTROL),
+    /// centred from before the switch, then pitched 60 % forward, beyond COM_RC_STICK_OV
+    /// (30 %): PX4 1.14's default COM_RC_OVERRIDE = 1 hands an auto mode to the pilot in
+    /// POSCTL ("Pilot took over using sticks"; OFFBOARD only with bit 2, not by default).
+    Sticks,
 }
 
 /// The mode switch's position 5 (FLTMODE5: 1621–1749 µs) and BRAKE's mode number.
 const RC_POSITION_5_US: u16 = 1685;
 const ARDUCOPTER_BRAKE: f32 = 17.0;
+/// A joystick's sticks centred (x, y, r 0; throttle z at its centre, 500) and pitched forward.
+const STICKS_CENTRED: [i16; 4] = [0, 0, 500, 0];
+const STICKS_FORWARD: [i16; 4] = [600, 0, 500, 0];
 
-/// Guided `--arm`; at plan time 8 s the pilot switches to a hold mode (a takeover), by a
-/// command or the RC mode switch: ArduCopter BRAKE (its LOITER follows the throttle stick,
-/// which SITL leaves at the bottom: it would descend), PX4 AUTO.LOITER.
+/// At plan time 8 s the pilot takes over (see [`Switch`]); the daemon flies guided `--arm`
+/// (mission `--arm` for the sticks). The pilot's mode holds: ArduCopter BRAKE (its LOITER
+/// follows the throttle stick, which SITL leaves at the bottom: it would descend), PX4
+/// AUTO.LOITER, or POSCTL with the sticks centred again.
 fn takeover(stack: Stack, switch: Switch, test: &str) {
-    let Some(mut fl) = Flight::start(stack, FlyMode::Guided, Start::Arm, &[], test) else {
+    let fly = if switch == Switch::Sticks {
+        FlyMode::Mission
+    } else {
+        FlyMode::Guided
+    };
+    let Some(mut fl) = Flight::start(stack, fly, Start::Arm, &[], test) else {
         return;
     };
-    if switch == Switch::Rc {
-        assert!(
+    match switch {
+        Switch::Rc => assert!(
             fl.link.set_param("FLTMODE5", ARDUCOPTER_BRAKE),
             "{test}: FLTMODE5 = BRAKE not acknowledged\n{}",
             fl.explain()
-        );
+        ),
+        Switch::Sticks => fl.link.sticks(STICKS_CENTRED),
+        Switch::Command => {}
     }
     fl.wait_flying(8.0);
     let t_switch = Instant::now();
@@ -221,13 +244,26 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
             .set_mode(Mode::Brake)
             .unwrap_or_else(|e| panic!("{test}: pilot's hold mode: {e}\n{}", fl.explain())),
         Switch::Rc => fl.link.rc_mode_switch(RC_POSITION_5_US),
+        Switch::Sticks => fl.link.sticks(STICKS_FORWARD),
     }
-    let loiter = stack.custom_mode(Mode::Brake);
+    let pilot_mode = stack.custom_mode(if switch == Switch::Sticks {
+        Mode::Position
+    } else {
+        Mode::Brake
+    });
     // The relay's copy of the HEARTBEAT may come a little after the judge link's.
     let seen = wait_for(Duration::from_secs(3), || {
-        fl.relay.daemon_saw_mode(loiter, t_switch)
+        fl.relay.daemon_saw_mode(pilot_mode, t_switch)
     })
     .unwrap_or_else(|| panic!("{test}: the relay passed no heartbeat of the pilot's mode"));
+    if switch == Switch::Sticks {
+        fl.link.sticks(STICKS_CENTRED);
+        let texts = fl.link.statustexts_since(t_switch);
+        assert!(
+            texts.iter().any(|t| t.contains("took over using sticks")),
+            "{test}: no \"Pilot took over using sticks\": {texts:?}"
+        );
+    }
     let (code, timed_out) = fl.daemon.wait(Duration::from_secs(20));
     let after = fl.relay.commands_since(seen + REACTION);
     let summary = fl.daemon.summary().unwrap_or_default();
@@ -235,10 +271,10 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
         "SITL-TAKEOVER stack={} switch={} daemon_commands_after_takeover={} exit={code:?} \
          outcome={} seen_after_s={:.2} test={test}",
         stack.name(),
-        if switch == Switch::Rc {
-            "rc"
-        } else {
-            "command"
+        match switch {
+            Switch::Command => "command",
+            Switch::Rc => "rc",
+            Switch::Sticks => "sticks",
         },
         after.len(),
         summary["outcome"],
@@ -263,7 +299,7 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
         .link
         .heartbeats()
         .into_iter()
-        .filter(|(t, _, m)| *t > seen + REACTION && *m != loiter)
+        .filter(|(t, _, m)| *t > seen + REACTION && *m != pilot_mode)
         .collect();
     assert!(
         changed.is_empty(),

@@ -1,13 +1,60 @@
 """A pilot on the RC link, as a scheduled fault: mode switches (--pilot-mode-at) and a disarm
-(--pilot-disarm-at), applied as the vehicle's own mode logic would apply an RC mode switch."""
+(--pilot-disarm-at), applied as the vehicle's own mode logic would apply an RC mode switch;
+and a ground station's joystick (MANUAL_CONTROL) as PX4 1.14 takes it: sticks moved beyond
+COM_RC_STICK_OV hand an auto mode (COM_RC_OVERRIDE bit 0) or OFFBOARD (bit 1) to the pilot in
+POSCTL, and a joystick gone for COM_RC_LOSS_T fails safe (Hold for 5 s, then RTL), as measured
+on PX4 1.14 SIH (2026-12-25). ArduPilot's personality takes no mode from it (ArduCopter's
+pilot takes over with the mode switch)."""
 
 import sys
 
-from .consts import now
+from .consts import PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_SUB_LOITER, PX4_SUB_RTL, now
+
+STICK_OV = 0.30  # COM_RC_STICK_OV, 30 %
+RC_LOSS_T = 0.5  # COM_RC_LOSS_T, s
+HOLD_BEFORE_RTL_S = 5.0  # "Failsafe activated, entering Hold for 5 seconds"
 
 
 class Pilot:
+    def on_MANUAL_CONTROL(self, m, addr):
+        if self.ap or m.target not in (0, self.a.sysid):
+            return
+        # x, y, r in -1000..1000; z the throttle 0..1000 (its range is half: PX4 doubles it)
+        sticks = (m.x / 1000.0, m.y / 1000.0, (m.z - 500) / 500.0, m.r / 1000.0)
+        prev, self.sticks = getattr(self, "sticks", None), sticks
+        self.sticks_t = now()
+        self.sticks_lost_t = None
+        if prev is None or not self.armed:
+            return
+        moved = max(abs(a - b) for a, b in zip(sticks, prev)) > STICK_OV
+        main = (self.mode >> 16) & 0xFF
+        bit = {PX4_MAIN_AUTO: 1, PX4_MAIN_OFFBOARD: 2}.get(main, 0)
+        override = int(self.params.get("COM_RC_OVERRIDE", (1, 0))[0])
+        if moved and override & bit:
+            self.set_mode_px4(PX4_MAIN_POSCTL, 0)
+            self.statustext(6, "Pilot took over using sticks")
+            sys.stderr.write("mock: pilot took over using sticks\n")
+            self.pilot_events.append(dict(t=now(), event="sticks", custom_mode=self.mode))
+
+    def joystick_update(self):
+        """PX4: the joystick's loss failsafe (NAV_RCL_ACT 2: Hold, then RTL)."""
+        if self.ap or getattr(self, "sticks", None) is None:
+            return
+        t = now()
+        lost_t = getattr(self, "sticks_lost_t", None)
+        if lost_t is None:
+            if t - self.sticks_t > RC_LOSS_T and self.armed:
+                self.sticks_lost_t = t
+                self.statustext(4, "Failsafe activated, entering Hold for 5 seconds")
+                self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LOITER)
+                self.pilot_events.append(dict(t=t, event="joystick_lost", custom_mode=self.mode))
+        elif t - lost_t > HOLD_BEFORE_RTL_S and self.mode == (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24):
+            self.sticks_lost_t = float("inf")  # once
+            self.statustext(4, "RTL HOME activated")
+            self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_RTL)
+
     def pilot_update(self):
+        self.joystick_update()
         el = now() - self.t0
         while self.pilot_next < len(self.a.pilot_modes) and el >= self.a.pilot_modes[self.pilot_next][0]:
             _, mode = self.a.pilot_modes[self.pilot_next]

@@ -114,6 +114,46 @@ impl Authority {
     }
 }
 
+/// PX4's COM_RC_OVERRIDE, the stick override (PX4 1.14): bit 0 (1) lets a pilot's sticks
+/// moved beyond COM_RC_STICK_OV take an auto mode (MISSION) into POSCTL, bit 1 (2) OFFBOARD.
+/// Measured on PX4 1.14 SIH (2026-12-25, a joystick's MANUAL_CONTROL pitched 60 %): the
+/// default is 1; in AUTO.LOITER "Pilot took over using sticks" and POSCTL followed, in
+/// OFFBOARD nothing until COM_RC_OVERRIDE = 3. ArduCopter has no such override: its pilot
+/// takes over with the mode switch.
+pub(crate) const PX4_STICKS_AUTO: i64 = 1;
+pub(crate) const PX4_STICKS_OFFBOARD: i64 = 2;
+
+/// Whether a pilot's sticks take a PX4 vehicle out of the daemon's `mode`, by COM_RC_OVERRIDE.
+pub(crate) fn px4_sticks_take_over(mode: super::RunMode, com_rc_override: f64) -> bool {
+    let bit = match mode {
+        super::RunMode::Mission => PX4_STICKS_AUTO,
+        super::RunMode::Guided => PX4_STICKS_OFFBOARD,
+    };
+    com_rc_override as i64 & bit != 0
+}
+
+/// The start-up warning when a PX4 pilot's sticks would not take over the daemon's `mode`
+/// (None when they would): the parameter, what it means, and what to set.
+pub(crate) fn px4_stick_override_warning(
+    mode: super::RunMode,
+    com_rc_override: f64,
+) -> Option<String> {
+    if px4_sticks_take_over(mode, com_rc_override) {
+        return None;
+    }
+    let (px4_mode, bit) = match mode {
+        super::RunMode::Mission => ("MISSION", PX4_STICKS_AUTO),
+        super::RunMode::Guided => ("OFFBOARD", PX4_STICKS_OFFBOARD),
+    };
+    let v = com_rc_override as i64;
+    Some(format!(
+        "PX4 COM_RC_OVERRIDE = {v}: a pilot's sticks do not take the vehicle out of {px4_mode}; \
+         only a mode switch or a ground station's mode command does (set COM_RC_OVERRIDE = {} \
+         to let the sticks take over)",
+        v | bit
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,5 +232,30 @@ mod tests {
         assert!(a
             .on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Mission)
             .is_some());
+    }
+
+    #[test]
+    fn px4_sticks_take_over_missions_by_bit_0_and_offboard_by_bit_1() {
+        use crate::daemon::RunMode::{Guided, Mission};
+        // PX4 1.14's default, 1: MISSION only.
+        assert!(px4_sticks_take_over(Mission, 1.0));
+        assert!(!px4_sticks_take_over(Guided, 1.0));
+        for (v, mission, guided) in [(0.0, false, false), (2.0, false, true), (3.0, true, true)] {
+            assert_eq!(px4_sticks_take_over(Mission, v), mission, "{v}");
+            assert_eq!(px4_sticks_take_over(Guided, v), guided, "{v}");
+        }
+        let w = px4_stick_override_warning(Guided, 1.0).expect("OFFBOARD at the default");
+        assert!(
+            w.contains("COM_RC_OVERRIDE = 1") && w.contains("OFFBOARD"),
+            "{w}"
+        );
+        assert!(w.contains("set COM_RC_OVERRIDE = 3"), "{w}");
+        let w = px4_stick_override_warning(Mission, 2.0).expect("MISSION without bit 0");
+        assert!(
+            w.contains("MISSION") && w.contains("set COM_RC_OVERRIDE = 3"),
+            "{w}"
+        );
+        assert_eq!(px4_stick_override_warning(Mission, 1.0), None);
+        assert_eq!(px4_stick_override_warning(Guided, 3.0), None);
     }
 }

@@ -60,6 +60,7 @@ pub(super) async fn start(
     let rx = link.subscribe();
     request_rates(&link).await;
     let limits = read_limits(&link, fw, cfg.limits).await?;
+    note_stick_override(&link, fw, cfg.mode).await;
     if let (LimitsPolicy::Clamp, Some(l)) = (cfg.limits, &limits) {
         let v = &mut cfg.mission.vehicle;
         let c = clamp(v.v_max_mps, v.a_max_mps2, l, cfg.mode == RunMode::Mission);
@@ -155,6 +156,30 @@ async fn read_limits(
         "vehicle limits read"
     );
     Ok(Some(l))
+}
+
+/// PX4: says whether a pilot's sticks take the vehicle out of the daemon's mode
+/// (COM_RC_OVERRIDE, [`super::authority::px4_sticks_take_over`]): a warning where they do not,
+/// or where the vehicle does not answer. Bounded by the parameter read's timeout and retries.
+async fn note_stick_override(link: &Link, fw: Autopilot, mode: RunMode) {
+    use crate::mavlink::params;
+    if fw != Autopilot::Px4 {
+        return;
+    }
+    let name = "COM_RC_OVERRIDE";
+    match params::read_param(link, fw, name, params::PARAM_TIMEOUT, params::PARAM_RETRIES).await {
+        Ok(v) => match super::authority::px4_stick_override_warning(mode, v) {
+            Some(w) => tracing::warn!("{w}"),
+            None => tracing::info!(
+                com_rc_override = v,
+                "a pilot's sticks take the vehicle out of the daemon's mode"
+            ),
+        },
+        Err(e) => tracing::warn!(
+            error = %e,
+            "whether a pilot's sticks take over is unknown (COM_RC_OVERRIDE not read)"
+        ),
+    }
 }
 
 /// Asks for the telemetry rates the loop needs. A refusal is not an error: PX4 answers

@@ -23,7 +23,7 @@
 
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavResult, MavState, MavType,
-    COMMAND_LONG_DATA, HEARTBEAT_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
     RC_CHANNELS_OVERRIDE_DATA,
 };
 use mavlink::{MavHeader, MavlinkReader};
@@ -128,11 +128,13 @@ impl Stack {
             (Stack::ArduCopter, Mode::Brake) => 17,
             (Stack::ArduCopter, Mode::Land) => 9,
             (Stack::ArduCopter, Mode::Takeoff) => 4,
+            (Stack::ArduCopter, Mode::Position) => 16,
             (Stack::Px4, Mode::Guided) => px4(6, 0),
             (Stack::Px4, Mode::Auto) => px4(4, 4),
             (Stack::Px4, Mode::Loiter) | (Stack::Px4, Mode::Brake) => px4(4, 3),
             (Stack::Px4, Mode::Land) => px4(4, 6),
             (Stack::Px4, Mode::Takeoff) => px4(4, 2),
+            (Stack::Px4, Mode::Position) => px4(3, 0),
         }
     }
 
@@ -154,6 +156,7 @@ impl Stack {
             Mode::Brake,
             Mode::Land,
             Mode::Takeoff,
+            Mode::Position,
         ] {
             if self.custom_mode(m) == custom_mode {
                 return format!("{m:?}");
@@ -165,7 +168,7 @@ impl Stack {
 
 /// Flight modes by what they do; [`Stack::custom_mode`] maps them (Guided = GUIDED / OFFBOARD,
 /// Auto = AUTO / AUTO.MISSION, Loiter = LOITER / AUTO.LOITER, Brake = BRAKE / AUTO.LOITER,
-/// Takeoff = GUIDED / AUTO.TAKEOFF).
+/// Takeoff = GUIDED / AUTO.TAKEOFF, Position = POSHOLD / POSCTL: a pilot's stick-flown hold).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     Guided,
@@ -174,6 +177,7 @@ pub enum Mode {
     Brake,
     Land,
     Takeoff,
+    Position,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -512,6 +516,9 @@ struct LinkInner {
     /// The pilot's RC mode switch (channel 5, µs) overridden on this link, 0 while untouched
     /// ([`Link::rc_mode_switch`]).
     rc_mode_us: AtomicU16,
+    /// A pilot's joystick (MANUAL_CONTROL x, y, z, r), None until connected
+    /// ([`Link::sticks`]).
+    sticks: Mutex<Option<[i16; 4]>>,
 }
 
 impl LinkInner {
@@ -538,6 +545,21 @@ impl LinkInner {
                 ..RC_CHANNELS_OVERRIDE_DATA::default()
             },
         ));
+    }
+
+    /// MANUAL_CONTROL of the joystick's sticks, when one is connected.
+    fn send_sticks(&self, target: (u8, u8)) {
+        let Some([x, y, z, r]) = *self.sticks.lock().unwrap() else {
+            return;
+        };
+        self.send(&MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x,
+            y,
+            z,
+            r,
+            target: target.0,
+            ..MANUAL_CONTROL_DATA::default()
+        }));
     }
 
     fn send(&self, msg: &MavMessage) {
@@ -617,6 +639,7 @@ impl Link {
             log: Mutex::new(Vec::new()),
             stop: AtomicBool::new(false),
             rc_mode_us: AtomicU16::new(0),
+            sticks: Mutex::new(None),
         });
         let mut threads = vec![];
         // Reader.
@@ -661,7 +684,9 @@ impl Link {
         // Heartbeat at 1 Hz, the streams we need (ArduCopter's TCP port streams nothing
         // until asked; PX4's GCS link streams by default), and a pilot's RC mode switch at
         // 10 Hz once set (an override lapses after RC_OVERRIDE_TIME, 3 s: the switch would
-        // fall back to the radio's position, another mode).
+        // fall back to the radio's position, another mode), and a joystick's sticks at 10 Hz
+        // once connected (PX4 takes 0.5 s without them, COM_RC_LOSS_T, for a lost link and
+        // fails safe: Hold, then RTL).
         {
             let inner = inner.clone();
             let stack = sitl.stack;
@@ -690,6 +715,7 @@ impl Link {
                         }
                     }
                     inner.send_rc_override(target);
+                    inner.send_sticks(target);
                     k += 1;
                     thread::sleep(Duration::from_millis(100));
                 }
@@ -1111,6 +1137,14 @@ impl Link {
     pub fn rc_mode_switch(&self, us: u16) {
         self.inner.rc_mode_us.store(us, Ordering::Relaxed);
         self.inner.send_rc_override(self.target);
+    }
+
+    /// A pilot's joystick on this link (MANUAL_CONTROL, PX4's COM_RC_IN_MODE 1 = joystick, its
+    /// 1.14 default): the sticks at `xyzr` (x, y, r −1000..1000, z the throttle 0..1000, 500 its
+    /// centre), sent now and every 100 ms while the link lives.
+    pub fn sticks(&self, xyzr: [i16; 4]) {
+        *self.inner.sticks.lock().unwrap() = Some(xyzr);
+        self.inner.send_sticks(self.target);
     }
 
     /// PARAM_SET (float), waiting for the PARAM_VALUE echo (bounded, resent each second).
@@ -2416,6 +2450,21 @@ pub fn judge_flight(mut fl: Flight) {
     let tr = fl.tracking(to_s);
     fl.print_tracking(&tr, &summary);
     assert_eq!(code, Some(0), "{test}: exit code\n{}", fl.explain());
+    if stack == Stack::Px4 {
+        // PX4 1.14's COM_RC_OVERRIDE = 1, read by the daemon: the sticks take AUTO.MISSION,
+        // not OFFBOARD, and the daemon says which.
+        let said = match mode {
+            FlyMode::Mission => "a pilot's sticks take the vehicle out of the daemon's mode",
+            FlyMode::Guided => {
+                "COM_RC_OVERRIDE = 1: a pilot's sticks do not take the vehicle out of OFFBOARD"
+            }
+        };
+        assert!(
+            fl.daemon.stderr().contains(said),
+            "{test}: the daemon did not say {said:?}\n{}",
+            fl.explain()
+        );
+    }
     assert_eq!(
         summary["outcome"],
         "horizon_end",
