@@ -1369,3 +1369,71 @@ async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_wit
         assert!(hold.is_some(), "not in Hold after the joystick's loss");
     }
 }
+
+/// Sends RC_CHANNELS_OVERRIDE of the mode switch (channel 5 at `us`, the others left alone)
+/// at 10 Hz for `secs`; the seconds from the first one to the first HEARTBEAT in mode `want`.
+async fn mode_switch_for(g: &Gcs, us: Option<u16>, secs: f64, want: u32) -> Option<f64> {
+    let t0 = std::time::Instant::now();
+    let done = std::cell::Cell::new(false);
+    let send = async {
+        while let Some(us) = us.filter(|_| !done.get() && t0.elapsed().as_secs_f64() < secs) {
+            g.send(common::mode_switch_override(g.target, us)).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    };
+    let mut seen = None;
+    let watch = async {
+        while seen.is_none() && t0.elapsed().as_secs_f64() < secs {
+            if let Ok(Ok((_, MavMessage::HEARTBEAT(h)))) =
+                tokio::time::timeout(Duration::from_millis(100), g.conn.recv()).await
+            {
+                if h.custom_mode == want {
+                    seen = Some(t0.elapsed().as_secs_f64());
+                }
+            }
+        }
+        done.set(true);
+    };
+    tokio::join!(send, watch);
+    seen
+}
+
+/// As measured on ArduCopter 4.5.7 SITL (2026-12-25): channel 5 overridden to 1300 µs
+/// (position 2, FLTMODE2 = LAND) from SYSID_MYGCS switched modes 0.19–0.31 s after the first
+/// override, announced at once; from another system nothing happened; the override stopped,
+/// the switch fell back to the radio's position 6 (STABILIZE) 3.2 s after the last one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_takes_the_mode_switch_from_its_gcs_and_lapses_after_3_s() {
+    const LAND: u32 = 9;
+    const STABILIZE: u32 = 0;
+    // The test's GCS is system 245: not SYSID_MYGCS (255) by default.
+    let mock = Mock::start(&["--personality", "ardupilot", "--duration", "60"]);
+    let g = Gcs::connect(&mock).await;
+    let ignored = mode_switch_for(&g, Some(1300), 2.0, LAND).await;
+    assert_eq!(
+        ignored, None,
+        "an override from a foreign system switched modes"
+    );
+    drop(g);
+    let mock = Mock::start(&[
+        "--personality",
+        "ardupilot",
+        "--duration",
+        "60",
+        "--param",
+        "SYSID_MYGCS=245",
+    ]);
+    let g = Gcs::connect(&mock).await;
+    let switched = mode_switch_for(&g, Some(1300), 3.0, LAND).await;
+    let switched = switched.expect("no LAND after the mode switch moved");
+    assert!(
+        (0.15..0.45).contains(&switched),
+        "LAND {switched:.3} s after the switch moved"
+    );
+    let lapsed = mode_switch_for(&g, None, 6.0, STABILIZE).await;
+    let lapsed = lapsed.expect("the override never lapsed back to STABILIZE");
+    assert!(
+        (2.7..3.6).contains(&lapsed),
+        "STABILIZE {lapsed:.2} s after the last override"
+    );
+}

@@ -4,7 +4,11 @@ and a ground station's joystick (MANUAL_CONTROL) as PX4 1.14 takes it: sticks mo
 COM_RC_STICK_OV hand an auto mode (COM_RC_OVERRIDE bit 0) or OFFBOARD (bit 1) to the pilot in
 POSCTL, and a joystick gone for COM_RC_LOSS_T fails safe (Hold for 5 s, then RTL), as measured
 on PX4 1.14 SIH (2026-12-25). ArduPilot's personality takes no mode from it (ArduCopter's
-pilot takes over with the mode switch)."""
+pilot takes over with the mode switch); it takes the mode switch from RC_CHANNELS_OVERRIDE as
+ArduCopter 4.5.7 SITL does: channel FLTMODE_CH from system SYSID_MYGCS, its position
+(FLTMODE1-6) acted on once it has held 0.2 s, only on a change, the override lapsing after
+RC_OVERRIDE_TIME back to the SITL radio's 1800 us (position 6). Measured 2026-12-25: the new
+mode 0.19-0.31 s after the first override, STABILIZE again 3.2 s after the last one."""
 
 import sys
 
@@ -13,6 +17,16 @@ from .consts import PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_SUB_L
 STICK_OV = 0.30  # COM_RC_STICK_OV, 30 %
 RC_LOSS_T = 0.5  # COM_RC_LOSS_T, s
 HOLD_BEFORE_RTL_S = 5.0  # "Failsafe activated, entering Hold for 5 seconds"
+RADIO_SWITCH_US = 1800  # the ArduCopter SITL radio's channel 5 (position 6)
+SWITCH_DEBOUNCE_S = 0.2  # a new switch position acts once it has held this long
+
+
+def switch_position(us):
+    """ArduCopter's 6-position mode switch: 1..6 from the channel's microseconds."""
+    for pos, upper in enumerate((1230, 1360, 1490, 1620, 1749), start=1):
+        if us <= upper:
+            return pos
+    return 6
 
 
 class Pilot:
@@ -36,6 +50,38 @@ class Pilot:
             sys.stderr.write("mock: pilot took over using sticks\n")
             self.pilot_events.append(dict(t=now(), event="sticks", custom_mode=self.mode))
 
+    def on_RC_CHANNELS_OVERRIDE(self, m, addr):
+        if not self.ap or m.get_srcSystem() != int(self.params["SYSID_MYGCS"][0]):
+            return
+        us = getattr(m, f"chan{int(self.params['FLTMODE_CH'][0])}_raw", 65535)
+        if us == 65535:
+            return  # UINT16_MAX: this channel is left as it is
+        self.rc_override = None if us == 0 else (us, now())  # 0: back to the radio
+
+    def rc_switch_update(self):
+        """ArduPilot: the mode switch's position, acted on when it changes (debounced)."""
+        if not self.ap:
+            return
+        t = now()
+        ov = getattr(self, "rc_override", None)
+        lapse = float(self.params["RC_OVERRIDE_TIME"][0])
+        pos = switch_position(ov[0] if ov and t - ov[1] < lapse else RADIO_SWITCH_US)
+        if pos == getattr(self, "rc_position", 6):
+            self.rc_pending = None
+            return
+        pending = getattr(self, "rc_pending", None)
+        if pending is None or pending[0] != pos:
+            self.rc_pending = (pos, t)
+            return
+        if t - pending[1] < SWITCH_DEBOUNCE_S:
+            return
+        self.rc_position, self.rc_pending = pos, None
+        mode = int(self.params[f"FLTMODE{pos}"][0])
+        r = self.set_mode_ap(mode)
+        sys.stderr.write(f"mock: RC mode switch position {pos} -> mode {mode}: result {r}\n")
+        self.pilot_events.append(dict(t=t, event="rc_switch", position=pos, result=r,
+                                      custom_mode=self.mode))
+
     def joystick_update(self):
         """PX4: the joystick's loss failsafe (NAV_RCL_ACT 2: Hold, then RTL)."""
         if self.ap or getattr(self, "sticks", None) is None:
@@ -55,6 +101,7 @@ class Pilot:
 
     def pilot_update(self):
         self.joystick_update()
+        self.rc_switch_update()
         el = now() - self.t0
         while self.pilot_next < len(self.a.pilot_modes) and el >= self.a.pilot_modes[self.pilot_next][0]:
             _, mode = self.a.pilot_modes[self.pilot_next]

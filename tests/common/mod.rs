@@ -48,6 +48,26 @@ pub fn python() -> PathBuf {
 }
 
 /// A UDP port on 127.0.0.1 that was free a moment ago.
+/// RC_CHANNELS_OVERRIDE of a pilot's mode switch alone: channel 5 at `us` µs, channels 1–8
+/// otherwise UINT16_MAX (left to the radio), 9–18 zero (ignored), to `target`.
+pub fn mode_switch_override(target: (u8, u8), us: u16) -> mavlink::dialects::common::MavMessage {
+    use mavlink::dialects::common::{MavMessage, RC_CHANNELS_OVERRIDE_DATA};
+    let keep = u16::MAX;
+    MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
+        chan1_raw: keep,
+        chan2_raw: keep,
+        chan3_raw: keep,
+        chan4_raw: keep,
+        chan5_raw: us,
+        chan6_raw: keep,
+        chan7_raw: keep,
+        chan8_raw: keep,
+        target_system: target.0,
+        target_component: target.1,
+        ..RC_CHANNELS_OVERRIDE_DATA::default()
+    })
+}
+
 pub fn free_udp_port() -> u16 {
     let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral UDP port on 127.0.0.1");
     s.local_addr().expect("local addr").port()

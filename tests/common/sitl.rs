@@ -24,7 +24,6 @@
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavParamType, MavResult, MavState, MavType,
     COMMAND_LONG_DATA, HEARTBEAT_DATA, MANUAL_CONTROL_DATA, NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
-    RC_CHANNELS_OVERRIDE_DATA,
 };
 use mavlink::{MavHeader, MavlinkReader};
 use serde_json::Value;
@@ -529,22 +528,7 @@ impl LinkInner {
         if us == 0 {
             return;
         }
-        let keep = u16::MAX;
-        self.send(&MavMessage::RC_CHANNELS_OVERRIDE(
-            RC_CHANNELS_OVERRIDE_DATA {
-                chan1_raw: keep,
-                chan2_raw: keep,
-                chan3_raw: keep,
-                chan4_raw: keep,
-                chan5_raw: us,
-                chan6_raw: keep,
-                chan7_raw: keep,
-                chan8_raw: keep,
-                target_system: target.0,
-                target_component: target.1,
-                ..RC_CHANNELS_OVERRIDE_DATA::default()
-            },
-        ));
+        self.send(&super::mode_switch_override(target, us));
     }
 
     /// MANUAL_CONTROL of the joystick's sticks, when one is connected.
