@@ -1236,63 +1236,81 @@ async fn ardupilot_mock_ground_level_target_keeps_it_down_until_it_disarms() {
 const PX4_POSCTL: u32 = 3 << 16;
 const PX4_OFFBOARD: u32 = 6 << 16;
 
-/// Sends the joystick's sticks `xyzr` (and with `setpoints` a hold setpoint, for OFFBOARD) at
-/// 10 Hz for `secs` or until `pick` takes something from the messages received meanwhile
-/// (the first it takes).
-async fn sticks_for<T>(
+/// Sends `msgs` at 10 Hz for `secs` or until `pick` takes something from the messages
+/// received meanwhile; what it took first, and the seconds from the start to it.
+async fn stream_until<T>(
     g: &Gcs,
-    xyzr: Option<[i16; 4]>,
-    setpoints: bool,
+    msgs: &[MavMessage],
     secs: f64,
     mut pick: impl FnMut(&MavMessage) -> Option<T>,
-) -> Option<T> {
+) -> Option<(T, f64)> {
+    let t0 = std::time::Instant::now();
+    let live = || t0.elapsed().as_secs_f64() < secs;
     let done = std::cell::Cell::new(false);
     let send = async {
-        let end = std::time::Instant::now() + Duration::from_secs_f64(secs);
-        while !done.get() && std::time::Instant::now() < end {
-            if let Some([x, y, z, r]) = xyzr {
-                g.send(MavMessage::MANUAL_CONTROL(mav::MANUAL_CONTROL_DATA {
-                    x,
-                    y,
-                    z,
-                    r,
-                    target: g.target.0,
-                    ..mav::MANUAL_CONTROL_DATA::default()
-                }))
-                .await;
-            }
-            if setpoints {
-                g.send(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
-                    mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
-                        target_system: g.target.0,
-                        target_component: g.target.1,
-                        coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
-                        type_mask: mav::PositionTargetTypemask::from_bits_truncate(
-                            0b1101_1111_1000,
-                        ),
-                        z: -3.0,
-                        ..mav::SET_POSITION_TARGET_LOCAL_NED_DATA::default()
-                    },
-                ))
-                .await;
+        while !done.get() && live() {
+            for m in msgs {
+                g.send(m.clone()).await;
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     };
     let mut got = None;
     let watch = async {
-        let end = std::time::Instant::now() + Duration::from_secs_f64(secs);
-        while got.is_none() && std::time::Instant::now() < end {
+        while got.is_none() && live() {
             if let Ok(Ok((_, m))) =
                 tokio::time::timeout(Duration::from_millis(100), g.conn.recv()).await
             {
-                got = pick(&m);
+                got = pick(&m).map(|v| (v, t0.elapsed().as_secs_f64()));
             }
         }
         done.set(true);
     };
     tokio::join!(send, watch);
     got
+}
+
+/// A [`stream_until`] pick: a HEARTBEAT in custom mode `want`.
+fn heartbeat_in(want: u32) -> impl FnMut(&MavMessage) -> Option<()> {
+    move |m| match m {
+        MavMessage::HEARTBEAT(h) if h.custom_mode == want => Some(()),
+        _ => None,
+    }
+}
+
+/// [`stream_until`] of the joystick's sticks `xyzr` (none: the joystick gone) and with
+/// `setpoints` a hold setpoint (for OFFBOARD); what `pick` took.
+async fn sticks_for<T>(
+    g: &Gcs,
+    xyzr: Option<[i16; 4]>,
+    setpoints: bool,
+    secs: f64,
+    pick: impl FnMut(&MavMessage) -> Option<T>,
+) -> Option<T> {
+    let mut msgs = Vec::new();
+    if let Some([x, y, z, r]) = xyzr {
+        msgs.push(MavMessage::MANUAL_CONTROL(mav::MANUAL_CONTROL_DATA {
+            x,
+            y,
+            z,
+            r,
+            target: g.target.0,
+            ..mav::MANUAL_CONTROL_DATA::default()
+        }));
+    }
+    if setpoints {
+        msgs.push(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+            mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                target_system: g.target.0,
+                target_component: g.target.1,
+                coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
+                type_mask: mav::PositionTargetTypemask::from_bits_truncate(0b1101_1111_1000),
+                z: -3.0,
+                ..mav::SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+            },
+        ));
+    }
+    stream_until(g, &msgs, secs, pick).await.map(|(v, _)| v)
 }
 
 /// As measured on PX4 1.14 SIH (2026-12-25, a joystick's MANUAL_CONTROL on the API link,
@@ -1303,12 +1321,6 @@ async fn sticks_for<T>(
 async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_without_them() {
     let centred = Some([0, 0, 500, 0]);
     let forward = Some([600, 0, 500, 0]);
-    let mode_is = |want: u32| {
-        move |m: &MavMessage| match m {
-            MavMessage::HEARTBEAT(h) if h.custom_mode == want => Some(()),
-            _ => None,
-        }
-    };
     let text_has = |want: &'static str| {
         move |m: &MavMessage| match m {
             MavMessage::STATUSTEXT(s) if text_of(s).contains(want) => Some(()),
@@ -1336,14 +1348,14 @@ async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_wit
             "OFFBOARD"
         );
         sticks_for(&g, centred, true, 1.5, |_| None::<()>).await;
-        let taken = sticks_for(&g, forward, true, 2.5, mode_is(PX4_POSCTL)).await;
+        let taken = sticks_for(&g, forward, true, 2.5, heartbeat_in(PX4_POSCTL)).await;
         assert_eq!(
             taken.is_some(),
             offboard_taken,
             "OFFBOARD with {override_bits:?}"
         );
         if !offboard_taken {
-            let still = sticks_for(&g, centred, true, 1.5, mode_is(PX4_OFFBOARD)).await;
+            let still = sticks_for(&g, centred, true, 1.5, heartbeat_in(PX4_OFFBOARD)).await;
             assert!(still.is_some(), "OFFBOARD left with {override_bits:?}");
             // AUTO.LOITER: taken at the default too.
             assert_eq!(
@@ -1353,7 +1365,7 @@ async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_wit
             sticks_for(&g, centred, false, 1.0, |_| None::<()>).await;
             let said = sticks_for(&g, forward, false, 2.5, text_has("took over using sticks"));
             assert!(said.await.is_some(), "no takeover text in AUTO.LOITER");
-            let taken = sticks_for(&g, centred, false, 2.0, mode_is(PX4_POSCTL)).await;
+            let taken = sticks_for(&g, centred, false, 2.0, heartbeat_in(PX4_POSCTL)).await;
             assert!(taken.is_some(), "AUTO.LOITER not handed to the sticks");
         }
         // The joystick gone: Hold (AUTO.LOITER) after COM_RC_LOSS_T.
@@ -1365,7 +1377,7 @@ async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_wit
             (0.4..1.5).contains(&after),
             "failsafe {after:.2} s after the last sticks"
         );
-        let hold = sticks_for(&g, None, false, 2.0, mode_is(PX4_AUTO_LOITER)).await;
+        let hold = sticks_for(&g, None, false, 2.0, heartbeat_in(PX4_AUTO_LOITER)).await;
         assert!(hold.is_some(), "not in Hold after the joystick's loss");
     }
 }
@@ -1373,29 +1385,13 @@ async fn px4_mock_hands_auto_modes_to_the_sticks_not_offboard_and_fails_safe_wit
 /// Sends RC_CHANNELS_OVERRIDE of the mode switch (channel 5 at `us`, the others left alone)
 /// at 10 Hz for `secs`; the seconds from the first one to the first HEARTBEAT in mode `want`.
 async fn mode_switch_for(g: &Gcs, us: Option<u16>, secs: f64, want: u32) -> Option<f64> {
-    let t0 = std::time::Instant::now();
-    let done = std::cell::Cell::new(false);
-    let send = async {
-        while let Some(us) = us.filter(|_| !done.get() && t0.elapsed().as_secs_f64() < secs) {
-            g.send(common::mode_switch_override(g.target, us)).await;
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    };
-    let mut seen = None;
-    let watch = async {
-        while seen.is_none() && t0.elapsed().as_secs_f64() < secs {
-            if let Ok(Ok((_, MavMessage::HEARTBEAT(h)))) =
-                tokio::time::timeout(Duration::from_millis(100), g.conn.recv()).await
-            {
-                if h.custom_mode == want {
-                    seen = Some(t0.elapsed().as_secs_f64());
-                }
-            }
-        }
-        done.set(true);
-    };
-    tokio::join!(send, watch);
-    seen
+    let msgs: Vec<MavMessage> = us
+        .map(|us| common::mode_switch_override(g.target, us))
+        .into_iter()
+        .collect();
+    stream_until(g, &msgs, secs, heartbeat_in(want))
+        .await
+        .map(|(_, s)| s)
 }
 
 /// As measured on ArduCopter 4.5.7 SITL (2026-12-25): channel 5 overridden to 1300 µs

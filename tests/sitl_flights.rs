@@ -207,6 +207,33 @@ enum Switch {
     Sticks,
 }
 
+impl Switch {
+    /// The daemon's flight: guided, but a mission for the sticks (PX4 hands OFFBOARD to them
+    /// only with COM_RC_OVERRIDE bit 1).
+    fn flight(self) -> FlyMode {
+        match self {
+            Switch::Sticks => FlyMode::Mission,
+            Switch::Command | Switch::Rc => FlyMode::Guided,
+        }
+    }
+
+    /// The pilot's hold mode after the switch.
+    fn pilot_mode(self) -> Mode {
+        match self {
+            Switch::Sticks => Mode::Position,
+            Switch::Command | Switch::Rc => Mode::Brake,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Switch::Command => "command",
+            Switch::Rc => "rc",
+            Switch::Sticks => "sticks",
+        }
+    }
+}
+
 /// The mode switch's position 5 (FLTMODE5: 1621–1749 µs) and BRAKE's mode number.
 const RC_POSITION_5_US: u16 = 1685;
 const ARDUCOPTER_BRAKE: f32 = 17.0;
@@ -219,12 +246,7 @@ const STICKS_FORWARD: [i16; 4] = [600, 0, 500, 0];
 /// follows the throttle stick, which SITL leaves at the bottom: it would descend), PX4
 /// AUTO.LOITER, or POSCTL with the sticks centred again.
 fn takeover(stack: Stack, switch: Switch, test: &str) {
-    let fly = if switch == Switch::Sticks {
-        FlyMode::Mission
-    } else {
-        FlyMode::Guided
-    };
-    let Some(mut fl) = Flight::start(stack, fly, Start::Arm, &[], test) else {
+    let Some(mut fl) = Flight::start(stack, switch.flight(), Start::Arm, &[], test) else {
         return;
     };
     match switch {
@@ -246,11 +268,7 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
         Switch::Rc => fl.link.rc_mode_switch(RC_POSITION_5_US),
         Switch::Sticks => fl.link.sticks(STICKS_FORWARD),
     }
-    let pilot_mode = stack.custom_mode(if switch == Switch::Sticks {
-        Mode::Position
-    } else {
-        Mode::Brake
-    });
+    let pilot_mode = stack.custom_mode(switch.pilot_mode());
     // The relay's copy of the HEARTBEAT may come a little after the judge link's.
     let seen = wait_for(Duration::from_secs(3), || {
         fl.relay.daemon_saw_mode(pilot_mode, t_switch)
@@ -271,11 +289,7 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
         "SITL-TAKEOVER stack={} switch={} daemon_commands_after_takeover={} exit={code:?} \
          outcome={} seen_after_s={:.2} test={test}",
         stack.name(),
-        match switch {
-            Switch::Command => "command",
-            Switch::Rc => "rc",
-            Switch::Sticks => "sticks",
-        },
+        switch.name(),
         after.len(),
         summary["outcome"],
         seen.duration_since(t_switch).as_secs_f64()

@@ -35,15 +35,15 @@ class Pilot:
             return
         # x, y, r in -1000..1000; z the throttle 0..1000 (its range is half: PX4 doubles it)
         sticks = (m.x / 1000.0, m.y / 1000.0, (m.z - 500) / 500.0, m.r / 1000.0)
-        prev, self.sticks = getattr(self, "sticks", None), sticks
+        prev, self.sticks = self.sticks, sticks
         self.sticks_t = now()
-        self.sticks_lost_t = None
+        self.sticks_lost = None
         if prev is None or not self.armed:
             return
         moved = max(abs(a - b) for a, b in zip(sticks, prev)) > STICK_OV
         main = (self.mode >> 16) & 0xFF
         bit = {PX4_MAIN_AUTO: 1, PX4_MAIN_OFFBOARD: 2}.get(main, 0)
-        override = int(self.params.get("COM_RC_OVERRIDE", (1, 0))[0])
+        override = int(self.params["COM_RC_OVERRIDE"][0])
         if moved and override & bit:
             self.set_mode_px4(PX4_MAIN_POSCTL, 0)
             self.statustext(6, "Pilot took over using sticks")
@@ -63,13 +63,13 @@ class Pilot:
         if not self.ap:
             return
         t = now()
-        ov = getattr(self, "rc_override", None)
+        ov = self.rc_override
         lapse = float(self.params["RC_OVERRIDE_TIME"][0])
         pos = switch_position(ov[0] if ov and t - ov[1] < lapse else RADIO_SWITCH_US)
-        if pos == getattr(self, "rc_position", 6):
+        if pos == self.rc_position:
             self.rc_pending = None
             return
-        pending = getattr(self, "rc_pending", None)
+        pending = self.rc_pending
         if pending is None or pending[0] != pos:
             self.rc_pending = (pos, t)
             return
@@ -84,18 +84,18 @@ class Pilot:
 
     def joystick_update(self):
         """PX4: the joystick's loss failsafe (NAV_RCL_ACT 2: Hold, then RTL)."""
-        if self.ap or getattr(self, "sticks", None) is None:
+        if self.ap or self.sticks is None:
             return
         t = now()
-        lost_t = getattr(self, "sticks_lost_t", None)
-        if lost_t is None:
+        if self.sticks_lost is None:
             if t - self.sticks_t > RC_LOSS_T and self.armed:
-                self.sticks_lost_t = t
+                self.sticks_lost, self.sticks_lost_t = "hold", t
                 self.statustext(4, "Failsafe activated, entering Hold for 5 seconds")
                 self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LOITER)
                 self.pilot_events.append(dict(t=t, event="joystick_lost", custom_mode=self.mode))
-        elif t - lost_t > HOLD_BEFORE_RTL_S and self.mode == (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24):
-            self.sticks_lost_t = float("inf")  # once
+        elif (self.sticks_lost == "hold" and t - self.sticks_lost_t > HOLD_BEFORE_RTL_S
+              and self.mode == (PX4_MAIN_AUTO << 16) | (PX4_SUB_LOITER << 24)):
+            self.sticks_lost = "rtl"
             self.statustext(4, "RTL HOME activated")
             self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_RTL)
 

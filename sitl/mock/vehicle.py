@@ -59,6 +59,13 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.pilot_next = 0  # next --pilot-mode-at entry
         self.pilot_disarmed = False
         self.pilot_events = []
+        self.sticks = None  # PX4: the joystick's last sticks (MANUAL_CONTROL), None until heard
+        self.sticks_t = 0.0
+        self.sticks_lost = None  # the joystick's loss: None, "hold" or "rtl" (see pilot.py)
+        self.sticks_lost_t = 0.0
+        self.rc_override = None  # ArduPilot: the mode switch's override (us, t), None: the radio
+        self.rc_position = 6  # the switch's position last acted on (the SITL radio's at boot)
+        self.rc_pending = None  # a new position (pos, t) not yet held SWITCH_DEBOUNCE_S
         self.open_socket()
         self.reset_state(first=True)
 

@@ -120,16 +120,21 @@ impl Authority {
 /// default is 1; in AUTO.LOITER "Pilot took over using sticks" and POSCTL followed, in
 /// OFFBOARD nothing until COM_RC_OVERRIDE = 3. ArduCopter has no such override: its pilot
 /// takes over with the mode switch.
-pub(crate) const PX4_STICKS_AUTO: i64 = 1;
-pub(crate) const PX4_STICKS_OFFBOARD: i64 = 2;
+const PX4_STICKS_AUTO: i64 = 1;
+const PX4_STICKS_OFFBOARD: i64 = 2;
+
+/// The PX4 mode the daemon flies in `mode`, and the COM_RC_OVERRIDE bit that hands it to the
+/// sticks.
+fn px4_stick_bit(mode: super::RunMode) -> (&'static str, i64) {
+    match mode {
+        super::RunMode::Mission => ("MISSION", PX4_STICKS_AUTO),
+        super::RunMode::Guided => ("OFFBOARD", PX4_STICKS_OFFBOARD),
+    }
+}
 
 /// Whether a pilot's sticks take a PX4 vehicle out of the daemon's `mode`, by COM_RC_OVERRIDE.
 pub(crate) fn px4_sticks_take_over(mode: super::RunMode, com_rc_override: f64) -> bool {
-    let bit = match mode {
-        super::RunMode::Mission => PX4_STICKS_AUTO,
-        super::RunMode::Guided => PX4_STICKS_OFFBOARD,
-    };
-    com_rc_override as i64 & bit != 0
+    com_rc_override as i64 & px4_stick_bit(mode).1 != 0
 }
 
 /// The start-up warning when a PX4 pilot's sticks would not take over the daemon's `mode`
@@ -141,10 +146,7 @@ pub(crate) fn px4_stick_override_warning(
     if px4_sticks_take_over(mode, com_rc_override) {
         return None;
     }
-    let (px4_mode, bit) = match mode {
-        super::RunMode::Mission => ("MISSION", PX4_STICKS_AUTO),
-        super::RunMode::Guided => ("OFFBOARD", PX4_STICKS_OFFBOARD),
-    };
+    let (px4_mode, bit) = px4_stick_bit(mode);
     let v = com_rc_override as i64;
     Some(format!(
         "PX4 COM_RC_OVERRIDE = {v}: a pilot's sticks do not take the vehicle out of {px4_mode}; \
