@@ -44,8 +44,8 @@ use std::time::{Duration, Instant};
 /// item), so the daemon uploads no drift re-plan in flight: no "Auto mission changed" on the
 /// judge link in the matrix flights (flown/planned 0.37 when each drift upload restarted the
 /// leg). Legs are timed with ArduCopter's S-curves (issue 9's 5 / 15 m met). A link-estimate
-/// re-plan is uploaded and planned for the restart. See README "Flights on the real
-/// autopilots".
+/// re-plan is uploaded and planned for the restart. See docs/flight-tests.md
+/// "Flights on the real autopilots".
 #[test]
 fn sitl_arducopter_mission() {
     let s = Stack::ArduCopter;
@@ -743,7 +743,7 @@ fn fog_replan(test: &str, extra: &[&str], inject: impl FnOnce(&Flight)) {
 
 /// ArduCopter mission `--arm`; FSO_VIS 0.2 as UDP JSON at plan time 8 s: the re-plan is
 /// uploaded while AUTO flies a leg. ArduCopter 4.5.7 restarts the leg at every item stored
-/// (firmware: README "Flights on the real autopilots"), braking to its stopping point and
+/// (firmware: docs/flight-tests.md "Flights on the real autopilots"), braking to its stopping point and
 /// setting off from rest, so the re-plan starts there, at rest, when the vehicle leaves it;
 /// a mission the upload stopped ("failed to restart command") is resumed. Judged from the
 /// test's link against the re-plan itself (flight.json `plans[1]`) over its span until the

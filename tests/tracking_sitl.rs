@@ -200,7 +200,7 @@ fn sitl_px4_guided_clamped_tracking() {
         m2.vehicle.v_max_mps, m2.vehicle.a_max_mps2, tr.mean_m, tr.max_m, tr.samples, link.clock_factor()
     );
     assert!(tr.samples > 100, "{tr:?}");
-    // Regression bound (goal 1 m / 3 m, met only with the drag feed-forward wired in: README).
+    // Regression bound (goal 1 m / 3 m, met only with the drag feed-forward wired in: docs/flight-tests.md).
     assert!(
         tr.mean_m <= 3.0 && tr.max_m <= 8.0,
         "{tr:?}\n{}",

@@ -23,7 +23,7 @@
 //! - The airframe: a linear drag k·v (SIH_KDV / SIH_MASS on PX4's SIH; 0 when unknown).
 //!   PX4's position control feeds no drag forward: on SIH the vehicle first reaches about 80 %
 //!   of the commanded speed and the integrator closes the rest over ~20 s, which was most of
-//!   the lag measured in mission mode (README "Tracking on the real autopilots").
+//!   the lag measured in mission mode (docs/flight-tests.md, "Tracking on the real autopilots").
 //! - Navigator: a waypoint is passed when the vehicle is within NAV_ACC_RAD; the next leg's
 //!   DO_CHANGE_SPEED applies from then. The first leg after NAV_TAKEOFF starts
 //!   [`Px4Kinematics::start_lag_s`] after MISSION_CURRENT reaches the start waypoint.

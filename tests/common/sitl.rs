@@ -1914,8 +1914,8 @@ impl FlyMode {
 
 /// What a matrix flight asserts: the goals (tracking of issue 9, flown/planned of issue 13)
 /// where the stack meets them, else a looser bound that still fails a broken flight (the
-/// goal is printed beside the figure). Measured on this 2-core machine, see README "Flights
-/// on the real autopilots".
+/// goal is printed beside the figure). Measured on this 2-core machine, see docs/flight-tests.md
+/// "Flights on the real autopilots".
 #[derive(Debug, Clone, Copy)]
 pub struct Bounds {
     pub mean_m: f64,

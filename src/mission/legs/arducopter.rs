@@ -1,8 +1,8 @@
 //! ArduCopter 4.5 mission kinematics along the track (AC_WPNav with SCurve legs), and the leg
 //! speeds that keep its modelled flight on the plan.
 //!
-//! What the model holds (read from ArduPilot's source, checked on ArduCopter 4.5.7 SITL, README
-//! "Tracking on the real autopilots"):
+//! What the model holds (read from ArduPilot's source, checked on ArduCopter 4.5.7 SITL,
+//! docs/flight-tests.md "Tracking on the real autopilots"):
 //! - Each straight leg is an S-curve from rest to rest ([`LegProfile`]): jerk
 //!   `_scurve_jerk_max_msss` = min(WPNAV_JERK, ATC_RATE_R/P_MAX·g), snap from ATC_INPUT_TC,
 //!   acceleration WPNAV_ACCEL, peak speed the position controller's speed when the leg's path
