@@ -633,16 +633,22 @@ fn unix_now() -> f64 {
 /// outcome pilot_took_over (exit 5) and send nothing but HEARTBEAT once it has seen the new
 /// mode: ArduPilot announces it at once (a HEARTBEAT within ms, as ArduCopter 4.5.7 SITL
 /// does), so 0.4 s of grace; PX4 in its next 1 Hz HEARTBEAT, so 1 s plus 0.6 s of grace.
-fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64) {
+fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64) -> Flight {
     let at = format!("{switch_s}:{pilot_mode}");
-    let mock = Mock::start(&[
-        "--duration",
-        "150",
-        "--personality",
-        personality,
-        "--pilot-mode-at",
-        &at,
-    ]);
+    assert_taken_over(personality, mode_flag, &["--pilot-mode-at", &at], switch_s)
+}
+
+/// [`assert_takeover`] by whatever `mock_args` make the vehicle leave the daemon's mode at
+/// `switch_s`.
+fn assert_taken_over(
+    personality: &str,
+    mode_flag: &str,
+    mock_args: &[&str],
+    switch_s: f64,
+) -> Flight {
+    let mut args = vec!["--duration", "150", "--personality", personality];
+    args.extend_from_slice(mock_args);
+    let mock = Mock::start(&args);
     // The mock started before this instant, so its switch happens before `started + switch_s`.
     let started = unix_now();
     let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", mode_flag]);
@@ -674,18 +680,63 @@ fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_
         late[0],
         fl.explain(&mock)
     );
+    fl
 }
 
 #[test]
 fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
     // Half a HEARTBEAT period after the mock's 1 Hz schedule: only an announced mode reaches
     // the daemon within 0.4 s.
-    assert_takeover("ardupilot", "guided", "5", 25.5);
+    let fl = assert_takeover("ardupilot", "guided", "5", 25.5);
+    // The takeover names the mode (ArduCopter 5, LOITER); the pilot's switch says nothing.
+    let said = fl.summary["takeover"].as_str().unwrap_or_default();
+    assert!(said.contains("for LOITER ("), "{said}");
+    assert_eq!(
+        fl.summary["takeover_texts"],
+        serde_json::json!([]),
+        "{}",
+        fl.summary
+    );
+}
+
+/// ArduCopter's own failsafe takes the vehicle as a pilot's switch does: a ground station
+/// enables the altitude fence below the flight height at 25.5 s, and the vehicle breaches it
+/// as ArduCopter 4.5.7 SITL does (RTL with its HEARTBEAT at once, then STATUSTEXT "Fence
+/// Breached"). The daemon stops commanding as for a pilot, names RTL, and reports the
+/// vehicle's own words, which reach it after the HEARTBEAT.
+#[test]
+fn a_fence_breach_stops_every_command_and_the_summary_says_why_arducopter() {
+    let fl = assert_taken_over(
+        "ardupilot",
+        "guided",
+        &[
+            "--param",
+            "FENCE_TYPE=1",
+            "--param-at",
+            "25.5:FENCE_ALT_MAX=15,25.5:FENCE_ENABLE=1",
+        ],
+        25.5,
+    );
+    let s = &fl.summary;
+    let said = s["takeover"].as_str().unwrap_or_default();
+    assert!(said.contains("for RTL ("), "{s}");
+    let texts: Vec<&str> = s["takeover_texts"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    assert!(texts.contains(&"Fence Breached"), "{s}");
+    assert!(
+        fl.out.stderr.contains("the vehicle said") && fl.out.stderr.contains("Fence Breached"),
+        "{}",
+        tail(&fl.out.stderr, 20)
+    );
 }
 
 #[test]
 fn a_pilots_mode_change_in_mission_mode_stops_every_command_px4() {
-    assert_takeover("px4", "mission", "4.3", 30.0);
+    let fl = assert_takeover("px4", "mission", "4.3", 30.0);
+    let said = fl.summary["takeover"].as_str().unwrap_or_default();
+    assert!(said.contains("for AUTO.LOITER ("), "{said}");
 }
 
 /// Mission mode on PX4: a vehicle that holds only 85 % of each leg's commanded speed (PX4 1.14

@@ -331,16 +331,18 @@ fn a_temporarily_rejected_arming_is_retried_and_the_flight_goes_on() {
         "{}",
         explain(&out, &mock)
     );
+    // The daemon is an onboard controller: PX4 (and the mock's PX4) sends it no STATUSTEXT,
+    // so no reason reaches its log.
     assert!(
-        out.stderr.contains("Preflight Fail: mock --arm-reject"),
-        "the vehicle's reason is not logged\n{}",
+        !out.stderr.contains("Preflight Fail: mock --arm-reject"),
+        "a PX4 text reached an onboard controller's link\n{}",
         explain(&out, &mock)
     );
     assert_eq!(arm_commands(&mock), 3, "{}", explain(&out, &mock));
 }
 
 #[test]
-fn an_arming_rejected_every_time_ends_the_run_with_the_vehicles_reasons() {
+fn an_arming_rejected_every_time_ends_the_run_after_10_attempts_saying_why_no_reason_came() {
     let mock = Mock::start(&[
         "--duration",
         "60",
@@ -369,7 +371,10 @@ fn an_arming_rejected_every_time_ends_the_run_with_the_vehicles_reasons() {
     assert!(
         out.stderr
             .contains("arm: the vehicle answered MAV_RESULT_TEMPORARILY_REJECTED 10 times")
-            && out.stderr.contains("Preflight Fail: mock --arm-reject"),
+            && out.stderr.contains(
+                "no STATUSTEXT on this link (PX4 1.14 sends its texts only to links where a \
+                 ground station's HEARTBEAT is heard)"
+            ),
         "{}",
         explain(&out, &mock)
     );

@@ -226,8 +226,27 @@ async fn ardupilot_mock_requests_with_mission_request_and_nacks_out_of_sequence(
 
 /// A ground station on its own link to a mock: send, wait for messages, command, upload.
 struct Gcs {
-    conn: mavlink::AsyncConnection<MavMessage>,
+    conn: std::sync::Arc<mavlink::AsyncConnection<MavMessage>>,
     target: (u8, u8),
+    /// A ground station's 1 Hz HEARTBEAT (MAV_TYPE_GCS: PX4 sends its STATUSTEXTs only to a
+    /// link where one is heard).
+    beat: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for Gcs {
+    fn drop(&mut self) {
+        self.beat.abort();
+    }
+}
+
+fn gcs_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+        mavtype: mav::MavType::MAV_TYPE_GCS,
+        ..match heartbeat() {
+            MavMessage::HEARTBEAT(h) => h,
+            _ => unreachable!(),
+        }
+    })
 }
 
 /// ArduCopter's custom modes and PX4's main/sub modes used below.
@@ -314,12 +333,22 @@ impl Gcs {
         exchange_heartbeat(&mock.url(), Duration::from_secs(15))
             .await
             .unwrap_or_else(|| panic!("no HEARTBEAT from the mock; stderr:\n{}", mock.stderr()));
-        let conn = mavlink::connect_async::<MavMessage>(&mock.url())
-            .await
-            .unwrap();
+        let conn = std::sync::Arc::new(
+            mavlink::connect_async::<MavMessage>(&mock.url())
+                .await
+                .unwrap(),
+        );
+        let link = conn.clone();
+        let beat = tokio::spawn(async move {
+            loop {
+                let _ = link.send(&gcs_header(), &gcs_heartbeat()).await;
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        });
         let g = Gcs {
             conn,
             target: (1, 1),
+            beat,
         };
         g.send(heartbeat()).await; // the mock now streams to this link
         g
@@ -1432,4 +1461,96 @@ async fn ardupilot_mock_takes_the_mode_switch_from_its_gcs_and_lapses_after_3_s(
         (2.7..3.6).contains(&lapsed),
         "STABILIZE {lapsed:.2} s after the last override"
     );
+}
+
+/// The ArduPilot mock's altitude fence, as ArduCopter 4.5.7 SITL breaches it (2026-12-25, in
+/// GUIDED at 20 m, FENCE_TYPE 1, FENCE_ALT_MAX 15, FENCE_ENABLE set in flight): RTL and its
+/// HEARTBEAT 8 ms after the parameter, then STATUSTEXT NOTICE "Fence Breached" in the same
+/// millisecond, after the HEARTBEAT. Here a ground station's PARAM_SET at 14 s (`--param-at`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mock_breaches_its_altitude_fence_as_arducopter_does() {
+    const RTL: u32 = 6;
+    let mock = Mock::start(&[
+        "--duration",
+        "60",
+        "--param",
+        "FENCE_TYPE=1",
+        "--param-at",
+        "14:FENCE_ALT_MAX=15,14:FENCE_ENABLE=1",
+    ]);
+    let g = Gcs::connect(&mock).await;
+    let ok = Some(mav::MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(g.set_mode(AP_GUIDED, 0.0).await, ok);
+    assert_eq!(g.arm().await, ok);
+    assert_eq!(g.takeoff(20.0).await, ok);
+    // In order: the RTL HEARTBEAT, then the text; nothing of either before the breach.
+    let mut seen: Vec<String> = Vec::new();
+    let mut alt_m = 0.0;
+    let t = std::time::Instant::now();
+    while t.elapsed() < Duration::from_secs(30) && !seen.iter().any(|s| s.starts_with("text")) {
+        let Ok(Ok((_, m))) = tokio::time::timeout(Duration::from_millis(200), g.conn.recv()).await
+        else {
+            continue;
+        };
+        match &m {
+            MavMessage::GLOBAL_POSITION_INT(p) => alt_m = p.relative_alt as f64 * 1e-3,
+            MavMessage::HEARTBEAT(h) if h.custom_mode == RTL && seen.is_empty() => {
+                seen.push(format!("rtl at {alt_m:.1} m"));
+            }
+            MavMessage::STATUSTEXT(s) if text_of(s).contains("Fence") => {
+                seen.push(format!("text {} {:?}", text_of(s), s.severity));
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(seen.len(), 2, "{seen:?}");
+    assert!(seen[0].starts_with("rtl at "), "{seen:?}");
+    let alt: f64 = seen[0]["rtl at ".len()..]
+        .trim_end_matches(" m")
+        .parse()
+        .unwrap();
+    assert!(alt > 15.0, "RTL below the fence: {seen:?}");
+    assert_eq!(
+        seen[1], "text Fence Breached MAV_SEVERITY_NOTICE",
+        "{seen:?}"
+    );
+}
+
+/// PX4 1.14 sends its STATUSTEXTs only to a link where a ground station's HEARTBEAT is heard
+/// (measured on its SIH, 2026-12-25: a probe arming and disarming on the API link heard "Armed
+/// / Disarmed by external command" with MAV_TYPE_GCS heartbeats, nothing with
+/// MAV_TYPE_ONBOARD_CONTROLLER ones, the daemon's); ArduPilot to every link.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mock_sends_its_texts_only_where_a_ground_station_is_heard() {
+    let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    for personality in ["px4", "ardupilot"] {
+        let mock = Mock::start(&[
+            "--personality",
+            personality,
+            "--duration",
+            "30",
+            "--arm-reject",
+            "5",
+        ]);
+        let g = Gcs::connect(&mock).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let cmd = mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        let (_, texts) = g.command_and_texts(cmd, arm).await;
+        assert!(
+            texts.iter().any(|t| t.contains("mock --arm-reject")),
+            "{personality}: with a ground station heard: {texts:?}"
+        );
+        // The ground station goes quiet: only the onboard controller's HEARTBEAT remains.
+        g.beat.abort();
+        tokio::time::sleep(Duration::from_millis(3500)).await;
+        g.send(heartbeat()).await;
+        let (result, texts) = g.command_and_texts(cmd, arm).await;
+        assert!(result.is_some(), "{personality}: no COMMAND_ACK");
+        let heard = texts.iter().any(|t| t.contains("mock --arm-reject"));
+        assert_eq!(
+            heard,
+            personality == "ardupilot",
+            "{personality}: without a ground station: {texts:?}"
+        );
+    }
 }

@@ -107,6 +107,10 @@ fn sitl_arducopter() {
             Box::new(move || takeover(s, Switch::Rc, "arducopter_rc_takeover")),
         ),
         (
+            "arducopter_fence_takeover",
+            Box::new(move || fence_takeover(s, "arducopter_fence_takeover")),
+        ),
+        (
             "arducopter_wind_drift_then_sigterm",
             Box::new(|| arducopter_wind_drift_then_sigterm("arducopter_wind_drift_then_sigterm")),
         ),
@@ -152,6 +156,10 @@ fn sitl_px4() {
         (
             "px4_stick_takeover",
             Box::new(move || takeover(s, Switch::Sticks, "px4_stick_takeover")),
+        ),
+        (
+            "px4_fence_takeover",
+            Box::new(move || fence_takeover(s, "px4_fence_takeover")),
         ),
         (
             "px4_sigterm_mid_flight",
@@ -294,20 +302,7 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
         summary["outcome"],
         seen.duration_since(t_switch).as_secs_f64()
     );
-    assert!(
-        after.is_empty(),
-        "{test}: the daemon kept commanding after the pilot's mode change (seen {:.2} s after the \
-         switch): {} messages, first {:?}\n{}",
-        seen.duration_since(t_switch).as_secs_f64(),
-        after.len(),
-        describe(&after),
-        fl.explain()
-    );
-    assert!(
-        !timed_out,
-        "{test}: still running 20 s after the takeover\n{}",
-        fl.explain()
-    );
+    assert_stopped_commanding(&fl, &after, seen.duration_since(t_switch), timed_out);
     // The vehicle stayed in the pilot's mode, armed, and holds.
     let changed: Vec<(Instant, bool, u32)> = fl
         .link
@@ -332,6 +327,141 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
     // Still nothing but HEARTBEAT, over the whole hold.
     let after = fl.relay.commands_since(seen + REACTION);
     assert!(after.is_empty(), "{test}: later: {:?}", describe(&after));
+}
+
+/// The vehicle's own failsafe takes it: guided `--arm`, and at plan time 8 s the test's link
+/// puts the altitude fence below the flight's 20 m. ArduCopter: FENCE_TYPE 1, FENCE_ALT_MAX 15,
+/// FENCE_ACTION 1, then FENCE_ENABLE 1; measured on its SITL (2026-12-25): RTL and its HEARTBEAT
+/// 8 ms after FENCE_ENABLE, then "Fence Breached" in the same millisecond. PX4: GF_MAX_VER_DIST
+/// 15 (GF_ACTION at its default 2, Hold); measured in AUTO.LOITER: "Maximum altitude above home
+/// reached (15.00000)" 0.21 s after it, then "Failsafe activated". The daemon must stop
+/// commanding as for a pilot (nothing after it has seen the failsafe's mode), exit 5, name that
+/// mode in its summary and (ArduCopter; PX4 says nothing on the daemon's link) carry the
+/// vehicle's own words in `takeover_texts`; the vehicle stays in the failsafe's mode.
+fn fence_takeover(stack: Stack, test: &str) {
+    let Some(mut fl) = Flight::start(stack, FlyMode::Guided, Start::Arm, &[], test) else {
+        return;
+    };
+    let (setup, enable, mode, name, text): (&[(&str, f32)], _, _, _, _) = match stack {
+        Stack::ArduCopter => (
+            &[
+                ("FENCE_TYPE", 1.0),
+                ("FENCE_ALT_MAX", 15.0),
+                ("FENCE_ACTION", 1.0),
+            ],
+            ("FENCE_ENABLE", 1.0),
+            Mode::Rtl,
+            "for RTL (",
+            "Fence Breached",
+        ),
+        Stack::Px4 => (
+            &[],
+            ("GF_MAX_VER_DIST", 15.0),
+            Mode::Loiter,
+            "for AUTO.LOITER (",
+            "Maximum altitude above home reached",
+        ),
+    };
+    fl.wait_flying(8.0);
+    for &(p, v) in setup {
+        assert!(
+            fl.link.set_param(p, v),
+            "{test}: {p} = {v} not acknowledged\n{}",
+            fl.explain()
+        );
+    }
+    let t_switch = Instant::now();
+    assert!(
+        fl.link.set_param(enable.0, enable.1),
+        "{test}: {} = {} not acknowledged\n{}",
+        enable.0,
+        enable.1,
+        fl.explain()
+    );
+    let failsafe_mode = stack.custom_mode(mode);
+    let seen = wait_for(Duration::from_secs(5), || {
+        fl.relay.daemon_saw_mode(failsafe_mode, t_switch)
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "{test}: the relay passed no {mode:?} heartbeat\n{}",
+            fl.explain()
+        )
+    });
+    let (code, timed_out) = fl.daemon.wait(Duration::from_secs(20));
+    let after = fl.relay.commands_since(seen + REACTION);
+    let summary = fl.daemon.summary().unwrap_or_default();
+    let texts = fl.link.statustexts_since(t_switch);
+    if std::env::var_os("SKYRELAY_SITL_DUMP").is_some() {
+        eprintln!("--- {test}: daemon stderr\n{}", fl.daemon.stderr());
+    }
+    println!(
+        "SITL-TAKEOVER stack={} switch=fence daemon_commands_after_takeover={} exit={code:?} \
+         outcome={} seen_after_s={:.2} takeover_texts={} test={test}",
+        stack.name(),
+        after.len(),
+        summary["outcome"],
+        seen.duration_since(t_switch).as_secs_f64(),
+        summary["takeover_texts"]
+    );
+    assert!(
+        texts.iter().any(|t| t.contains(text)),
+        "{test}: the judge link heard no {text:?}: {texts:?}"
+    );
+    assert_stopped_commanding(&fl, &after, seen.duration_since(t_switch), timed_out);
+    assert_eq!(code, Some(5), "{test}: exit code\n{}", fl.explain());
+    assert_eq!(summary["outcome"], "pilot_took_over", "{test}: {summary}");
+    let said = summary["takeover"].as_str().unwrap_or_default();
+    assert!(said.contains(name), "{test}: {summary}");
+    let kept: Vec<&str> = summary["takeover_texts"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    // PX4 1.14 SIH sends no STATUSTEXT on its API link, the daemon's (measured: the judge link
+    // on its GCS port hears the fence's texts, the daemon none), so there the summary names the
+    // mode only.
+    if stack == Stack::ArduCopter {
+        assert!(
+            kept.iter().any(|t| t.contains(text)),
+            "{test}: the summary lacks the vehicle's own words: {summary}"
+        );
+    }
+    // The vehicle stays in its failsafe's mode, and the daemon stays silent.
+    std::thread::sleep(Duration::from_secs(3));
+    let changed: Vec<u32> = fl
+        .link
+        .heartbeats()
+        .into_iter()
+        .filter(|(t, _, m)| *t > seen + REACTION && *m != failsafe_mode)
+        .map(|(_, _, m)| m)
+        .collect();
+    assert!(
+        changed.is_empty(),
+        "{test}: the vehicle left {mode:?}: {:?}",
+        changed.first().map(|&c| stack.mode_name(c))
+    );
+    let after = fl.relay.commands_since(seen + REACTION);
+    assert!(after.is_empty(), "{test}: later: {:?}", describe(&after));
+}
+
+/// After a takeover the daemon seen `seen_after` after the switch: it sent nothing after
+/// (`after`, the relay's record) and ended within the 20 s waited for (not `timed_out`).
+fn assert_stopped_commanding(fl: &Flight, after: &[Rec], seen_after: Duration, timed_out: bool) {
+    let test = &fl.test;
+    assert!(
+        after.is_empty(),
+        "{test}: the daemon kept commanding after the vehicle left its mode (seen {:.2} s after \
+         the switch): {} messages, first {:?}\n{}",
+        seen_after.as_secs_f64(),
+        after.len(),
+        describe(after),
+        fl.explain()
+    );
+    assert!(
+        !timed_out,
+        "{test}: still running 20 s after the takeover\n{}",
+        fl.explain()
+    );
 }
 
 /// SIGTERM to a flying daemon; it must end with exit 0, outcome signal, the vehicle holding.

@@ -8,7 +8,36 @@ from .consts import (
 )
 
 
+FENCE_ACTION_RTL = 1  # FENCE_ACTION 1: "RTL or Land", ArduCopter 4.5's default
+AP_RTL = 6
+
+
 class ArduPilotPersonality:
+    def fence_update(self):
+        """ArduCopter's altitude fence (FENCE_ENABLE, FENCE_TYPE bit 0, FENCE_ALT_MAX, FENCE_ACTION),
+        as ArduCopter 4.5.7 SITL breaches it (measured 2026-12-25 flying GUIDED at 20 m, the fence
+        enabled in flight with FENCE_ALT_MAX 15): RTL and its HEARTBEAT 8 ms after the PARAM_SET,
+        then in the same millisecond STATUSTEXT NOTICE "Fence Breached". Once per breach: back
+        below FENCE_ALT_MAX clears it."""
+        if not self.ap:
+            return
+        p = self.params
+        alt = -self.pos[2]
+        on = int(p["FENCE_ENABLE"][0]) == 1 and int(p["FENCE_TYPE"][0]) & 1
+        over = on and self.armed and not self.landed and alt > float(p["FENCE_ALT_MAX"][0])
+        if not over:
+            self.fence_breached = self.fence_breached and on and alt > float(p["FENCE_ALT_MAX"][0])
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        if int(p.get("FENCE_ACTION", (FENCE_ACTION_RTL, 0))[0]) == FENCE_ACTION_RTL:
+            self.set_mode_ap(AP_RTL)
+            if self.intervals.get(0) is not None:
+                self.send_stream(0)  # the mode's HEARTBEAT at once, before the text
+        self.statustext(5, "Fence Breached")
+        self.pilot_events.append(dict(t=now(), event="fence_breach", custom_mode=self.mode))
+
     def ap_count(self, src, count, addr):
         if now() - self.boot_t < self.a.boot_no_space_s:
             # ArduCopter SITL in its first ~2 s: the mission storage is not ready yet

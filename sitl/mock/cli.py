@@ -102,6 +102,9 @@ def parse_args(argv):
     p.add_argument("--pilot-mode-at", default="",
                    help='pilot mode switches "T:MODE,..." T seconds after start; MODE an '
                         'ArduCopter mode number, or for PX4 "MAIN.SUB" (e.g. 4.3 AUTO.LOITER)')
+    p.add_argument("--param-at", default="",
+                   help='a ground station\'s PARAM_SET "T:NAME=VALUE,..." T seconds after start '
+                        '(typed as --param; e.g. "25:FENCE_ENABLE=1" enables the fence in flight)')
     p.add_argument("--pilot-disarm-at", type=float, default=None,
                    help="the pilot disarms T seconds after start (no landed check)")
     p.add_argument("--state", default=None,
@@ -125,6 +128,18 @@ def parse_args(argv):
         parse_param_overrides(a.param, a.personality == "ardupilot")
     except ValueError as e:
         p.error(str(e))
+    a.param_schedule = []
+    for part in filter(None, (s.strip() for s in a.param_at.split(","))):
+        t, sep, spec = part.partition(":")
+        try:
+            t = float(t)
+            if not sep or t < 0:
+                raise ValueError
+            parse_param_overrides([spec], a.personality == "ardupilot")
+        except ValueError:
+            p.error(f"--param-at entries must be T:NAME=VALUE with T >= 0, got {part!r}")
+        a.param_schedule.append((t, spec))
+    a.param_schedule.sort()
     if not 0.1 <= a.clock_rate <= 1.0:
         p.error("--clock-rate must be within 0.1..1")
     if a.v_max <= 0 or a.a_max <= 0 or a.sim_hz <= 0:

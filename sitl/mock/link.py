@@ -11,6 +11,11 @@ import sys
 from .consts import mavlink
 from .consts import SIGNING_EPOCH, now
 
+MAV_TYPE_GCS = 6
+# How long a ground station's HEARTBEAT keeps PX4 sending texts to its link: its receiver's
+# heartbeat timeout (3 s in PX4 1.14's mavlink_receiver; read, not measured).
+PX4_GCS_TIMEOUT_S = 3.0
+
 
 class Link:
     def open_socket(self):
@@ -175,6 +180,12 @@ class Link:
         return False
 
     def statustext(self, sev, text, addr=None):
+        if not self.ap and now() - self.gcs_heard_t > PX4_GCS_TIMEOUT_S:
+            # PX4 1.14 sends its texts only to a link where a ground station (HEARTBEAT of
+            # MAV_TYPE_GCS) is heard, and drops them otherwise (measured on its SIH: an
+            # onboard controller's link gets none, and none later)
+            self.stats["tx_text_no_gcs"] = self.stats.get("tx_text_no_gcs", 0) + 1
+            return
         self.send(self.tx.statustext_encode(sev, text.encode()[:50]), addr)
 
     def mission_ack(self, sysid, compid, result, addr=None, opaque_id=0, mission_type=0):
@@ -201,4 +212,7 @@ class Link:
         h(m, addr)
 
     def on_HEARTBEAT(self, m, addr):
-        pass  # logged; nothing else (GCS failsafe is off by default on ArduPilot)
+        # logged; and a ground station's marks the link for PX4's STATUSTEXT (GCS failsafe
+        # is off by default on ArduPilot)
+        if m.type == MAV_TYPE_GCS:
+            self.gcs_heard_t = now()

@@ -6,6 +6,9 @@ overridable with --param NAME=VALUE. PX4's SIH_KDV / SIH_MASS (the simulator's d
 left out unless given with --param, as on a PX4 without the SIH module."""
 
 import struct
+import sys
+
+from .consts import now
 
 PARAM_TYPE_INT8 = 2
 PARAM_TYPE_INT16 = 4
@@ -29,6 +32,7 @@ ARDUCOPTER_PARAMS = {
     "FENCE_TYPE": (7, PARAM_TYPE_INT8),
     "FENCE_RADIUS": (150.0, PARAM_TYPE_REAL32),
     "FENCE_ALT_MAX": (100.0, PARAM_TYPE_REAL32),
+    "FENCE_ACTION": (1, PARAM_TYPE_INT8),  # RTL or Land (Copter 4.5's default)
     # the RC mode switch (sitl/ardupilot/copter.parm's FLTMODE1-6; read 2026-12-25)
     "FLTMODE1": (7, PARAM_TYPE_INT8),
     "FLTMODE2": (9, PARAM_TYPE_INT8),
@@ -56,9 +60,10 @@ PX4_PARAMS = {
 SIH_PARAMS = {"SIH_KDV": PARAM_TYPE_REAL32, "SIH_MASS": PARAM_TYPE_REAL32}
 
 
-def parse_param_overrides(specs, ap):
-    """--param NAME=VALUE (repeatable) onto the personality's table: {name: (value, type)}."""
-    table = dict(ARDUCOPTER_PARAMS if ap else PX4_PARAMS)
+def parse_param_overrides(specs, ap, table=None):
+    """--param NAME=VALUE (repeatable) onto the personality's table (or onto `table`):
+    {name: (value, type)}."""
+    table = dict(table if table is not None else ARDUCOPTER_PARAMS if ap else PX4_PARAMS)
     for spec in specs:
         name, sep, value = spec.partition("=")
         name = name.strip()
@@ -71,6 +76,17 @@ def parse_param_overrides(specs, ap):
 
 
 class Params:
+    def param_schedule_update(self):
+        """--param-at: a ground station's PARAM_SET, applied at its time (as both SITLs apply
+        one at once; a changed fence takes effect at the next fence check, see fence_update)."""
+        el = now() - self.t0
+        while self.param_next < len(self.a.param_schedule) and el >= self.a.param_schedule[self.param_next][0]:
+            _, spec = self.a.param_schedule[self.param_next]
+            self.param_next += 1
+            self.params = parse_param_overrides([spec], self.ap, self.params)
+            sys.stderr.write(f"mock: PARAM_SET {spec}\n")
+            self.pilot_events.append(dict(t=now(), event="param_set", param=spec))
+
     def on_PARAM_REQUEST_READ(self, m, addr):
         name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
         name = name.rstrip("\x00")

@@ -57,6 +57,9 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.uploads_accepted = 0
         self.state_due = 0.0
         self.pilot_next = 0  # next --pilot-mode-at entry
+        self.param_next = 0  # next --param-at entry
+        self.gcs_heard_t = -1e9  # the last ground station HEARTBEAT (PX4 texts go only there)
+        self.fence_breached = False  # ArduPilot: the altitude fence is breached (fence_update)
         self.pilot_disarmed = False
         self.pilot_events = []
         self.sticks = None  # PX4: the joystick's last sticks (MANUAL_CONTROL), None until heard
@@ -137,6 +140,8 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
             if t < self.rebooting_until:
                 continue
             self.upload_update()
+            self.param_schedule_update()
+            self.fence_update()
             self.pilot_update()
             if t >= next_sim:
                 self.sim_step()

@@ -357,7 +357,7 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
     println!("{}", serde_json::to_string(&StatusLine::Summary(&summary))?);
     eprintln!(
         "skyrelay run: {:?} after {:.1} s ({} mode{}): {} re-plan(s), {} failed re-plan(s), \
-         {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es){}{}",
+         {} failed upload(s), tracking error mean {:.1} m / max {:.1} m, {} heartbeat loss(es){}{}{}",
         summary.outcome,
         summary.flown_s,
         summary.mode,
@@ -376,6 +376,11 @@ fn fly(args: Args, mut mission: Mission) -> anyhow::Result<ExitCode> {
             .as_deref()
             .map(|t| format!("; control taken over: {t}"))
             .unwrap_or_default(),
+        if summary.takeover_texts.is_empty() {
+            String::new()
+        } else {
+            format!("; the vehicle said: {:?}", summary.takeover_texts)
+        },
         summary
             .vehicle_mission
             .as_deref()

@@ -6,12 +6,18 @@
 use crate::autopilot::Autopilot;
 use crate::mavlink::guided::{in_mode, FlightMode};
 use crate::mavlink::telemetry::Heartbeat;
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
 
 /// Why authority was lost.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Lost {
-    /// The vehicle left the daemon's mode (custom_mode as its HEARTBEAT reports it).
-    ModeChanged { custom_mode: u32 },
+    /// The vehicle left the daemon's mode (custom_mode as its HEARTBEAT reports it, and the
+    /// stack's name for it when it has one).
+    ModeChanged {
+        custom_mode: u32,
+        name: Option<&'static str>,
+    },
     /// The vehicle was disarmed (by a pilot, a failsafe or a landing).
     Disarmed,
 }
@@ -19,12 +25,67 @@ pub enum Lost {
 impl std::fmt::Display for Lost {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Lost::ModeChanged { custom_mode } => write!(
+            Lost::ModeChanged {
+                custom_mode,
+                name: Some(name),
+            } => write!(
                 f,
-                "the vehicle left the daemon's mode (HEARTBEAT custom_mode {custom_mode})"
+                "the vehicle left the daemon's mode for {name} (HEARTBEAT custom_mode {custom_mode})"
+            ),
+            Lost::ModeChanged {
+                custom_mode,
+                name: None,
+            } => write!(
+                f,
+                "the vehicle left the daemon's mode (HEARTBEAT custom_mode {custom_mode}, a mode \
+                 this stack does not name)"
             ),
             Lost::Disarmed => f.write_str("the vehicle was disarmed"),
         }
+    }
+}
+
+/// How far back, and how long after the HEARTBEAT that lost authority, the vehicle's own
+/// STATUSTEXTs are kept as its account of the takeover. Measured on the SITL builds: ArduCopter
+/// 4.5.7 sends "Fence Breached" in the same millisecond as its RTL HEARTBEAT and *after* it
+/// (the fence enabled mid-flight above FENCE_ALT_MAX); PX4 1.14 says "Pilot took over using
+/// sticks" 0.28 s before its next 1 Hz HEARTBEAT shows POSCTL, and "Failsafe activated" 0.62 s
+/// after a joystick went quiet, up to a second before the HEARTBEAT.
+pub(crate) const TEXTS_BEFORE: Duration = Duration::from_secs(3);
+pub(crate) const TEXTS_AFTER: Duration = Duration::from_millis(500);
+/// At most this many texts are kept (a vehicle reporting a fault may repeat itself).
+const TEXTS_KEPT: usize = 8;
+
+/// The vehicle's latest STATUSTEXTs, newest last, none older than [`TEXTS_BEFORE`] before the
+/// newest and at most [`TEXTS_KEPT`].
+#[derive(Debug, Default)]
+pub(crate) struct RecentTexts {
+    texts: VecDeque<(Instant, String)>,
+}
+
+impl RecentTexts {
+    pub(crate) fn push(&mut self, at: Instant, text: String) {
+        while self
+            .texts
+            .front()
+            .is_some_and(|(t, _)| at.saturating_duration_since(*t) > TEXTS_BEFORE)
+        {
+            self.texts.pop_front();
+        }
+        if self.texts.len() == TEXTS_KEPT {
+            self.texts.pop_front();
+        }
+        self.texts.push_back((at, text));
+    }
+
+    /// The texts received from [`TEXTS_BEFORE`] before `lost_at` on, oldest first.
+    pub(crate) fn around(&self, lost_at: Instant) -> Vec<String> {
+        let from = lost_at.checked_sub(TEXTS_BEFORE).unwrap_or(lost_at);
+        self.texts
+            .iter()
+            .filter(|(t, _)| *t >= from)
+            .map(|(_, s)| s.clone())
+            .collect()
     }
 }
 
@@ -104,6 +165,7 @@ impl Authority {
                 } else {
                     Lost::ModeChanged {
                         custom_mode: hb.custom_mode,
+                        name: fw.mode_name(hb.custom_mode),
                     }
                 };
                 *self = Authority::Lost(lost.clone());
@@ -197,11 +259,57 @@ mod tests {
             );
             let lost = a.on_heartbeat(fw, &hb(fw, FlightMode::Loiter, true), FlightMode::Guided);
             assert!(matches!(lost, Some(Lost::ModeChanged { .. })), "{fw:?}");
+            // The takeover names the mode the vehicle went to.
+            let said = lost.unwrap().to_string();
+            let loiter = if fw == Autopilot::Px4 {
+                "for AUTO.LOITER ("
+            } else {
+                "for LOITER ("
+            };
+            assert!(said.contains(loiter), "{said}");
             // Lost for good: back in GUIDED does not hand it back, took() does not either.
             a.on_heartbeat(fw, &hb(fw, FlightMode::Guided, true), FlightMode::Guided);
             a.took(FlightMode::Guided);
             assert!(!a.holds());
         }
+    }
+
+    #[test]
+    fn a_mode_without_a_name_says_so() {
+        let said = Lost::ModeChanged {
+            custom_mode: 8,
+            name: Autopilot::Ardupilot.mode_name(8),
+        }
+        .to_string();
+        assert!(
+            said.contains("custom_mode 8, a mode this stack does not name"),
+            "{said}"
+        );
+    }
+
+    #[test]
+    fn the_texts_kept_for_a_takeover_span_3_s_before_it_and_the_moments_after() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut r = RecentTexts::default();
+        r.push(at(0), "old".into());
+        r.push(at(1_000), "EKF3 IMU0 is using GPS".into());
+        r.push(at(4_500), "Failsafe activated".into());
+        // Authority lost at 5 s; ArduCopter's own text follows its HEARTBEAT.
+        r.push(at(5_008), "Fence Breached".into());
+        assert_eq!(
+            r.around(at(5_000)),
+            vec!["Failsafe activated".to_string(), "Fence Breached".into()]
+        );
+        // 3 s before the loss exactly is still in.
+        assert_eq!(r.around(at(4_000)).len(), 3);
+        // A vehicle repeating itself: the newest TEXTS_KEPT only.
+        for k in 0..20 {
+            r.push(at(6_000 + k), format!("text {k}"));
+        }
+        let kept = r.around(at(6_000));
+        assert_eq!(kept.len(), TEXTS_KEPT);
+        assert_eq!(kept.last().map(String::as_str), Some("text 19"));
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! authority, heartbeat loss, the re-plan trigger and the stop. It commands nothing once
 //! authority is lost.
 
-use super::authority::{Authority, Lost};
+use super::authority::{Authority, Lost, RecentTexts, TEXTS_AFTER};
 use super::clock::PlanClock;
 use super::estimates::{self, Estimate, EstimateKind};
 use super::policy::Policy;
@@ -117,6 +117,11 @@ pub(super) struct Flight {
     /// Mission time at which the loop ended.
     pub flown_s: f64,
     pub takeover: Option<String>,
+    /// The vehicle's latest STATUSTEXTs, and those around the takeover (its own account of
+    /// it: "Fence Breached", "Pilot took over using sticks", a failsafe's reason).
+    pub(crate) texts: RecentTexts,
+    pub(crate) lost_at: Option<Instant>,
+    pub takeover_texts: Vec<String>,
     pub vehicle_mission: Option<String>,
     pub error: Option<String>,
     /// The flown track, scored at the end (and as a running value in the status line).
@@ -204,6 +209,9 @@ impl Flight {
             tasks,
             flown_s: 0.0,
             takeover: None,
+            texts: RecentTexts::default(),
+            lost_at: None,
+            takeover_texts: vec![],
             vehicle_mission: None,
             error: None,
             recorder,
@@ -314,6 +322,7 @@ impl Flight {
             }
             Telemetry::StatusText { severity, text } => {
                 tracing::info!(severity, text = %text, "vehicle STATUSTEXT");
+                self.texts.push(Instant::now().into_std(), text);
             }
             _ => {}
         }
@@ -323,6 +332,7 @@ impl Flight {
     pub(crate) fn on_authority_lost(&mut self, lost: Lost) {
         tracing::warn!(reason = %lost, "control authority lost: the daemon stops commanding the vehicle");
         self.takeover = Some(lost.to_string());
+        self.lost_at = Some(Instant::now());
         if let Some(t) = self.stream_task.take() {
             t.abort();
         }
@@ -423,6 +433,7 @@ impl Flight {
         loop {
             if self.authority_lost() {
                 self.flown_s = self.tau().unwrap_or(0.0);
+                self.hear_out(rx, shutdown).await;
                 return Outcome::PilotTookOver;
             }
             tokio::select! {
@@ -469,6 +480,28 @@ impl Flight {
                     self.on_tick(tau);
                 }
             }
+        }
+    }
+
+    /// After a takeover, listens (commanding nothing) for up to [`TEXTS_AFTER`] more, so the
+    /// vehicle's own account of it is heard (ArduCopter sends its "Fence Breached" after the
+    /// HEARTBEAT), then keeps the texts around the loss for the summary and says them.
+    async fn hear_out(&mut self, rx: &mut Rx, shutdown: &mut Shutdown) {
+        let Some(lost_at) = self.lost_at else { return };
+        let until = lost_at + TEXTS_AFTER;
+        loop {
+            tokio::select! {
+                _ = shutdown.wait() => break,
+                _ = tokio::time::sleep_until(until) => break,
+                m = Self::recv(rx) => match m {
+                    Some(m) => self.on_message(&m),
+                    None => break,
+                },
+            }
+        }
+        self.takeover_texts = self.texts.around(lost_at.into_std());
+        if !self.takeover_texts.is_empty() {
+            tracing::warn!(texts = ?self.takeover_texts, "the vehicle's STATUSTEXTs around the takeover");
         }
     }
 

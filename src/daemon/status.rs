@@ -154,6 +154,9 @@ pub struct RunSummary {
     pub(crate) setpoints_sent: u64,
     /// Why the daemon stopped commanding, when someone else took control.
     pub takeover: Option<String>,
+    /// The vehicle's STATUSTEXTs from 3 s before the takeover to 0.5 s after it, oldest first
+    /// (empty when it said nothing, or without a takeover).
+    pub takeover_texts: Vec<String>,
     /// What the vehicle holds at the end, when an upload did not complete cleanly.
     pub vehicle_mission: Option<String>,
     /// The last error, for `Fault`.
@@ -193,6 +196,7 @@ impl RunSummary {
             refinements_rejected: 0,
             setpoints_sent: 0,
             takeover: None,
+            takeover_texts: vec![],
             vehicle_mission: None,
             error: None,
             flown_avg_throughput_bps: None,

@@ -303,8 +303,8 @@ pub async fn arm(link: &Link) -> Result<(), CommandError> {
                     return Err(CommandError::ArmRejected {
                         attempts: attempt,
                         reasons: if reasons.is_empty() {
-                            "no STATUSTEXT on this link (PX4 sends its arming checks' \
-                             reasons to its GCS link only)"
+                            "no STATUSTEXT on this link (PX4 1.14 sends its texts only to \
+                             links where a ground station's HEARTBEAT is heard)"
                                 .into()
                         } else {
                             reasons

@@ -128,12 +128,14 @@ impl Stack {
             (Stack::ArduCopter, Mode::Land) => 9,
             (Stack::ArduCopter, Mode::Takeoff) => 4,
             (Stack::ArduCopter, Mode::Position) => 16,
+            (Stack::ArduCopter, Mode::Rtl) => 6,
             (Stack::Px4, Mode::Guided) => px4(6, 0),
             (Stack::Px4, Mode::Auto) => px4(4, 4),
             (Stack::Px4, Mode::Loiter) | (Stack::Px4, Mode::Brake) => px4(4, 3),
             (Stack::Px4, Mode::Land) => px4(4, 6),
             (Stack::Px4, Mode::Takeoff) => px4(4, 2),
             (Stack::Px4, Mode::Position) => px4(3, 0),
+            (Stack::Px4, Mode::Rtl) => px4(4, 5),
         }
     }
 
@@ -156,6 +158,7 @@ impl Stack {
             Mode::Land,
             Mode::Takeoff,
             Mode::Position,
+            Mode::Rtl,
         ] {
             if self.custom_mode(m) == custom_mode {
                 return format!("{m:?}");
@@ -167,7 +170,8 @@ impl Stack {
 
 /// Flight modes by what they do; [`Stack::custom_mode`] maps them (Guided = GUIDED / OFFBOARD,
 /// Auto = AUTO / AUTO.MISSION, Loiter = LOITER / AUTO.LOITER, Brake = BRAKE / AUTO.LOITER,
-/// Takeoff = GUIDED / AUTO.TAKEOFF, Position = POSHOLD / POSCTL: a pilot's stick-flown hold).
+/// Takeoff = GUIDED / AUTO.TAKEOFF, Position = POSHOLD / POSCTL: a pilot's stick-flown hold,
+/// Rtl = RTL / AUTO.RTL).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     Guided,
@@ -177,6 +181,7 @@ pub enum Mode {
     Land,
     Takeoff,
     Position,
+    Rtl,
 }
 
 // ---------------------------------------------------------------------------------------------
