@@ -732,6 +732,25 @@ fn a_fence_breach_stops_every_command_and_the_summary_says_why_arducopter() {
     );
 }
 
+/// PX4's geofence, as PX4 1.14 SIH breached it: the height limit lowered below the flight
+/// (GF_MAX_VER_DIST 15 at 30 s, GF_ACTION at its default 2), Hold: AUTO.LOITER in the next 1 Hz
+/// HEARTBEAT. Its texts go only to a ground station's link, so the daemon (an onboard
+/// controller) stops on the mode alone and its summary carries no text; the mock said them
+/// to nobody.
+#[test]
+fn a_geofence_breach_stops_every_command_and_px4_tells_the_daemon_nothing() {
+    let fl = assert_taken_over(
+        "px4",
+        "guided",
+        &["--param-at", "30:GF_MAX_VER_DIST=15"],
+        30.0,
+    );
+    let s = &fl.summary;
+    let said = s["takeover"].as_str().unwrap_or_default();
+    assert!(said.contains("for AUTO.LOITER ("), "{s}");
+    assert_eq!(s["takeover_texts"], serde_json::json!([]), "{s}");
+}
+
 #[test]
 fn a_pilots_mode_change_in_mission_mode_stops_every_command_px4() {
     let fl = assert_takeover("px4", "mission", "4.3", 30.0);

@@ -13,14 +13,12 @@ AP_RTL = 6
 
 
 class ArduPilotPersonality:
-    def fence_update(self):
+    def ap_fence_update(self):
         """ArduCopter's altitude fence (FENCE_ENABLE, FENCE_TYPE bit 0, FENCE_ALT_MAX, FENCE_ACTION),
         as ArduCopter 4.5.7 SITL breaches it (measured 2026-12-25 flying GUIDED at 20 m, the fence
         enabled in flight with FENCE_ALT_MAX 15): RTL and its HEARTBEAT 8 ms after the PARAM_SET,
         then in the same millisecond STATUSTEXT NOTICE "Fence Breached". Once per breach: back
         below FENCE_ALT_MAX clears it."""
-        if not self.ap:
-            return
         p = self.params
         alt = -self.pos[2]
         on = int(p["FENCE_ENABLE"][0]) == 1 and int(p["FENCE_TYPE"][0]) & 1

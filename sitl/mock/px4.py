@@ -10,7 +10,35 @@ from .consts import (
 )
 
 
+GF_ACTION_HOLD, GF_ACTION_RTL, GF_ACTION_LAND = 2, 3, 5
+
+
 class Px4Personality:
+    def px4_fence_update(self):
+        """PX4's geofence height (GF_MAX_VER_DIST, 0 = off) as PX4 1.14 SIH breached it
+        (measured 2026-12-25 at 20 m, the limit lowered to 15 in flight, GF_ACTION 2): STATUSTEXT
+        CRITICAL "Maximum altitude above home reached (15.00000)" 0.21 s after the PARAM_SET,
+        then "Preflight Fail: Geofence violation" and "Failsafe activated", and from OFFBOARD
+        AUTO.LOITER in the next 1 Hz HEARTBEAT (the texts only where a ground station is heard,
+        see statustext). GF_ACTION 3 returns, 5 lands; the horizontal limit is not modelled."""
+        p = self.params
+        limit = float(p["GF_MAX_VER_DIST"][0])
+        over = limit > 0 and self.armed and not self.landed and -self.pos[2] > limit
+        if not over:
+            self.fence_breached = self.fence_breached and limit > 0 and -self.pos[2] > limit
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        self.statustext(2, f"Maximum altitude above home reached ({limit:.5f})")
+        self.statustext(2, "Preflight Fail: Geofence violation")
+        sub = {GF_ACTION_HOLD: PX4_SUB_LOITER, GF_ACTION_RTL: PX4_SUB_RTL,
+               GF_ACTION_LAND: PX4_SUB_LAND}.get(int(p["GF_ACTION"][0]))
+        if sub is not None:
+            self.statustext(2, "Failsafe activated")
+            self.set_mode_px4(PX4_MAIN_AUTO, sub)
+        self.pilot_events.append(dict(t=now(), event="fence_breach", custom_mode=self.mode))
+
     def px4_count(self, src, count, addr):
         if self.up is not None:
             if src == self.up["src"] and self.up["next"] == 0:

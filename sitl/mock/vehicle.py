@@ -141,7 +141,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
                 continue
             self.upload_update()
             self.param_schedule_update()
-            self.fence_update()
+            self.ap_fence_update() if self.ap else self.px4_fence_update()
             self.pilot_update()
             if t >= next_sim:
                 self.sim_step()

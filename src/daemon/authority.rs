@@ -56,8 +56,9 @@ pub(crate) const TEXTS_AFTER: Duration = Duration::from_millis(500);
 /// At most this many texts are kept (a vehicle reporting a fault may repeat itself).
 const TEXTS_KEPT: usize = 8;
 
-/// The vehicle's latest STATUSTEXTs, newest last, none older than [`TEXTS_BEFORE`] before the
-/// newest and at most [`TEXTS_KEPT`].
+/// The vehicle's latest STATUSTEXTs, newest last, none older than [`TEXTS_BEFORE`] plus
+/// [`TEXTS_AFTER`] before the newest (so a text heard after the loss keeps those of the 3 s
+/// before it) and at most [`TEXTS_KEPT`].
 #[derive(Debug, Default)]
 pub(crate) struct RecentTexts {
     texts: VecDeque<(Instant, String)>,
@@ -68,7 +69,7 @@ impl RecentTexts {
         while self
             .texts
             .front()
-            .is_some_and(|(t, _)| at.saturating_duration_since(*t) > TEXTS_BEFORE)
+            .is_some_and(|(t, _)| at.saturating_duration_since(*t) > TEXTS_BEFORE + TEXTS_AFTER)
         {
             self.texts.pop_front();
         }
@@ -301,8 +302,15 @@ mod tests {
             r.around(at(5_000)),
             vec!["Failsafe activated".to_string(), "Fence Breached".into()]
         );
-        // 3 s before the loss exactly is still in.
+        // 3 s before the loss exactly is still in, and a text heard 0.4 s after the loss keeps
+        // one from 2.9 s before it.
+        let mut r = RecentTexts::default();
+        r.push(at(1_000), "3 s before".into());
+        r.push(at(1_100), "2.9 s before".into());
+        r.push(at(4_400), "0.4 s after".into());
         assert_eq!(r.around(at(4_000)).len(), 3);
+        r.push(at(4_550), "0.55 s after".into());
+        assert_eq!(r.around(at(4_000))[0], "2.9 s before");
         // A vehicle repeating itself: the newest TEXTS_KEPT only.
         for k in 0..20 {
             r.push(at(6_000 + k), format!("text {k}"));

@@ -118,7 +118,8 @@ pub(super) struct Flight {
     pub flown_s: f64,
     pub takeover: Option<String>,
     /// The vehicle's latest STATUSTEXTs, and those around the takeover (its own account of
-    /// it: "Fence Breached", "Pilot took over using sticks", a failsafe's reason).
+    /// it: ArduCopter's "Fence Breached", a failsafe's reason; PX4 1.14 sends an onboard
+    /// controller's link none).
     pub(crate) texts: RecentTexts,
     pub(crate) lost_at: Option<Instant>,
     pub takeover_texts: Vec<String>,
