@@ -635,15 +635,22 @@ fn unix_now() -> f64 {
 /// does), so 0.4 s of grace; PX4 in its next 1 Hz HEARTBEAT, so 1 s plus 0.6 s of grace.
 fn assert_takeover(personality: &str, mode_flag: &str, pilot_mode: &str, switch_s: f64) -> Flight {
     let at = format!("{switch_s}:{pilot_mode}");
-    assert_taken_over(personality, mode_flag, &["--pilot-mode-at", &at], switch_s)
+    assert_taken_over(
+        personality,
+        mode_flag,
+        &["--pilot-mode-at", &at],
+        &[],
+        switch_s,
+    )
 }
 
 /// [`assert_takeover`] by whatever `mock_args` make the vehicle leave the daemon's mode at
-/// `switch_s`.
+/// `switch_s`; `daemon_args` go to the daemon after its `--mode`.
 fn assert_taken_over(
     personality: &str,
     mode_flag: &str,
     mock_args: &[&str],
+    daemon_args: &[&str],
     switch_s: f64,
 ) -> Flight {
     let mut args = vec!["--duration", "150", "--personality", personality];
@@ -651,7 +658,9 @@ fn assert_taken_over(
     let mock = Mock::start(&args);
     // The mock started before this instant, so its switch happens before `started + switch_s`.
     let started = unix_now();
-    let fl = fly(&mock, &mission("daemon-short.toml"), &["--mode", mode_flag]);
+    let mut daemon = vec!["--mode", mode_flag];
+    daemon.extend_from_slice(daemon_args);
+    let fl = fly(&mock, &mission("daemon-short.toml"), &daemon);
     assert_eq!(
         fl.out.code,
         Some(5),
@@ -706,6 +715,8 @@ fn a_pilots_mode_change_in_guided_mode_stops_every_command_arducopter() {
 /// vehicle's own words, which reach it after the HEARTBEAT.
 #[test]
 fn a_fence_breach_stops_every_command_and_the_summary_says_why_arducopter() {
+    let out = tempfile::tempdir().expect("tmp");
+    let out_arg = out.path().display().to_string();
     let fl = assert_taken_over(
         "ardupilot",
         "guided",
@@ -715,6 +726,7 @@ fn a_fence_breach_stops_every_command_and_the_summary_says_why_arducopter() {
             "--param-at",
             "25.5:FENCE_ALT_MAX=15,25.5:FENCE_ENABLE=1",
         ],
+        &["--out", &out_arg],
         25.5,
     );
     let s = &fl.summary;
@@ -727,6 +739,27 @@ fn a_fence_breach_stops_every_command_and_the_summary_says_why_arducopter() {
     assert!(texts.contains(&"Fence Breached"), "{s}");
     assert!(
         fl.out.stderr.contains("the vehicle said") && fl.out.stderr.contains("Fence Breached"),
+        "{}",
+        tail(&fl.out.stderr, 20)
+    );
+    // The flight record keeps it too, at its mission time (NOTICE, 5), with the vehicle's
+    // other texts of the flight; a NOTICE is logged at info, not as a warning.
+    let path = s["flight_record"].as_str().expect("a flight record");
+    let rec = skyrelay::record::FlightRecord::read(std::path::Path::new(path)).expect("record");
+    let breach = rec
+        .texts
+        .iter()
+        .find(|t| t.text == "Fence Breached")
+        .unwrap_or_else(|| panic!("not in flight.json: {:?}", rec.texts));
+    let flown = f(&s["flown_s"]);
+    assert!(
+        breach.severity == 5 && (flown - 1.0..flown + 1.0).contains(&breach.t_s),
+        "{breach:?}, flown {flown} s"
+    );
+    assert!(
+        !fl.out
+            .stderr
+            .contains("WARN skyrelay::daemon::flight: vehicle STATUSTEXT"),
         "{}",
         tail(&fl.out.stderr, 20)
     );
@@ -743,6 +776,7 @@ fn a_geofence_breach_stops_every_command_and_px4_tells_the_daemon_nothing() {
         "px4",
         "guided",
         &["--param-at", "30:GF_MAX_VER_DIST=15"],
+        &[],
         30.0,
     );
     let s = &fl.summary;

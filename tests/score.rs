@@ -201,6 +201,7 @@ fn the_recorder_writes_a_record_that_scores_the_same_everywhere() {
             running.push(r);
         }
     }
+    rec.push_text(12.5, 5, "Fence Breached");
     let dir = tempfile::tempdir().unwrap();
     let score = rec.finish(dir.path()).unwrap().expect("scored");
     println!("recorded: {score:?}");
@@ -236,6 +237,15 @@ fn the_recorder_writes_a_record_that_scores_the_same_everywhere() {
     let pf = mid.plan.expect("plan in force");
     assert_eq!((pf.id, pf.x_m, pf.y_m), (0, plan_at[0], plan_at[1]));
     assert_eq!(back.score.as_ref(), Some(&score));
+    assert_eq!(
+        back.texts,
+        vec![skyrelay::record::VehicleText {
+            t_s: 12.5,
+            severity: 5,
+            text: "Fence Breached".into()
+        }]
+    );
+    assert_eq!(back.texts_dropped, 0);
     let svg = std::fs::read_to_string(dir.path().join("flight.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("x flown") && svg.contains("C_RD planned"));
     // The CLI on the record: the same figures, the planned one from the record.
@@ -524,4 +534,22 @@ fn a_tlog_is_read_and_scored() {
     std::fs::write(&junk, vec![0x55u8; 5000]).unwrap();
     let e = tlog::read_positions(&junk, None).unwrap_err().to_string();
     assert!(e.contains("no MAVLink frame"), "{e}");
+}
+
+#[test]
+fn the_recorder_keeps_a_bounded_number_of_vehicle_texts_and_counts_the_rest() {
+    let p = short_plan();
+    let mut rec = FlightRecorder::new(&short_mission());
+    rec.set_plan(p, 0.0);
+    for k in 0..4100 {
+        rec.push_text(k as f64 * 0.01, 4, &format!("text {k}"));
+    }
+    let (r, _, _) = rec.record();
+    assert_eq!(r.texts.len(), 4000);
+    assert_eq!(r.texts.last().map(|t| t.text.as_str()), Some("text 3999"));
+    assert_eq!(r.texts_dropped, 100);
+    // A record without texts has neither field (older readers' files stay as they were).
+    let (r, _, _) = FlightRecorder::new(&short_mission()).record();
+    let json = serde_json::to_string(&r).unwrap();
+    assert!(!json.contains("\"texts"), "{json}");
 }

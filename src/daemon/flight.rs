@@ -322,7 +322,15 @@ impl Flight {
                 self.reached_item = Some(seq);
             }
             Telemetry::StatusText { severity, text } => {
-                tracing::info!(severity, text = %text, "vehicle STATUSTEXT");
+                // MAV_SEVERITY_WARNING (4) and worse: a flight-test engineer must see it.
+                if severity <= 4 {
+                    tracing::warn!(severity, text = %text, "vehicle STATUSTEXT");
+                } else {
+                    tracing::info!(severity, text = %text, "vehicle STATUSTEXT");
+                }
+                if let Some(tau) = self.tau() {
+                    self.recorder.push_text(tau, severity, &text);
+                }
                 self.texts.push(Instant::now().into_std(), text);
             }
             _ => {}

@@ -20,7 +20,7 @@ pub mod svg;
 pub mod tlog;
 pub mod track;
 
-pub use recorder::{FlightRecord, FlightRecorder, RunningScore};
+pub use recorder::{FlightRecord, FlightRecorder, RunningScore, VehicleText};
 pub use score::{score_track, FlightScore, FlownScore, LinkSource};
 pub use track::{LinkEstimates, Track, TrackSample};
 

@@ -31,8 +31,23 @@ pub struct PlanRef {
     pub slots: Vec<[f64; 5]>,
 }
 
-/// `flight.json`: the mission scored under, the first plan, the plans adopted, the score and
-/// the recorded samples (mission time, 0 at the first plan's slot 0).
+/// A STATUSTEXT the vehicle sent during the flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleText {
+    /// Mission time it arrived at, s (negative before the first plan's slot 0).
+    pub t_s: f64,
+    /// MAV_SEVERITY: 0 emergency … 4 warning, 5 notice, 6 info, 7 debug.
+    pub severity: u8,
+    pub text: String,
+}
+
+/// At most this many vehicle texts are recorded (a vehicle repeating a fault at 1 Hz fills
+/// it in over an hour); later ones are counted, not kept.
+pub(crate) const TEXTS_RECORDED: usize = 4000;
+
+/// `flight.json`: the mission scored under, the first plan, the plans adopted, the score, the
+/// recorded samples (mission time, 0 at the first plan's slot 0) and the vehicle's texts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlightRecord {
@@ -49,6 +64,17 @@ pub struct FlightRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub score: Option<FlightScore>,
     pub samples: Vec<TrackSample>,
+    /// The vehicle's STATUSTEXTs on the daemon's link, in arrival order (the first
+    /// [`TEXTS_RECORDED`]); absent when there were none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub texts: Vec<VehicleText>,
+    /// Texts beyond [`TEXTS_RECORDED`], not kept.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub texts_dropped: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl FlightRecord {
@@ -132,6 +158,8 @@ pub struct FlightRecorder {
     current: Option<(u32, f64, Plan)>,
     plans: Vec<PlanRef>,
     samples: Vec<TrackSample>,
+    texts: Vec<VehicleText>,
+    texts_dropped: u64,
     running: Option<RunningScore>,
     running_slots: usize,
 }
@@ -146,9 +174,24 @@ impl FlightRecorder {
             current: None,
             plans: Vec::new(),
             samples: Vec::new(),
+            texts: Vec::new(),
+            texts_dropped: 0,
             running: None,
             running_slots: 0,
         }
+    }
+
+    /// Records one of the vehicle's STATUSTEXTs, arrived at mission time `t_s`.
+    pub fn push_text(&mut self, t_s: f64, severity: u8, text: &str) {
+        if self.texts.len() >= TEXTS_RECORDED {
+            self.texts_dropped += 1;
+            return;
+        }
+        self.texts.push(VehicleText {
+            t_s,
+            severity,
+            text: text.to_string(),
+        });
     }
 
     /// The plan in force from now on, its slot 0 at mission time `t0_s`. The first plan set is
@@ -265,6 +308,8 @@ impl FlightRecorder {
             plans: self.plans.clone(),
             score: None,
             samples: self.samples.clone(),
+            texts: self.texts.clone(),
+            texts_dropped: self.texts_dropped,
         };
         let Some(first) = &self.first else {
             return (rec, None, None);
