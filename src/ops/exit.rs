@@ -53,7 +53,7 @@ impl Exit {
             Exit::NoLink => "no link or no vehicle (connection, HEARTBEAT, home position; HEARTBEAT lost in a run)",
             Exit::MissionFailed => "mission protocol failed (upload, verify, download, set-current)",
             Exit::Refused => "refused for this vehicle (S too far from home, vehicle limits or fence, autopilot)",
-            Exit::PilotTookOver => "someone else took the vehicle (mode change, disarm, land): not restarted",
+            Exit::PilotTookOver => "someone else took the vehicle (a pilot's or a failsafe's mode change, disarm, land): not restarted",
             Exit::Fault => "the run failed (command refused, flight never started, internal error)",
         }
     }
@@ -73,7 +73,7 @@ Exit codes (all subcommands):
   2  no link or no vehicle (connection, HEARTBEAT, home position; HEARTBEAT lost in a run)
   3  mission protocol failed (upload, verify, download, set-current)
   4  refused for this vehicle (S too far from home, vehicle limits or fence, autopilot)
-  5  someone else took the vehicle (mode change, disarm, land): not restarted
+  5  someone else took the vehicle (a pilot's or a failsafe's mode change, disarm, land): not restarted
   6  the run failed (command refused, flight never started, internal error)
   101 a panic (a bug: please report it)";
 
