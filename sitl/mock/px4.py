@@ -17,7 +17,7 @@ class Px4Personality:
     def px4_fence_update(self):
         """PX4's geofence height (GF_MAX_VER_DIST, 0 = off) as PX4 1.14 SIH breached it
         (measured 2026-12-25 at 20 m, the limit lowered to 15 in flight, GF_ACTION 2): STATUSTEXT
-        CRITICAL "Maximum altitude above home reached (15.00000)" 0.21 s after the PARAM_SET,
+        CRITICAL "Maximum altitude above home reached (15.00000)" 0.01-0.21 s after the PARAM_SET,
         then "Preflight Fail: Geofence violation" and "Failsafe activated", and from OFFBOARD
         AUTO.LOITER in the next 1 Hz HEARTBEAT (the texts only where a ground station is heard,
         see statustext). GF_ACTION 3 returns, 5 lands; the horizontal limit is not modelled."""
