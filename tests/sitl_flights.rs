@@ -304,18 +304,7 @@ fn takeover(stack: Stack, switch: Switch, test: &str) {
     );
     assert_stopped_commanding(&fl, &after, seen.duration_since(t_switch), timed_out);
     // The vehicle stayed in the pilot's mode, armed, and holds.
-    let changed: Vec<(Instant, bool, u32)> = fl
-        .link
-        .heartbeats()
-        .into_iter()
-        .filter(|(t, _, m)| *t > seen + REACTION && *m != pilot_mode)
-        .collect();
-    assert!(
-        changed.is_empty(),
-        "{test}: the vehicle left the pilot's mode: {:?}\n{}",
-        changed.first().map(|c| stack.mode_name(c.2)),
-        fl.explain()
-    );
+    assert_stayed_in(&fl, seen + REACTION, pilot_mode);
     fl.assert_holding(4.0);
     assert_eq!(
         summary["outcome"],
@@ -428,18 +417,7 @@ fn fence_takeover(stack: Stack, test: &str) {
     }
     // The vehicle stays in its failsafe's mode, and the daemon stays silent.
     std::thread::sleep(Duration::from_secs(3));
-    let changed: Vec<u32> = fl
-        .link
-        .heartbeats()
-        .into_iter()
-        .filter(|(t, _, m)| *t > seen + REACTION && *m != failsafe_mode)
-        .map(|(_, _, m)| m)
-        .collect();
-    assert!(
-        changed.is_empty(),
-        "{test}: the vehicle left {mode:?}: {:?}",
-        changed.first().map(|&c| stack.mode_name(c))
-    );
+    assert_stayed_in(&fl, seen + REACTION, failsafe_mode);
     let after = fl.relay.commands_since(seen + REACTION);
     assert!(after.is_empty(), "{test}: later: {:?}", describe(&after));
 }
@@ -460,6 +438,23 @@ fn assert_stopped_commanding(fl: &Flight, after: &[Rec], seen_after: Duration, t
     assert!(
         !timed_out,
         "{test}: still running 20 s after the takeover\n{}",
+        fl.explain()
+    );
+}
+
+/// The vehicle's HEARTBEATs on the judge link since `since` all show `custom_mode`.
+fn assert_stayed_in(fl: &Flight, since: Instant, custom_mode: u32) {
+    let left = fl
+        .link
+        .heartbeats()
+        .into_iter()
+        .find(|(t, _, m)| *t > since && *m != custom_mode);
+    assert!(
+        left.is_none(),
+        "{}: the vehicle left {}: {:?}\n{}",
+        fl.test,
+        fl.stack.mode_name(custom_mode),
+        left.map(|l| fl.stack.mode_name(l.2)),
         fl.explain()
     );
 }

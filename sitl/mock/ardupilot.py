@@ -23,13 +23,11 @@ class ArduPilotPersonality:
         alt = -self.pos[2]
         on = int(p["FENCE_ENABLE"][0]) == 1 and int(p["FENCE_TYPE"][0]) & 1
         over = on and self.armed and not self.landed and alt > float(p["FENCE_ALT_MAX"][0])
-        if not over:
-            self.fence_breached = self.fence_breached and on and alt > float(p["FENCE_ALT_MAX"][0])
-            return
-        if self.fence_breached:
+        if not over or self.fence_breached:
+            self.fence_breached = over
             return
         self.fence_breached = True
-        if int(p.get("FENCE_ACTION", (FENCE_ACTION_RTL, 0))[0]) == FENCE_ACTION_RTL:
+        if int(p["FENCE_ACTION"][0]) == FENCE_ACTION_RTL:
             self.set_mode_ap(AP_RTL)
             if self.intervals.get(0) is not None:
                 self.send_stream(0)  # the mode's HEARTBEAT at once, before the text

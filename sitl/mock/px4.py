@@ -24,10 +24,8 @@ class Px4Personality:
         p = self.params
         limit = float(p["GF_MAX_VER_DIST"][0])
         over = limit > 0 and self.armed and not self.landed and -self.pos[2] > limit
-        if not over:
-            self.fence_breached = self.fence_breached and limit > 0 and -self.pos[2] > limit
-            return
-        if self.fence_breached:
+        if not over or self.fence_breached:
+            self.fence_breached = over
             return
         self.fence_breached = True
         self.statustext(2, f"Maximum altitude above home reached ({limit:.5f})")

@@ -59,7 +59,7 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
         self.pilot_next = 0  # next --pilot-mode-at entry
         self.param_next = 0  # next --param-at entry
         self.gcs_heard_t = -1e9  # the last ground station HEARTBEAT (PX4 texts go only there)
-        self.fence_breached = False  # ArduPilot: the altitude fence is breached (fence_update)
+        self.fence_breached = False  # the altitude fence is breached (ap_ / px4_fence_update)
         self.pilot_disarmed = False
         self.pilot_events = []
         self.sticks = None  # PX4: the joystick's last sticks (MANUAL_CONTROL), None until heard
@@ -141,7 +141,10 @@ class Mock(Link, MissionProtocol, ArduPilotPersonality, Px4Personality, Commands
                 continue
             self.upload_update()
             self.param_schedule_update()
-            self.ap_fence_update() if self.ap else self.px4_fence_update()
+            if self.ap:
+                self.ap_fence_update()
+            else:
+                self.px4_fence_update()
             self.pilot_update()
             if t >= next_sim:
                 self.sim_step()

@@ -124,7 +124,7 @@ impl Flight {
                 .sent
                 .load(std::sync::atomic::Ordering::Relaxed),
             takeover: self.takeover.clone(),
-            takeover_texts: self.takeover_texts.clone(),
+            takeover_texts: self.takeover_texts(),
             vehicle_mission: self.vehicle_mission.clone(),
             error: self.error.clone(),
             flown_avg_throughput_bps: self

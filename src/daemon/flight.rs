@@ -121,8 +121,8 @@ pub(super) struct Flight {
     /// it: ArduCopter's "Fence Breached", a failsafe's reason; PX4 1.14 sends an onboard
     /// controller's link none).
     pub(crate) texts: RecentTexts,
+    /// When authority was lost (the texts around it are the takeover's, [`Self::takeover_texts`]).
     pub(crate) lost_at: Option<Instant>,
-    pub takeover_texts: Vec<String>,
     pub vehicle_mission: Option<String>,
     pub error: Option<String>,
     /// The flown track, scored at the end (and as a running value in the status line).
@@ -212,7 +212,6 @@ impl Flight {
             takeover: None,
             texts: RecentTexts::default(),
             lost_at: None,
-            takeover_texts: vec![],
             vehicle_mission: None,
             error: None,
             recorder,
@@ -508,10 +507,17 @@ impl Flight {
                 },
             }
         }
-        self.takeover_texts = self.texts.around(lost_at.into_std());
-        if !self.takeover_texts.is_empty() {
-            tracing::warn!(texts = ?self.takeover_texts, "the vehicle's STATUSTEXTs around the takeover");
+        let texts = self.takeover_texts();
+        if !texts.is_empty() {
+            tracing::warn!(texts = ?texts, "the vehicle's STATUSTEXTs around the takeover");
         }
+    }
+
+    /// The vehicle's STATUSTEXTs around the takeover (none without one).
+    pub(crate) fn takeover_texts(&self) -> Vec<String> {
+        self.lost_at
+            .map(|t| self.texts.around(t.into_std()))
+            .unwrap_or_default()
     }
 
     fn authority_lost(&self) -> bool {
